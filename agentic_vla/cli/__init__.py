@@ -1,0 +1,62 @@
+"""The ``agentic-vla`` command line.
+
+Each subcommand lives in its own module of this package and exposes ``register(subparsers)``.
+Modules import their heavy dependencies (torch, robosuite, prefect) inside the handler, so that
+``agentic-vla --help`` answers in well under a second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from agentic_vla.errors import AgenticVLAError
+
+# Module names (inside agentic_vla.cli) in the order their subcommands appear in --help.
+SUBCOMMAND_MODULES = [
+    "tasks_cmd",
+    "collect_cmd",
+    "sft_cmd",
+    "evaluate_cmd",
+    "demo_cmd",
+    "ui_cmd",
+    "memory_cmd",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="agentic-vla",
+        description="Online adaptation of VLA policies (ARS, LGE, Experience Memory, GRPO) on robosuite and LIBERO.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"agentic_vla.cli.{name}")
+        except ModuleNotFoundError as exc:  # a subcommand still being built must not break the others
+            if exc.name == f"agentic_vla.cli.{name}":
+                continue
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        result = args.func(args)
+    except KeyboardInterrupt:
+        return 130
+    except AgenticVLAError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return int(result or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
