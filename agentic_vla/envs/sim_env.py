@@ -1,0 +1,230 @@
+"""``SimEnv``: the Gymnasium-style wrapper shared by robosuite's tasks and LIBERO's.
+
+Both families are robosuite scenes driven by the same OSC_POSE controller, so one class turns a
+robosuite environment into the contract of ``agentic_vla.envs.base``; the family-specific parts
+(how to build the scene, where the objects are, how an initial state is chosen) are passed in.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from agentic_vla.envs.base import NOOP_ACTION, OBJECT_POSE_DIM, EnvConfig, TaskSpec
+
+
+@dataclass(frozen=True)
+class ObjectRef:
+    """One row of ``object_poses``: a human name and how to read its pose from the raw env.
+
+    ``pose`` returns (position (3,), quaternion xyzw (4,)) from the robosuite env; ``model``
+    returns the robosuite ``MujocoObject`` (for grasp and contact checks) or None for fixed points.
+    """
+
+    name: str
+    raw_name: str
+    pose: Callable[[Any], tuple[np.ndarray, np.ndarray]]
+    model: Callable[[Any], Any] | None = None
+
+
+def body_pose(body_name: str) -> Callable[[Any], tuple[np.ndarray, np.ndarray]]:
+    def read(raw) -> tuple[np.ndarray, np.ndarray]:
+        body_id = raw.sim.model.body_name2id(body_name)
+        wxyz = raw.sim.data.body_xquat[body_id]
+        return np.array(raw.sim.data.body_xpos[body_id]), np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
+    return read
+
+
+def site_pose(site_name: str) -> Callable[[Any], tuple[np.ndarray, np.ndarray]]:
+    def read(raw) -> tuple[np.ndarray, np.ndarray]:
+        site_id = raw.sim.model.site_name2id(site_name)
+        xmat = np.array(raw.sim.data.site_xmat[site_id]).reshape(3, 3)
+        return np.array(raw.sim.data.site_xpos[site_id]), _mat_to_quat_xyzw(xmat)
+    return read
+
+
+def fixed_point(position: np.ndarray) -> Callable[[Any], tuple[np.ndarray, np.ndarray]]:
+    position = np.asarray(position, dtype=np.float64)
+    return lambda raw: (position.copy(), np.array([0.0, 0.0, 0.0, 1.0]))
+
+
+def _mat_to_quat_xyzw(m: np.ndarray) -> np.ndarray:
+    from robosuite.utils.transform_utils import mat2quat  # xyzw
+    return np.asarray(mat2quat(m))
+
+
+def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ])
+
+
+def _quat_conj_xyzw(q: np.ndarray) -> np.ndarray:
+    return np.array([-q[0], -q[1], -q[2], q[3]])
+
+
+def fast_render_xml(xml: str) -> str:
+    """Turn MSAA and shadows off in a scene's MJCF: CPU rendering cost is per frame, and these two
+    dominate it (PLATFORM.md: ~47 ms -> ~13 ms per frame with MSAA off)."""
+    root = ET.fromstring(xml)
+    visual = root.find("visual")
+    if visual is None:
+        visual = ET.SubElement(root, "visual")
+    quality = visual.find("quality")
+    if quality is None:
+        quality = ET.SubElement(visual, "quality")
+    quality.set("offsamples", "0")
+    quality.set("shadowsize", "0")
+    return ET.tostring(root, encoding="unicode")
+
+
+class SimEnv:
+    """A robosuite or LIBERO scene behind the project's environment contract."""
+
+    def __init__(
+        self,
+        task: TaskSpec,
+        config: EnvConfig,
+        raw_env: Any,
+        objects: list[ObjectRef],
+        *,
+        init_states: np.ndarray | None = None,
+        success_fn: Callable[[Any], bool] | None = None,
+        after_state_restore: Callable[[Any], None] | None = None,
+        handle: Any = None,
+    ) -> None:
+        self.task = task
+        self.config = config
+        self.raw = raw_env  # the robosuite environment (for LIBERO: ControlEnv.env)
+        self.handle = handle if handle is not None else raw_env  # what close() releases
+        self.objects = objects
+        self.object_names = tuple(o.name for o in objects)
+        self.init_states = init_states
+        self._success_fn = success_fn or (lambda raw: bool(raw._check_success()))
+        self._after_state_restore = after_state_restore
+        self.max_steps = config.max_steps or task.max_steps
+        self.steps = 0
+        self._raw_obs: dict | None = None
+        if config.use_camera and config.fast_render:
+            # Applies from the next (hard) reset on, which rebuilds the sim and its render context.
+            self.raw._xml_processor = fast_render_xml
+
+    # ------------------------------------------------------------------ gym-style API
+    def reset(self, *, init_state_index: int | None = None, seed: int | None = None,
+              init_state: np.ndarray | None = None) -> tuple[dict, dict]:
+        """Reset to a reproducible initial state.
+
+        ``init_state_index`` picks one of LIBERO's fixed initial states (or, for robosuite tasks,
+        the placement drawn with that seed); ``init_state`` restores a flattened MuJoCo state
+        (``get_state()``) exactly, which is how a GRPO group shares one initial state.
+        """
+        index = init_state_index if init_state_index is not None else seed
+        if self.init_states is not None and index is not None:
+            n = len(self.init_states)
+            if not 0 <= index < n:
+                raise IndexError(f"{self.task.name} has {n} initial states; init_state_index must lie in [0, {n - 1}]")
+        # robosuite's placement samplers and initialisation noise draw from numpy's global RNG.
+        if index is not None:
+            np.random.seed(index)
+        self._raw_obs = self._reset_raw()
+        state = init_state
+        if state is None and self.init_states is not None:
+            state = self.init_states[index or 0]
+        if state is not None:
+            self._restore(np.asarray(state, dtype=np.float64))
+        for _ in range(self.config.settle_steps):
+            self._raw_obs, *_ = self.raw.step(NOOP_ACTION)
+        self.steps = 0
+        return self._observation(), {"init_state_index": index, "success": self.check_success()}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        if action.shape != (7,):
+            raise ValueError(f"actions are 7-dim OSC_POSE deltas, got shape {action.shape}")
+        self._raw_obs, env_reward, _, _ = self.raw.step(action)
+        self.steps += 1
+        success = self.check_success()
+        truncated = (not success) and self.steps >= self.max_steps
+        info = {"success": success, "env_reward": float(env_reward), "steps": self.steps}
+        return self._observation(), float(success), success, truncated, info
+
+    def check_success(self) -> bool:
+        return bool(self._success_fn(self.raw))
+
+    def get_state(self) -> np.ndarray:
+        return np.array(self.raw.sim.get_state().flatten())
+
+    def set_state(self, state: np.ndarray) -> dict:
+        """Restore a flattened state mid-episode (e.g. to branch rollouts) and return its observation."""
+        self._restore(np.asarray(state, dtype=np.float64))
+        return self._observation()
+
+    def render(self, camera: str = "agentview", size: int | None = None) -> np.ndarray:
+        """An upright RGB frame from the offscreen renderer (camera mode only)."""
+        if not self.config.use_camera:
+            raise RuntimeError("render() needs EnvConfig(obs_mode='camera'): lowdim envs build no renderer")
+        size = size or self.config.image_size
+        frame = self.raw.sim.render(camera_name=camera, width=size, height=size)
+        return np.ascontiguousarray(frame[::-1])
+
+    def close(self) -> None:
+        try:
+            self.handle.close()
+        except Exception:  # robosuite's EGL teardown raises harmlessly at exit
+            pass
+
+    @property
+    def privileged(self):
+        """Simulator ground truth for experts and state critics (never for the policy)."""
+        from agentic_vla.envs.privileged import PrivilegedState
+        return PrivilegedState(self)
+
+    # ------------------------------------------------------------------ internals
+    def _reset_raw(self, attempts: int = 20) -> dict:
+        from robosuite.utils.errors import RandomizationError
+
+        # Object placement can fail when samplers collide; robosuite and LIBERO both simply redraw.
+        for _ in range(attempts - 1):
+            try:
+                return self.raw.reset()
+            except RandomizationError:
+                continue
+        return self.raw.reset()
+
+    def _restore(self, state: np.ndarray) -> None:
+        self.raw.sim.set_state_from_flattened(state)
+        self.raw.sim.forward()
+        if self._after_state_restore is not None:
+            self._after_state_restore(self.raw)
+        self.raw._update_observables(force=True)
+        self._raw_obs = self.raw._get_observations(force_update=True)
+
+    def _observation(self) -> dict:
+        raw = self._raw_obs
+        eef_pos = np.asarray(raw["robot0_eef_pos"], dtype=np.float64)
+        eef_quat = np.asarray(raw["robot0_eef_quat"], dtype=np.float64)
+        gripper = np.asarray(raw["robot0_gripper_qpos"], dtype=np.float64)
+        poses = np.zeros((len(self.objects), OBJECT_POSE_DIM), dtype=np.float32)
+        eef_inv = _quat_conj_xyzw(eef_quat)
+        for i, obj in enumerate(self.objects):
+            pos, quat = obj.pose(self.raw)
+            poses[i, 0:3] = pos
+            poses[i, 3:7] = quat
+            poses[i, 7:10] = pos - eef_pos
+            poses[i, 10:14] = _quat_mul_xyzw(eef_inv, quat)
+        obs = {
+            "proprio": np.concatenate([eef_pos, eef_quat, gripper]).astype(np.float32),
+            "object_poses": poses,
+        }
+        if self.config.use_camera:
+            for cam in self.config.cameras:
+                obs[f"{cam}_image"] = np.ascontiguousarray(raw[f"{cam}_image"][::-1])
+        return obs
