@@ -1,0 +1,404 @@
+"""Waypoint machinery for scripted experts: phases composed into a state machine.
+
+An expert is a list of phases run in order; each phase emits actions until it is done (or runs
+out of steps, then the next phase starts anyway), and a ``WaypointExpert`` plays the list:
+
+    from agentic_vla.experts.primitives import (WaypointExpert, MoveTo, Hold, CarryTo, above,
+                                                CLOSE, OPEN)
+
+    def plan(ctx):                          # called at every reset, may read ctx.priv
+        can = "alphabet soup"
+        return [
+            MoveTo("hover", above(can, 0.10)),                       # tracks the object
+            MoveTo("descend", above(can, 0.01), tol=0.006),
+            Hold("close", steps=12, gripper=CLOSE),
+            MoveTo("lift", relative((0, 0, 0.12)), gripper=CLOSE),
+            CarryTo("carry", can, above("basket", 0.12)),            # moves the *object* there
+            Hold("release", steps=10, gripper=OPEN),
+        ]
+    expert = WaypointExpert(plan)
+
+Conventions (PLATFORM.md, measured on robosuite 1.4.0 OSC_POSE):
+- Position and rotation deltas are in the world frame. A unit position action settles at
+  ~12.5 mm/step, and the response is linear, so ``a = gain * (target - eef)`` with gain 10 is a
+  well-damped P controller (10 cm away -> full speed, 1 cm -> 1.2 mm/step).
+- Sideways motion sags z and lets the orientation drift, so every phase holds the orientation
+  ``ctx.target_quat`` with a rotation-vector feedback and tracks a full 3-D target.
+- Gripper: +1 (``CLOSE``) closes, -1 (``OPEN``) opens; it takes ~10 steps either way.
+
+Targets are either fixed 3-vectors or callables ``ctx -> (3,)`` evaluated every step, so a hover
+point follows an object that is still settling. ``relative(offset)`` is a target taken once at a
+phase's start relative to the gripper (lift, push, pull).
+
+For articulated objects: ``MoveTo(..., until=lambda ctx: ctx.priv.joint_qpos(j) < -0.14)`` pulls
+until a drawer is open; ``RotateZ`` turns the gripper about world z with its position held (knobs);
+``push(direction, distance)`` moves along a direction; ``RetryIf`` jumps back to a named phase when
+a check fails (e.g. the object is not in the hand after lifting).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence, Union
+
+import numpy as np
+from robosuite.utils import transform_utils as T
+
+from agentic_vla.experts.base import ScriptedExpert
+
+OPEN = -1.0
+CLOSE = 1.0
+POS_GAIN = 10.0  # action per metre of position error (saturates at 10 cm)
+ROT_GAIN = 3.0  # action per radian of orientation error (a unit action is ~0.5 rad commanded)
+
+Vec = np.ndarray
+Target = Union[Sequence[float], np.ndarray, Callable[["Context"], np.ndarray]]
+
+
+# ---------------------------------------------------------------------- rotation helpers (xyzw)
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    return T.quat2mat(np.asarray(q, dtype=np.float64))
+
+
+def mat_to_rotvec(m: np.ndarray) -> np.ndarray:
+    """Axis times angle (radians) of a rotation matrix."""
+    return np.asarray(T.quat2axisangle(T.mat2quat(m)))
+
+
+def rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def yaw_of(m: np.ndarray) -> float:
+    """Heading of a downward-pointing gripper: angle of its x axis in the world xy plane."""
+    return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+def orientation_action(current: np.ndarray, target: np.ndarray, gain: float = ROT_GAIN) -> np.ndarray:
+    """Rotation part of an action that turns orientation matrix ``current`` toward ``target``.
+
+    OSC_POSE applies a rotation delta on the left (world frame): goal = R(delta) @ current, so the
+    error to correct is target @ current.T expressed as a rotation vector.
+    """
+    return np.clip(gain * mat_to_rotvec(target @ current.T), -1.0, 1.0)
+
+
+def position_action(eef: np.ndarray, target: np.ndarray, gain: float = POS_GAIN,
+                    speed: float = 1.0) -> np.ndarray:
+    """P-control toward ``target``, scaled (not clipped per axis) so the path stays straight."""
+    a = gain * (np.asarray(target, dtype=np.float64) - eef)
+    peak = np.max(np.abs(a))
+    return a * (speed / peak) if peak > speed else a
+
+
+# ---------------------------------------------------------------------- the context phases share
+@dataclass
+class Context:
+    """What every phase reads: the env, its privileged state, and the orientation to hold."""
+
+    env: Any
+    target_rot: np.ndarray  # 3x3 world orientation the gripper holds; RotateZ changes it
+    memory: dict = field(default_factory=dict)  # scratch space phases may share (offsets, counts)
+
+    @property
+    def priv(self):
+        return self.env.privileged
+
+    def eef(self) -> np.ndarray:
+        return self.priv.eef_pos()
+
+    def eef_rot(self) -> np.ndarray:
+        return quat_to_mat(self.priv.eef_quat())
+
+    def action(self, target_pos: np.ndarray, gripper: float, gain: float = POS_GAIN,
+               speed: float = 1.0) -> np.ndarray:
+        """The 7-dim action that moves toward ``target_pos`` holding ``target_rot``."""
+        a = np.zeros(7)
+        a[:3] = position_action(self.eef(), target_pos, gain, speed)
+        a[3:6] = orientation_action(self.eef_rot(), self.target_rot)
+        a[6] = gripper
+        return a
+
+
+def resolve(target: Target, ctx: Context) -> np.ndarray:
+    return np.asarray(target(ctx) if callable(target) else target, dtype=np.float64)
+
+
+# ---------------------------------------------------------------------- target builders
+def above(obj: str, dz: float, dxy: Sequence[float] = (0.0, 0.0)) -> Callable[[Context], np.ndarray]:
+    """A point ``dz`` above an object's origin (its body frame origin, not its top), shifted by dxy."""
+    offset = np.array([dxy[0], dxy[1], dz])
+    return lambda ctx: ctx.priv.object_pos(obj) + offset
+
+
+def at_site(site: str, offset: Sequence[float] = (0.0, 0.0, 0.0)) -> Callable[[Context], np.ndarray]:
+    offset = np.asarray(offset, dtype=np.float64)
+    return lambda ctx: ctx.priv.site_pos(site) + offset
+
+
+@dataclass(frozen=True)
+class relative:
+    """A target given relative to the gripper position at the phase's start (lift, push, pull)."""
+
+    offset: Sequence[float]
+
+
+# ---------------------------------------------------------------------- phases
+class Phase:
+    """One step of a plan. ``step`` returns an action, or None when the phase is finished.
+
+    ``max_steps`` bounds every phase: a phase that times out ends and the plan moves on, because
+    a stalled expert (object slipped, target unreachable) should fail fast rather than burn the
+    episode; ``RetryIf`` is the place to react to such failures.
+    """
+
+    def __init__(self, name: str, max_steps: int) -> None:
+        self.name = name
+        self.max_steps = max_steps
+        self.t = 0
+
+    def start(self, ctx: Context) -> None:
+        self.t = 0
+
+    def finished(self, ctx: Context) -> bool:
+        return False
+
+    def action(self, ctx: Context) -> np.ndarray:
+        raise NotImplementedError
+
+    def step(self, ctx: Context) -> np.ndarray | None:
+        if self.t >= self.max_steps or self.finished(ctx):
+            return None
+        self.t += 1
+        return self.action(ctx)
+
+
+class MoveTo(Phase):
+    """Move the gripper to a target (tracked every step) with the orientation held.
+
+    Done when within ``tol`` metres of the target, or when ``until(ctx)`` is true (e.g. a joint
+    reached its goal). ``speed`` caps the largest action component (1.0 ~ 12.5 mm/step).
+    """
+
+    def __init__(self, name: str, target: Target | relative, gripper: float = OPEN, tol: float = 0.01,
+                 max_steps: int = 60, speed: float = 1.0, gain: float = POS_GAIN,
+                 until: Callable[[Context], bool] | None = None) -> None:
+        super().__init__(name, max_steps)
+        self.target, self.gripper, self.tol = target, gripper, tol
+        self.speed, self.gain, self.until = speed, gain, until
+        self._fixed: np.ndarray | None = None
+
+    def start(self, ctx: Context) -> None:
+        super().start(ctx)
+        if isinstance(self.target, relative):
+            self._fixed = ctx.eef() + np.asarray(self.target.offset, dtype=np.float64)
+
+    def goal(self, ctx: Context) -> np.ndarray:
+        return self._fixed if self._fixed is not None else resolve(self.target, ctx)
+
+    def finished(self, ctx: Context) -> bool:
+        if self.until is not None:
+            return bool(self.until(ctx))
+        return float(np.linalg.norm(self.goal(ctx) - ctx.eef())) < self.tol
+
+    def action(self, ctx: Context) -> np.ndarray:
+        return ctx.action(self.goal(ctx), self.gripper, self.gain, self.speed)
+
+
+def push(name: str, direction: Sequence[float], distance: float, gripper: float = CLOSE,
+         speed: float = 0.5, max_steps: int = 80, until: Callable[[Context], bool] | None = None) -> MoveTo:
+    """Move ``distance`` metres along ``direction`` from where the phase starts (push or pull)."""
+    d = np.asarray(direction, dtype=np.float64)
+    return MoveTo(name, relative(d / np.linalg.norm(d) * distance), gripper=gripper, tol=0.005,
+                  max_steps=max_steps, speed=speed, until=until)
+
+
+class Hold(Phase):
+    """Keep the gripper where the phase started for ``steps`` steps, commanding the fingers.
+
+    Closing (``gripper=CLOSE``, ~12 steps) and releasing (``OPEN``, ~10 steps) are Holds; so is
+    waiting for an object to settle.
+    """
+
+    def __init__(self, name: str, steps: int, gripper: float) -> None:
+        super().__init__(name, steps)
+        self.gripper = gripper
+        self._pos: np.ndarray | None = None
+
+    def start(self, ctx: Context) -> None:
+        super().start(ctx)
+        self._pos = ctx.eef()
+
+    def action(self, ctx: Context) -> np.ndarray:
+        return ctx.action(self._pos, self.gripper)
+
+
+class CarryTo(MoveTo):
+    """Move a held object (not the gripper) to a target.
+
+    The object-to-gripper offset is measured when the phase starts, after the grasp and lift, so
+    an off-centre grasp still puts the object itself on the target.
+    """
+
+    def __init__(self, name: str, obj: str, target: Target, gripper: float = CLOSE, **kwargs) -> None:
+        super().__init__(name, target, gripper=gripper, **kwargs)
+        self.obj = obj
+        self._offset = np.zeros(3)
+
+    def start(self, ctx: Context) -> None:
+        super().start(ctx)
+        self._offset = ctx.priv.object_pos(self.obj) - ctx.eef()
+        ctx.memory[f"offset/{self.obj}"] = self._offset
+
+    def goal(self, ctx: Context) -> np.ndarray:
+        return resolve(self.target, ctx) - self._offset
+
+
+class RotateZ(Phase):
+    """Turn the gripper by ``angle`` radians about world z with its position held (knobs, handles).
+
+    Changes ``ctx.target_rot`` for every later phase, so what follows keeps the new heading.
+    Done when the orientation is within ``tol`` radians, or when ``until(ctx)`` is true.
+    """
+
+    def __init__(self, name: str, angle: float, gripper: float = CLOSE, tol: float = 0.05,
+                 max_steps: int = 40, until: Callable[[Context], bool] | None = None) -> None:
+        super().__init__(name, max_steps)
+        self.angle, self.gripper, self.tol, self.until = angle, gripper, tol, until
+        self._pos: np.ndarray | None = None
+
+    def start(self, ctx: Context) -> None:
+        super().start(ctx)
+        self._pos = ctx.eef()
+        ctx.target_rot = rot_z(self.angle) @ ctx.target_rot
+
+    def finished(self, ctx: Context) -> bool:
+        if self.until is not None and self.until(ctx):
+            return True
+        return float(np.linalg.norm(mat_to_rotvec(ctx.target_rot @ ctx.eef_rot().T))) < self.tol
+
+    def action(self, ctx: Context) -> np.ndarray:
+        return ctx.action(self._pos, self.gripper)
+
+
+class SetHeading(Phase):
+    """Zero-step phase: hold a new orientation from now on (the motion happens in later phases)."""
+
+    def __init__(self, name: str, rotation: Callable[[Context], np.ndarray]) -> None:
+        super().__init__(name, 0)
+        self.rotation = rotation
+
+    def start(self, ctx: Context) -> None:
+        super().start(ctx)
+        ctx.target_rot = self.rotation(ctx)
+
+
+class RetryIf(Phase):
+    """Zero-step phase: if ``failed(ctx)``, jump back to the phase named ``back_to``.
+
+    At most ``max_retries`` jumps per episode, so a hopeless attempt still ends.
+    """
+
+    def __init__(self, name: str, failed: Callable[[Context], bool], back_to: str, max_retries: int = 2) -> None:
+        super().__init__(name, 0)
+        self.failed, self.back_to, self.max_retries = failed, back_to, max_retries
+        self.retries = 0
+
+    def jump(self, ctx: Context) -> str | None:
+        if self.retries < self.max_retries and self.failed(ctx):
+            self.retries += 1
+            return self.back_to
+        return None
+
+
+# ---------------------------------------------------------------------- pick and place macros
+def pick(obj: str, grasp: Target, hover: float = 0.10, lift: float = 0.12, close_steps: int = 12,
+         descend_tol: float = 0.006, retries: int = 1) -> list[Phase]:
+    """Hover above ``grasp``, descend onto it, close, lift; retry from the hover if not held.
+
+    ``grasp`` is where the gripper site (between the finger tips) should be at closing, e.g.
+    ``above("cube", 0.0)``; the hover point is ``hover`` metres above it.
+    """
+    hover_target = lambda ctx: resolve(grasp, ctx) + np.array([0.0, 0.0, hover])  # noqa: E731
+    return [
+        MoveTo(f"hover/{obj}", hover_target, OPEN, tol=0.012, max_steps=80),
+        MoveTo(f"descend/{obj}", grasp, OPEN, tol=descend_tol, max_steps=50),
+        Hold(f"close/{obj}", close_steps, CLOSE),
+        MoveTo(f"lift/{obj}", relative((0.0, 0.0, lift)), CLOSE, tol=0.02, max_steps=40),
+        RetryIf(f"check/{obj}", lambda ctx: not ctx.priv.is_grasped(obj), back_to=f"hover/{obj}",
+                max_retries=retries),
+    ]
+
+
+def place(obj: str, goal: Target, hover: float = 0.10, release_steps: int = 10, retreat: float = 0.08,
+          carry_tol: float = 0.01, lower_tol: float = 0.008) -> list[Phase]:
+    """Carry a held ``obj`` to ``hover`` above ``goal`` (object coordinates), lower it, release, retreat."""
+    hover_goal = lambda ctx: resolve(goal, ctx) + np.array([0.0, 0.0, hover])  # noqa: E731
+    return [
+        CarryTo(f"carry/{obj}", obj, hover_goal, tol=carry_tol, max_steps=120),
+        CarryTo(f"lower/{obj}", obj, goal, tol=lower_tol, max_steps=50, speed=0.5),
+        Hold(f"release/{obj}", release_steps, OPEN),
+        MoveTo(f"retreat/{obj}", relative((0.0, 0.0, retreat)), OPEN, tol=0.02, max_steps=30),
+    ]
+
+
+# ---------------------------------------------------------------------- the expert
+class WaypointExpert(ScriptedExpert):
+    """Plays the phases that ``plan(ctx)`` returns; ``plan`` is called at every reset.
+
+    The orientation held starts as the gripper's orientation at reset (pointing down in every
+    task here). When the plan is exhausted the gripper holds still with its last finger command.
+    """
+
+    def __init__(self, plan: Callable[[Context], list[Phase]], name: str = "waypoint") -> None:
+        self.plan = plan
+        self.name = name
+        self.phases: list[Phase] = []
+        self.ctx: Context | None = None
+        self._index = 0
+        self._last_gripper = OPEN
+
+    def reset(self, env, obs: dict) -> None:
+        self.ctx = Context(env, quat_to_mat(env.privileged.eef_quat()))
+        self.phases = list(self.plan(self.ctx))
+        names = [p.name for p in self.phases]
+        if len(set(names)) != len(names):
+            raise ValueError(f"{self.name}: phase names must be unique (RetryIf jumps by name): {names}")
+        self._index = 0
+        self._last_gripper = OPEN
+        self._started = False
+        self.phase = self.phases[0].name if self.phases else "done"
+
+    def act(self, env, obs: dict) -> np.ndarray:
+        ctx = self.ctx
+        while self._index < len(self.phases):
+            phase = self.phases[self._index]
+            if not self._started:
+                phase.start(ctx)
+                self._started = True
+            if isinstance(phase, RetryIf):
+                back_to = phase.jump(ctx)
+                self._goto(self._position_of(back_to) if back_to else self._index + 1)
+                continue
+            action = phase.step(ctx)
+            if action is None:
+                self._goto(self._index + 1)
+                continue
+            self.phase = phase.name
+            self._last_gripper = float(action[6])
+            return action
+        self.phase = "done"
+        if "done_pos" not in ctx.memory:
+            ctx.memory["done_pos"] = ctx.eef()
+        return ctx.action(ctx.memory["done_pos"], self._last_gripper)
+
+    def _goto(self, index: int) -> None:
+        self._index = index
+        self._started = False
+
+    def _position_of(self, name: str) -> int:
+        for i, p in enumerate(self.phases):
+            if p.name == name:
+                return i
+        raise KeyError(f"{self.name}: no phase named {name!r}")
