@@ -1,0 +1,118 @@
+"""Engines, transactions and schema upgrades for SQLite and PostgreSQL.
+
+Writers serialise on the single ``store_state`` row: SQLite takes its write lock up front
+(``BEGIN IMMEDIATE``, so a transaction never has to upgrade a read lock, which is what fails with
+"database is locked" regardless of the busy timeout), PostgreSQL locks the row (``FOR UPDATE``).
+Transient conflicts that remain are retried with jittered exponential backoff.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from typing import Callable, TypeVar
+
+import sqlalchemy as sa
+from alembic.migration import MigrationContext
+from alembic.script import ScriptDirectory
+
+import migrations
+from memory_store import schema
+from memory_store.errors import DatabaseBusyError, SchemaError
+
+T = TypeVar("T")
+
+BUSY_TIMEOUT_S = 30.0
+WRITE_ATTEMPTS = 8
+_WRITE_OPTION = "memory_store_write"
+# PostgreSQL: serialization failure, deadlock, lock not available.
+_TRANSIENT_SQLSTATES = {"40001", "40P01", "55P03"}
+# Any key unique to this application: held while migrating so that concurrent openers do not race.
+_MIGRATION_LOCK_KEY = 0x4D454D53544F5245
+
+
+def _sqlite_pragmas(dbapi_connection, _record) -> None:
+    # Leave transaction control to the "begin" listener below (pysqlite's own would issue a plain BEGIN).
+    dbapi_connection.isolation_level = None
+    cursor = dbapi_connection.cursor()
+    cursor.execute("PRAGMA journal_mode=WAL")  # readers never block the writer, nor it them
+    cursor.execute("PRAGMA synchronous=FULL")  # a committed entry survives a power cut
+    cursor.execute(f"PRAGMA busy_timeout={int(BUSY_TIMEOUT_S * 1000)}")
+    cursor.execute("PRAGMA foreign_keys=ON")
+    cursor.close()
+
+
+def _sqlite_begin(conn: sa.Connection) -> None:
+    conn.exec_driver_sql("BEGIN IMMEDIATE" if conn.get_execution_options().get(_WRITE_OPTION) else "BEGIN")
+
+
+class Database:
+    def __init__(self, url: str | sa.URL):
+        self.url = sa.make_url(url)
+        self.is_sqlite = self.url.get_backend_name() == "sqlite"
+        if self.is_sqlite:
+            self.engine = sa.create_engine(self.url, connect_args={"timeout": BUSY_TIMEOUT_S})
+            sa.event.listen(self.engine, "connect", _sqlite_pragmas)
+            sa.event.listen(self.engine, "begin", _sqlite_begin)
+        else:
+            self.engine = sa.create_engine(self.url, pool_pre_ping=True)
+        self._write_engine = self.engine.execution_options(**{_WRITE_OPTION: True})
+
+    def read(self, fn: Callable[[sa.Connection], T]) -> T:
+        """Run ``fn`` in one read transaction (a consistent snapshot on SQLite)."""
+        with self.engine.begin() as conn:
+            return fn(conn)
+
+    def write(self, fn: Callable[[sa.Connection], T]) -> T:
+        """Run ``fn`` in a write transaction that holds the store's write lock, retrying conflicts.
+
+        ``fn`` may run more than once, so it must not have effects outside the transaction that a
+        retry would repeat wrongly.
+        """
+        for attempt in range(WRITE_ATTEMPTS):
+            try:
+                with self._write_engine.begin() as conn:
+                    conn.execute(sa.select(schema.store_state.c.id).where(schema.store_state.c.id == 1).with_for_update())
+                    return fn(conn)
+            except sa.exc.OperationalError as exc:
+                if not self._is_transient(exc):
+                    raise
+                if attempt == WRITE_ATTEMPTS - 1:
+                    raise DatabaseBusyError(
+                        f"the database stayed busy through {WRITE_ATTEMPTS} attempts ({exc.orig}); "
+                        "another process holds a long write transaction"
+                    ) from exc
+                time.sleep(min(2.0, 0.05 * 2**attempt) * (0.5 + random.random()))
+        raise AssertionError("unreachable")
+
+    def _is_transient(self, exc: sa.exc.OperationalError) -> bool:
+        if self.is_sqlite:
+            message = str(exc.orig).lower()
+            return "locked" in message or "busy" in message
+        return getattr(exc.orig, "sqlstate", None) in _TRANSIENT_SQLSTATES
+
+    def bump_generation(self, conn: sa.Connection) -> None:
+        state = schema.store_state
+        conn.execute(sa.update(state).where(state.c.id == 1).values(generation=state.c.generation + 1))
+
+    def upgrade(self) -> None:
+        """Bring the schema to the head revision (a no-op, one read, when it is there already)."""
+        script = ScriptDirectory.from_config(migrations.alembic_config())
+        head = script.get_current_head()
+        with self.engine.connect() as conn:
+            current = MigrationContext.configure(conn).get_current_revision()
+        if current == head:
+            return
+        if current is not None and current not in {rev.revision for rev in script.walk_revisions()}:
+            raise SchemaError(
+                f"the store's schema is at revision {current!r}, which this code does not know "
+                f"(its newest is {head!r}): the store was written by a newer agentic-vla; upgrade it"
+            )
+        # Inside the write lock: two processes opening a new store at once must not both migrate.
+        with self._write_engine.begin() as conn:
+            if not self.is_sqlite:
+                conn.execute(sa.text("SELECT pg_advisory_xact_lock(:key)"), {"key": _MIGRATION_LOCK_KEY})
+            migrations.upgrade(conn)
+
+    def dispose(self) -> None:
+        self.engine.dispose()

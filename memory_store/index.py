@@ -1,0 +1,81 @@
+"""The FAISS index over entry embeddings and its file.
+
+``IndexIDMap2(IndexFlatIP)`` over L2-normalised vectors: inner product = cosine, ids = entry ids,
+exact search. The file starts with a header (magic, generation, count, dim, sha256 of the payload)
+followed by ``faiss.serialize_index``; a file that fails any check is treated as missing, because
+the database, not this file, is the source of truth.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+from pathlib import Path
+
+import faiss
+import numpy as np
+
+from memory_store.fileio import atomic_write, file_lock
+
+_MAGIC = b"AVMEMIX1"
+_HEADER = struct.Struct("<8sQQI32s")
+
+
+class IndexFileError(Exception):
+    """The index file is missing or unusable; the message says why."""
+
+
+def normalize(vectors: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit L2 norm, float32. One function, so stored and query vectors agree bit for bit."""
+    vectors = np.asarray(vectors, dtype=np.float32)
+    return vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
+
+
+def empty_index(dim: int) -> faiss.IndexIDMap2:
+    return faiss.IndexIDMap2(faiss.IndexFlatIP(dim))
+
+
+def index_ids(index: faiss.IndexIDMap2) -> np.ndarray:
+    return faiss.vector_to_array(index.id_map).astype(np.int64)
+
+
+def index_vectors(index: faiss.IndexIDMap2) -> np.ndarray:
+    """The stored vectors, row-aligned with ``index_ids``."""
+    return index.index.reconstruct_n(0, index.ntotal)
+
+
+class IndexFile:
+    def __init__(self, path: Path):
+        self.path = path
+        self.lock_path = path.with_name(path.name + ".lock")
+
+    def locked(self):
+        """Held while an index is rebuilt and written, so that two processes do not interleave."""
+        return file_lock(self.lock_path)
+
+    def load(self) -> tuple[faiss.IndexIDMap2, int]:
+        """(index, generation) read from the file. Raises ``IndexFileError`` if unusable."""
+        try:
+            data = self.path.read_bytes()
+        except FileNotFoundError:
+            raise IndexFileError("missing") from None
+        if len(data) < _HEADER.size:
+            raise IndexFileError("truncated header")
+        magic, generation, count, dim, digest = _HEADER.unpack_from(data)
+        payload = memoryview(data)[_HEADER.size :]
+        if magic != _MAGIC:
+            raise IndexFileError("not a memory-store index file")
+        if hashlib.sha256(payload).digest() != digest:
+            raise IndexFileError("checksum mismatch")
+        try:
+            index = faiss.deserialize_index(np.frombuffer(payload, dtype=np.uint8))
+        except RuntimeError as exc:
+            raise IndexFileError(f"FAISS cannot read it ({exc})") from exc
+        if not isinstance(index, faiss.IndexIDMap2) or index.ntotal != count or index.d != dim:
+            raise IndexFileError("header does not match content")
+        return index, generation
+
+    def save(self, index: faiss.IndexIDMap2, generation: int) -> None:
+        payload = faiss.serialize_index(index).tobytes()
+        header = _HEADER.pack(_MAGIC, generation, index.ntotal, index.d, hashlib.sha256(payload).digest())
+        atomic_write(self.path, header + payload, label="index")
