@@ -1,0 +1,24 @@
+"""Policies: the ``VLAPolicy`` contract the flows use and the embedded default, ``TinyVLAPolicy``.
+
+See ``agentic_vla.policy.protocol`` for how a larger VLA (OpenVLA-OFT) plugs in.
+"""
+
+from agentic_vla.policy.batch import PolicyInput, collate
+from agentic_vla.policy.configuration_tiny_vla import TinyVLAConfig
+from agentic_vla.policy.factory import load_policy, make_policy, register_policy
+from agentic_vla.policy.modeling_tiny_vla import TinyVLAPolicy
+from agentic_vla.policy.protocol import ActOutput, VLAPolicy
+from agentic_vla.policy.tokenizer import ActionTokenizer
+
+__all__ = [
+    "ActOutput",
+    "ActionTokenizer",
+    "PolicyInput",
+    "TinyVLAConfig",
+    "TinyVLAPolicy",
+    "VLAPolicy",
+    "collate",
+    "load_policy",
+    "make_policy",
+    "register_policy",
+]

@@ -1,0 +1,110 @@
+"""Configuration of the embedded default policy, ``TinyVLAPolicy``."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+from agentic_vla.errors import ConfigError
+from agentic_vla.text_encoder import DEFAULT_TEXT_ENCODER
+
+IMAGE_KEYS = ("agentview_image", "robot0_eye_in_hand_image")
+
+
+@dataclass
+class TinyVLAConfig:
+    type = "tiny_vla"  # class attribute, not a field: the key ``load_policy`` dispatches on
+
+    # --- actions (OpenVLA-OFT layout: a chunk of 7-dim actions, every dimension a 256-way token)
+    action_dim: int = 7
+    # 8, as OpenVLA-OFT and SimpleVLA-RL use on LIBERO: chunks are the usual remedy for weak
+    # per-step BC from few demos (PLATFORM.md), and 8 steps (0.4 s at 20 Hz) is short enough for
+    # the scripted experts' feedback-driven motions to stay predictable from one observation.
+    # It also means 8x fewer policy decisions per episode for GRPO to credit.
+    chunk_size: int = 8
+    # How many actions of each chunk an executor runs before it asks the policy again.
+    n_action_steps: int = 8
+    n_action_bins: int = 256
+    action_low: float = -1.0
+    action_high: float = 1.0
+
+    # --- observations (the environments' low-dim vocabulary, see agentic_vla.envs)
+    proprio_dim: int = 9  # eef pos (3) + eef quat xyzw (4) + finger qpos (2)
+    object_pose_dim: int = 14  # pos (3) + quat (4) + pos rel. to gripper (3) + rel. quat (4)
+    max_objects: int = 16  # LIBERO scenes hold up to ~12 objects
+    # Metres to O(1) features: tabletop distances are 0.01-0.3 m, fingers 0.001-0.04 m.
+    position_scale: float = 10.0
+    gripper_scale: float = 25.0
+
+    # --- language
+    text_encoder: str = DEFAULT_TEXT_ENCODER
+    text_dim: int = 384
+
+    # --- images (camera mode only)
+    use_images: bool = False
+    image_keys: tuple[str, ...] = IMAGE_KEYS
+    image_size: int = 64  # images are resized to image_size x image_size before the CNN
+    image_grid: int = 2  # each camera becomes image_grid**2 tokens (pooled CNN cells)
+
+    # --- transformer trunk
+    d_model: int = 128
+    n_heads: int = 4
+    n_layers: int = 2
+    ff_dim: int = 256
+    dropout: float = 0.1
+
+    def __post_init__(self) -> None:
+        self.image_keys = tuple(self.image_keys)
+        positive = ["action_dim", "chunk_size", "n_action_steps", "proprio_dim", "object_pose_dim",
+                    "max_objects", "text_dim", "image_size", "image_grid", "d_model", "n_heads",
+                    "n_layers", "ff_dim"]
+        for name in positive:
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"TinyVLAConfig.{name} must be a positive integer, got {getattr(self, name)}")
+        if self.n_action_bins < 2:
+            raise ConfigError(f"TinyVLAConfig.n_action_bins must be at least 2, got {self.n_action_bins}")
+        if self.n_action_steps > self.chunk_size:
+            raise ConfigError(
+                f"TinyVLAConfig.n_action_steps={self.n_action_steps} exceeds chunk_size={self.chunk_size}: "
+                "an executor cannot run more actions than a chunk holds; lower n_action_steps or raise chunk_size."
+            )
+        if not self.action_high > self.action_low:
+            raise ConfigError(
+                f"TinyVLAConfig needs action_high > action_low, got [{self.action_low}, {self.action_high}]"
+            )
+        if self.proprio_dim != 9 or self.object_pose_dim != 14:
+            raise ConfigError(
+                "TinyVLAConfig: proprio_dim must be 9 and object_pose_dim 14 (the environments' layout, "
+                f"with quaternions at fixed offsets); got {self.proprio_dim} and {self.object_pose_dim}."
+            )
+        if self.d_model % self.n_heads:
+            raise ConfigError(
+                f"TinyVLAConfig.d_model={self.d_model} is not divisible by n_heads={self.n_heads}: "
+                "pick n_heads among the divisors of d_model (e.g. 4 for 128)."
+            )
+        if not 0.0 <= self.dropout < 1.0:
+            raise ConfigError(f"TinyVLAConfig.dropout must lie in [0, 1), got {self.dropout}")
+        if self.position_scale <= 0 or self.gripper_scale <= 0:
+            raise ConfigError("TinyVLAConfig.position_scale and gripper_scale must be positive")
+        if self.use_images:
+            if not self.image_keys:
+                raise ConfigError("TinyVLAConfig.use_images=True needs at least one camera in image_keys")
+            if self.image_size < 16 * self.image_grid:
+                raise ConfigError(
+                    f"TinyVLAConfig.image_size={self.image_size} is too small for the CNN (3 stride-2 "
+                    f"layers) and image_grid={self.image_grid}: use image_size >= {16 * self.image_grid}."
+                )
+
+    def to_dict(self) -> dict:
+        return {"type": self.type, **asdict(self), "image_keys": list(self.image_keys)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TinyVLAConfig":
+        data = dict(data)
+        kind = data.pop("type", cls.type)
+        if kind != cls.type:
+            raise ConfigError(f"This config describes a {kind!r} policy, not {cls.type!r}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"Unknown TinyVLAConfig field(s) {unknown}; known fields: {sorted(known)}")
+        return cls(**data)

@@ -1,0 +1,269 @@
+"""TinyVLA: the embedded default policy, small enough to pre-train and fine-tune on two CPU cores.
+
+Inputs become a short token sequence for a pre-LN transformer encoder:
+
+    [instruction] [suggestion] [proprio] [object_1 .. object_N] [image cells] [query_1 .. query_H]
+
+* instruction, suggestion: frozen sentence embeddings (MiniLM, 384-d) through their own linear maps;
+  a missing suggestion is a learnt "no suggestion" token.
+* proprio and each object: an MLP over pose features (positions scaled to O(1), quaternions turned
+  into the first two columns of their rotation matrix, which is continuous where quaternions flip
+  sign: the Panda's start pose points down, at w ~ 0). An object token adds the embedding of the
+  object's name and two scalar features, the cosine similarity of that name to the instruction and
+  to the suggestion: the instruction decides which object matters, and this gives attention that
+  match from the first step instead of having to learn it from a handful of demos.
+* images (camera mode): a 3-layer CNN shared by the cameras, average-pooled to a grid of cells.
+* H learnt query tokens, one per step of the action chunk: their outputs are decoded in parallel
+  (OpenVLA-OFT style) into (H, action_dim, n_bins) logits, one 256-way token per action dimension.
+
+The text encoder is held outside the module tree (a plain attribute), so it never appears in
+``state_dict``/``parameters`` and checkpoints hold only the ~0.7M trainable weights.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from agentic_vla.errors import ConfigError
+from agentic_vla.policy.batch import PolicyInput
+from agentic_vla.policy.configuration_tiny_vla import TinyVLAConfig
+from agentic_vla.policy.protocol import ActOutput
+from agentic_vla.policy.tokenizer import ActionTokenizer
+from agentic_vla.text_encoder import TextEncoder, get_text_encoder
+
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+
+PROPRIO_FEATURES = 3 + 6 + 2  # eef pos, eef rotation (6-d), fingers
+OBJECT_FEATURES = 3 + 6 + 3 + 6 + 2  # pos, rot, rel. pos, rel. rot, sim. to instruction / suggestion
+# Token types, added to every token so that the trunk knows what each one is.
+INSTRUCTION, SUGGESTION, PROPRIO, OBJECT, IMAGE, QUERY = range(6)
+
+
+def quat_to_rot6(quat_xyzw: torch.Tensor) -> torch.Tensor:
+    """(..., 4) xyzw quaternions -> (..., 6) first two columns of the rotation matrix."""
+    q = quat_xyzw / quat_xyzw.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    x, y, z, w = q.unbind(-1)
+    col0 = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
+    col1 = torch.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], -1)
+    return torch.cat([col0, col1], -1)
+
+
+class _TextTable:
+    """Rows of frozen text embeddings, one per distinct string, looked up by a dict.
+
+    Row 0 is all zeros and stands for "" (padded object slots) and None (no suggestion), so those
+    never reach the encoder. A forward pass then costs one dict lookup per string.
+    """
+
+    def __init__(self, dim: int):
+        self.dim = dim
+        self.rows = {"": 0}
+        self.table = torch.zeros(1, dim)
+
+    def lookup(self, texts: list[str | None], encoder: TextEncoder) -> torch.Tensor:
+        new = list(dict.fromkeys(t for t in texts if t is not None and t not in self.rows))
+        if new:
+            self.rows.update({t: len(self.rows) + i for i, t in enumerate(new)})
+            self.table = torch.cat([self.table, torch.from_numpy(encoder.encode(new))])
+        index = torch.tensor([0 if t is None else self.rows[t] for t in texts], dtype=torch.long)
+        return self.table[index]
+
+
+class _ImageEncoder(nn.Module):
+    def __init__(self, config: TinyVLAConfig):
+        super().__init__()
+        self.image_size = config.image_size
+        self.grid = config.image_grid
+        self.cnn = nn.Sequential(
+            nn.Conv2d(3, 32, 5, stride=2, padding=2), nn.GELU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.GELU(),
+        )
+        self.proj = nn.Linear(64, config.d_model)
+        # Where a token comes from (camera, grid cell): pooling throws that away otherwise.
+        self.cell_embedding = nn.Parameter(torch.zeros(len(config.image_keys), self.grid**2, config.d_model))
+
+    def forward(self, images: list[torch.Tensor]) -> torch.Tensor:
+        """uint8 (B, H, W, 3) per camera -> (B, n_cameras * grid**2, d_model)."""
+        tokens = []
+        for camera, image in enumerate(images):
+            x = image.permute(0, 3, 1, 2).float() / 255.0 - 0.5
+            if x.shape[-2:] != (self.image_size, self.image_size):
+                x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear",
+                                  antialias=True, align_corners=False)
+            cells = F.adaptive_avg_pool2d(self.cnn(x), self.grid).flatten(2).transpose(1, 2)
+            tokens.append(self.proj(cells) + self.cell_embedding[camera])
+        return torch.cat(tokens, dim=1)
+
+
+def _mlp(n_in: int, d: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, d), nn.GELU(), nn.Linear(d, d))
+
+
+class TinyVLAPolicy(nn.Module):
+    def __init__(self, config: TinyVLAConfig, text_encoder: TextEncoder | None = None):
+        super().__init__()
+        self.config = config
+        self.tokenizer = ActionTokenizer(config.n_action_bins, config.action_low, config.action_high)
+        # Loaded lazily: building or loading a policy should not cost the 4 s sentence-transformers import.
+        self._text_encoder = text_encoder
+        self._texts = _TextTable(config.text_dim)
+        d = config.d_model
+
+        self.instruction_proj = nn.Linear(config.text_dim, d)
+        self.suggestion_proj = nn.Linear(config.text_dim, d)
+        self.no_suggestion = nn.Parameter(torch.zeros(d))
+        self.name_proj = nn.Linear(config.text_dim, d)
+        self.proprio_mlp = _mlp(PROPRIO_FEATURES, d)
+        self.object_mlp = _mlp(OBJECT_FEATURES, d)
+        self.image_encoder = _ImageEncoder(config) if config.use_images else None
+        self.type_embedding = nn.Embedding(6, d)
+        self.queries = nn.Parameter(torch.randn(config.chunk_size, d) * 0.02)
+        layer = nn.TransformerEncoderLayer(
+            d, config.n_heads, config.ff_dim, config.dropout, activation="gelu", batch_first=True, norm_first=True
+        )
+        self.trunk = nn.TransformerEncoder(layer, config.n_layers, norm=nn.LayerNorm(d), enable_nested_tensor=False)
+        self.head = nn.Linear(d, config.action_dim * config.n_action_bins)
+
+    # ------------------------------------------------------------------ inputs
+    @property
+    def text_encoder(self) -> TextEncoder:
+        if self._text_encoder is None:
+            self._text_encoder = get_text_encoder(self.config.text_encoder)
+        if self._text_encoder.dim != self.config.text_dim:
+            raise ConfigError(
+                f"Text encoder {self._text_encoder.name!r} gives {self._text_encoder.dim}-d embeddings but "
+                f"TinyVLAConfig.text_dim={self.config.text_dim}: set text_dim={self._text_encoder.dim}."
+            )
+        return self._text_encoder
+
+    def embed_texts(self, texts: list[str | None]) -> torch.Tensor:
+        """Frozen (n, text_dim) embeddings; "" and None give zeros."""
+        return self._texts.lookup(texts, self.text_encoder).to(self.head.weight.device)
+
+    def _proprio_features(self, proprio: torch.Tensor) -> torch.Tensor:
+        c = self.config
+        return torch.cat(
+            [proprio[..., 0:3] * c.position_scale, quat_to_rot6(proprio[..., 3:7]), proprio[..., 7:9] * c.gripper_scale],
+            dim=-1,
+        )
+
+    def _object_features(self, poses: torch.Tensor, sim_instruction, sim_suggestion) -> torch.Tensor:
+        s = self.config.position_scale
+        return torch.cat(
+            [poses[..., 0:3] * s, quat_to_rot6(poses[..., 3:7]), poses[..., 7:10] * s, quat_to_rot6(poses[..., 10:14]),
+             sim_instruction.unsqueeze(-1), sim_suggestion.unsqueeze(-1)],
+            dim=-1,
+        )
+
+    def _tokens(self, batch: PolicyInput) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, L, d) input tokens and the (B, L) key padding mask (True = ignore)."""
+        c = self.config
+        B, N = batch.object_mask.shape
+        if N > c.max_objects:
+            raise ConfigError(
+                f"The batch holds scenes with {N} objects but TinyVLAConfig.max_objects={c.max_objects}: "
+                "raise max_objects, or check that the environment lists only task-relevant objects."
+            )
+        device = self.head.weight.device
+        instruction = self.embed_texts(batch.instructions)
+        suggestion = self.embed_texts(batch.suggestions)
+        names = self.embed_texts([n for row in batch.object_names for n in row]).view(B, N, -1)
+        has_suggestion = torch.tensor([s is not None for s in batch.suggestions], device=device)
+
+        # Unit-norm embeddings: these dot products are cosine similarities (0 for padding/None).
+        sim_instruction = torch.einsum("bnd,bd->bn", names, instruction)
+        sim_suggestion = torch.einsum("bnd,bd->bn", names, suggestion)
+        objects = self.name_proj(names) + self.object_mlp(
+            self._object_features(batch.object_poses.to(device), sim_instruction, sim_suggestion)
+        )
+        suggestion_token = torch.where(
+            has_suggestion.unsqueeze(-1), self.suggestion_proj(suggestion), self.no_suggestion.expand(B, -1)
+        )
+        parts = [
+            (self.instruction_proj(instruction).unsqueeze(1), INSTRUCTION),
+            (suggestion_token.unsqueeze(1), SUGGESTION),
+            (self.proprio_mlp(self._proprio_features(batch.proprio.to(device))).unsqueeze(1), PROPRIO),
+            (objects, OBJECT),
+        ]
+        if self.image_encoder is not None:
+            missing = [k for k in c.image_keys if k not in batch.images]
+            if missing:
+                raise ConfigError(
+                    f"TinyVLAConfig.use_images=True but the batch has no {missing}: run the environment in "
+                    "camera mode, or train a low-dim policy (use_images=False)."
+                )
+            parts.append((self.image_encoder([batch.images[k].to(device) for k in c.image_keys]), IMAGE))
+        parts.append((self.queries.expand(B, -1, -1), QUERY))
+
+        tokens = torch.cat([x + self.type_embedding.weight[kind] for x, kind in parts], dim=1)
+        ignore = torch.zeros(B, tokens.shape[1], dtype=torch.bool, device=device)
+        ignore[:, 3 : 3 + N] = ~batch.object_mask.to(device)
+        return tokens, ignore
+
+    # ------------------------------------------------------------------ outputs
+    def forward(self, batch: PolicyInput) -> torch.Tensor:
+        """Action-token logits (B, chunk_size, action_dim, n_action_bins)."""
+        c = self.config
+        tokens, ignore = self._tokens(batch)
+        hidden = self.trunk(tokens, src_key_padding_mask=ignore)[:, -c.chunk_size :]
+        return self.head(hidden).view(len(batch), c.chunk_size, c.action_dim, c.n_action_bins)
+
+    def token_log_probs(self, batch: PolicyInput, temperature: float = 1.0) -> torch.Tensor:
+        """log softmax(logits / temperature) over the bins: (B, H, action_dim, n_bins)."""
+        if not temperature > 0:
+            raise ValueError(f"temperature must be positive (use greedy=True for argmax), got {temperature}")
+        return torch.log_softmax(self(batch) / temperature, dim=-1)
+
+    @torch.no_grad()
+    def act(self, batch: PolicyInput, temperature: float = 1.0, greedy: bool = False,
+            generator: torch.Generator | None = None) -> ActOutput:
+        """Sample a chunk per sample. Log-probs are under softmax(logits / temperature), greedy or not."""
+        log_probs = self.token_log_probs(batch, temperature)
+        if greedy:
+            tokens = log_probs.argmax(dim=-1)
+        else:
+            flat = log_probs.exp().reshape(-1, self.config.n_action_bins)
+            tokens = torch.multinomial(flat, 1, generator=generator).view(log_probs.shape[:-1])
+        return ActOutput(
+            actions=self.tokenizer.decode(tokens),
+            tokens=tokens,
+            log_probs=log_probs.gather(-1, tokens.unsqueeze(-1)).squeeze(-1),
+        )
+
+    def log_prob(self, batch: PolicyInput, tokens: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
+        """Differentiable (B, H, action_dim) log-probabilities of ``tokens``."""
+        log_probs = self.token_log_probs(batch, temperature)
+        return log_probs.gather(-1, tokens.to(log_probs.device).long().unsqueeze(-1)).squeeze(-1)
+
+    def entropy(self, batch: PolicyInput, temperature: float = 1.0) -> torch.Tensor:
+        log_probs = self.token_log_probs(batch, temperature)
+        return -(log_probs.exp() * log_probs).sum(dim=-1)
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, directory: str | Path) -> None:
+        """``config.json`` plus ``model.safetensors`` (trainable weights only, no text encoder)."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        (directory / CONFIG_FILE).write_text(json.dumps(self.config.to_dict(), indent=2) + "\n")
+        weights = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        save_file(weights, directory / WEIGHTS_FILE, metadata={"format": "pt", "policy_type": self.config.type})
+
+    @classmethod
+    def load(cls, directory: str | Path, text_encoder: TextEncoder | None = None) -> "TinyVLAPolicy":
+        """The policy saved in ``directory``, in eval mode."""
+        directory = Path(directory)
+        for name in (CONFIG_FILE, WEIGHTS_FILE):
+            if not (directory / name).is_file():
+                raise ConfigError(f"No TinyVLA checkpoint in {directory}: {name} is missing")
+        config = TinyVLAConfig.from_dict(json.loads((directory / CONFIG_FILE).read_text()))
+        policy = cls(config, text_encoder=text_encoder)
+        policy.load_state_dict(load_file(directory / WEIGHTS_FILE))
+        return policy.eval()

@@ -1,0 +1,84 @@
+"""The contract between the flows (SFT, evaluation, GRPO, language-guided exploration) and a policy.
+
+Flows only ever see a ``VLAPolicy``: they build a ``PolicyInput`` with ``collate``, call ``act``
+during rollouts, keep the sampled ``tokens`` and their ``log_probs``, and in the GRPO update call
+``log_prob`` on the same batch and tokens to get differentiable log-probabilities under the current
+weights. Actions are chunks: ``act`` returns (B, H, action_dim), of which an executor runs the first
+``config.n_action_steps`` before asking again.
+
+How a larger VLA (e.g. OpenVLA-OFT on a GPU) plugs in, without touching the flows:
+
+1. Write ``MyVLAConfig``, a dataclass with a class attribute ``type = "my_vla"``, the fields
+   ``chunk_size``, ``n_action_steps``, ``action_dim`` and ``n_action_bins``, plus ``to_dict()`` and
+   ``from_dict()`` (a JSON round trip).
+2. Write ``MyVLAPolicy(torch.nn.Module)`` with the methods below. It receives the raw
+   ``PolicyInput``: instruction and suggestion strings (build the prompt, e.g.
+   ``"In: What action should the robot take to {instruction}? {suggestion}\\nOut:"``, and run the
+   model's own tokenizer), the object-centric state, and uint8 camera images (resize and normalise
+   them as the vision backbone expects; collate keeps every key in ``image_keys``). Map the
+   model's action-token logits to shape (B, H, action_dim, n_bins) and everything else follows:
+   ``act`` samples from ``softmax(logits / temperature)`` (argmax when greedy) and ``log_prob``
+   gathers ``log_softmax(logits / temperature)`` at the given tokens. For OpenVLA the 256 action
+   bins are the last 256 entries of the Llama vocabulary: slice those logits before the softmax so
+   that log-probabilities are over the action bins only (what SimpleVLA-RL does).
+3. ``save(directory)`` writes ``config.json`` (``config.to_dict()``, which includes ``"type"``) and
+   safetensors weights (for a fine-tuned 7B model, LoRA adapters only); ``load(directory)`` is a
+   classmethod that reads them back.
+4. ``agentic_vla.policy.register_policy(MyVLAConfig, MyVLAPolicy)``; ``load_policy(directory)`` and
+   ``make_policy(config)`` then dispatch on ``config.type``.
+
+Rollouts and GRPO updates should run with ``policy.eval()``: dropout would make the log-probs
+recorded at rollout time disagree with those recomputed in the update, and the PPO ratio noisy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Protocol, runtime_checkable
+
+import torch
+
+from agentic_vla.policy.batch import PolicyInput
+
+
+@dataclass
+class ActOutput:
+    actions: torch.Tensor  # (B, H, action_dim) float32, decoded bin centres in [low, high]
+    tokens: torch.Tensor  # (B, H, action_dim) long, the sampled bin ids
+    log_probs: torch.Tensor  # (B, H, action_dim) float32, log p(token) under softmax(logits / T)
+
+
+@runtime_checkable
+class VLAPolicy(Protocol):
+    config: Any
+
+    def act(
+        self,
+        batch: PolicyInput,
+        temperature: float = 1.0,
+        greedy: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> ActOutput:
+        """Sample one action chunk per sample (no gradient)."""
+
+    def log_prob(self, batch: PolicyInput, tokens: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
+        """Differentiable (B, H, action_dim) log-probabilities of ``tokens`` under softmax(logits / T)."""
+
+    def entropy(self, batch: PolicyInput, temperature: float = 1.0) -> torch.Tensor:
+        """(B, H, action_dim) entropy of each token's temperature-scaled distribution."""
+
+    def parameters(self) -> Iterator[torch.nn.Parameter]: ...
+
+    def train(self, mode: bool = True) -> Any: ...
+
+    def eval(self) -> Any: ...
+
+    def state_dict(self) -> dict[str, torch.Tensor]: ...
+
+    def load_state_dict(self, state_dict: dict[str, torch.Tensor], strict: bool = True) -> Any: ...
+
+    def save(self, directory: str | Path) -> None: ...
+
+    @classmethod
+    def load(cls, directory: str | Path) -> "VLAPolicy": ...

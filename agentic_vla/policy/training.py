@@ -1,0 +1,155 @@
+"""Supervised pre-training (behaviour cloning) of a token policy on ``Demo`` episodes.
+
+Every step t of every demo is one sample: the observation at t and, as target, the action chunk
+a[t : t + H] tokenised. Chunks that run past the end of the demo are masked there rather than
+padded with copies of the last action: after the final step the expert did nothing we could copy.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import torch
+import torch.nn.functional as F
+from tqdm.auto import tqdm
+
+from agentic_vla.data.demo import Demo
+from agentic_vla.policy.batch import PolicyInput, collate
+from agentic_vla.policy.tokenizer import ActionTokenizer
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 2000
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100  # linear warm-up, then cosine decay to lr / 10
+    grad_clip: float = 1.0
+    # Gaussian noise (metres) on the gripper and object positions, applied consistently to the
+    # relative positions. With 1-50 demos the policy otherwise memorises exact states and fails
+    # as soon as a rollout drifts off them; a few millimetres stays below the tasks' tolerances.
+    position_noise: float = 0.003
+    seed: int = 0
+    log_every: int = 50
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1 or self.log_every < 1:
+            raise ValueError("TrainConfig: steps, batch_size and log_every must be positive")
+        if self.lr <= 0 or self.position_noise < 0:
+            raise ValueError("TrainConfig: lr must be positive and position_noise non-negative")
+
+
+@dataclass
+class ChunkDataset:
+    inputs: PolicyInput  # one row per demo step
+    targets: torch.Tensor  # (N, H, action_dim) long token ids
+    valid: torch.Tensor  # (N, H) bool, False where the chunk runs past the end of its demo
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+
+def build_chunk_dataset(demos: list[Demo], chunk_size: int, tokenizer: ActionTokenizer,
+                        image_keys: tuple[str, ...] = ()) -> ChunkDataset:
+    if not demos:
+        raise ValueError("build_chunk_dataset needs at least one demo")
+    observations, names, instructions, targets, valid = [], [], [], [], []
+    for d, demo in enumerate(demos):
+        for key in ("proprio", "object_poses", *image_keys):
+            if key not in demo.obs:
+                raise ValueError(f"demo {d} ({demo.task_name}) has no obs[{key!r}]; it has {sorted(demo.obs)}")
+        T = len(demo)
+        # Index T-1 repeated past the end keeps the tensor rectangular; ``valid`` hides those entries.
+        steps = torch.arange(T).unsqueeze(1) + torch.arange(chunk_size).unsqueeze(0)  # (T, H)
+        targets.append(tokenizer.encode(demo.actions)[steps.clamp(max=T - 1)])
+        valid.append(steps < T)
+        for t in range(T):
+            observations.append({key: demo.obs[key][t] for key in ("proprio", "object_poses", *image_keys)})
+        names += [demo.object_names] * T
+        instructions += [demo.instruction] * T
+    return ChunkDataset(
+        inputs=collate(observations, names, instructions, image_keys=image_keys),
+        targets=torch.cat(targets),
+        valid=torch.cat(valid),
+    )
+
+
+def augment(batch: PolicyInput, position_noise: float, generator: torch.Generator) -> PolicyInput:
+    """Jitter the gripper and object positions, keeping object-minus-gripper positions consistent."""
+    if position_noise == 0:
+        return batch
+    B, N = batch.object_mask.shape
+    eef_shift = torch.randn(B, 3, generator=generator) * position_noise
+    object_shift = torch.randn(B, N, 3, generator=generator) * position_noise
+    proprio = batch.proprio.clone()
+    proprio[:, 0:3] += eef_shift
+    poses = batch.object_poses.clone()
+    poses[..., 0:3] += object_shift
+    poses[..., 7:10] += object_shift - eef_shift.unsqueeze(1)
+    return replace(batch, proprio=proprio, object_poses=poses)
+
+
+def bc_loss(policy, batch: PolicyInput, targets: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    """Mean token cross-entropy over valid chunk steps, and the token accuracy (argmax == target)."""
+    logits = policy(batch)  # (B, H, A, K)
+    ce = F.cross_entropy(logits.flatten(0, 2), targets.flatten(), reduction="none").view(targets.shape)
+    weight = valid.unsqueeze(-1).expand_as(ce).float()
+    loss = (ce * weight).sum() / weight.sum()
+    with torch.no_grad():
+        accuracy = ((logits.argmax(-1) == targets).float() * weight).sum() / weight.sum()
+    return loss, {"loss": loss.item(), "token_accuracy": accuracy.item()}
+
+
+def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfig(),
+                     progress: bool = True) -> list[dict]:
+    """Behaviour cloning with AdamW; returns one record per ``log_every`` steps (and the last step).
+
+    Each record holds ``step``, ``loss`` and ``token_accuracy`` averaged since the previous record,
+    ``lr`` and ``time_s``. Deterministic given ``config.seed`` (single-threaded CPU); leaves the
+    policy in eval mode.
+    """
+    image_keys = policy.config.image_keys if getattr(policy.config, "use_images", False) else ()
+    data = build_chunk_dataset(demos, policy.config.chunk_size, policy.tokenizer, image_keys)
+    torch.manual_seed(config.seed)  # dropout draws from the global generator
+    generator = torch.Generator().manual_seed(config.seed)
+
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+
+    def lr_factor(step: int) -> float:
+        if step < config.warmup_steps:
+            return (step + 1) / config.warmup_steps
+        progress_ = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
+        return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * progress_))
+
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor)
+
+    policy.train()
+    history, window, start = [], [], time.perf_counter()
+    bar = tqdm(range(config.steps), desc="sft", disable=not progress, leave=False)
+    for step in bar:
+        index = torch.randint(len(data), (config.batch_size,), generator=generator)
+        batch = augment(data.inputs.select(index), config.position_noise, generator)
+        loss, metrics = bc_loss(policy, batch, data.targets[index], data.valid[index])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        window.append(metrics)
+
+        if (step + 1) % config.log_every == 0 or step + 1 == config.steps:
+            record = {
+                "step": step + 1,
+                "loss": sum(m["loss"] for m in window) / len(window),
+                "token_accuracy": sum(m["token_accuracy"] for m in window) / len(window),
+                "lr": scheduler.get_last_lr()[0],
+                "time_s": time.perf_counter() - start,
+            }
+            history.append(record)
+            window = []
+            bar.set_postfix(loss=f"{record['loss']:.3f}", acc=f"{record['token_accuracy']:.3f}")
+    policy.eval()
+    return history
