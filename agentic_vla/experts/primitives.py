@@ -71,8 +71,30 @@ def rot_z(angle: float) -> np.ndarray:
 
 
 def yaw_of(m: np.ndarray) -> float:
-    """Heading of a downward-pointing gripper: angle of its x axis in the world xy plane."""
+    """Heading of a gripper: angle of its x axis (the axis the fingers open along) in world xy."""
     return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+def down_rot(yaw: float) -> np.ndarray:
+    """The gripper pointing straight down (approach axis = world -z), fingers opening along yaw.
+
+    Columns are the gripper's x (finger axis), y and z (approach) axes in world coordinates; the
+    Panda's fingers open along its x axis, in robosuite's tasks and LIBERO alike.
+    """
+    x = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    z = np.array([0.0, 0.0, -1.0])
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def fingers_along(axis: np.ndarray, current_yaw: float) -> np.ndarray:
+    """A down-pointing orientation whose fingers open along the horizontal ``axis``.
+
+    The gripper is symmetric under a half turn, so of the two headings the one nearer to
+    ``current_yaw`` is taken: never more than a quarter turn of the wrist.
+    """
+    yaw = float(np.arctan2(axis[1], axis[0]))
+    delta = (yaw - current_yaw + np.pi / 2) % np.pi - np.pi / 2
+    return down_rot(current_yaw + delta)
 
 
 def orientation_action(current: np.ndarray, target: np.ndarray, gain: float = ROT_GAIN) -> np.ndarray:
@@ -119,6 +141,72 @@ class Context:
         a[3:6] = orientation_action(self.eef_rot(), self.target_rot)
         a[6] = gripper
         return a
+
+
+@dataclass(frozen=True)
+class ObjectBox:
+    """An object's collision geometry as a box in its own body frame, in world terms now.
+
+    ``rot`` columns are the body's axes in the world; ``half`` the half extents along them;
+    ``center`` the box centre (often not the body origin: meshes sit off-centre).
+    """
+
+    center: np.ndarray
+    half: np.ndarray
+    rot: np.ndarray
+
+    @property
+    def top(self) -> float:
+        return float(self.center[2] + np.abs(self.rot[2]) @ self.half)
+
+    @property
+    def bottom(self) -> float:
+        return float(self.center[2] - np.abs(self.rot[2]) @ self.half)
+
+    def horizontal_axes(self) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """(thin axis, its half width, long axis, its half width) in the world xy plane."""
+        spans = []
+        for i in range(3):
+            axis = self.rot[:, i]
+            if abs(axis[2]) < 0.7:  # a horizontal body axis (objects stand or lie on a face)
+                spans.append((self.half[i], axis[:2] / np.linalg.norm(axis[:2])))
+        spans.sort(key=lambda s: s[0])
+        (w_thin, thin), (w_long, long_) = spans[0], spans[-1]
+        return thin, float(w_thin), long_, float(w_long)
+
+
+def object_box(ctx: Context, obj: str) -> ObjectBox:
+    """Bound the collision geoms of ``obj`` (and its child bodies) in the object's body frame.
+
+    Uses MuJoCo's per-geom local bounding boxes (``model.geom_aabb``), so it works the same for
+    primitive and mesh objects in robosuite and LIBERO.
+    """
+    sim = ctx.env.raw.sim
+    model, data = sim.model, sim.data
+    root = model.body_name2id(ctx.priv.object_model(obj).root_body)
+    bodies = {root} | {b for b in range(model.nbody) if _descends_from(model, b, root)}
+    rot = np.array(data.body_xmat[root]).reshape(3, 3)
+    origin = np.array(data.body_xpos[root])
+    corners = []
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] not in bodies or (model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0):
+            continue
+        c, h = model.geom_aabb[g][:3], model.geom_aabb[g][3:]
+        g_rot = np.array(data.geom_xmat[g]).reshape(3, 3)
+        signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+        world = data.geom_xpos[g] + (c + signs * h) @ g_rot.T
+        corners.append((world - origin) @ rot)  # into the object's body frame
+    pts = np.concatenate(corners)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return ObjectBox(origin + rot @ ((lo + hi) / 2), (hi - lo) / 2, rot)
+
+
+def _descends_from(model, body: int, root: int) -> bool:
+    while body > 0:
+        body = model.body_parentid[body]
+        if body == root:
+            return True
+    return False
 
 
 def resolve(target: Target, ctx: Context) -> np.ndarray:
@@ -238,21 +326,29 @@ class CarryTo(MoveTo):
     """Move a held object (not the gripper) to a target.
 
     The object-to-gripper offset is measured when the phase starts, after the grasp and lift, so
-    an off-centre grasp still puts the object itself on the target.
+    an off-centre grasp still puts the object itself on the target. ``keep_height`` never lets the
+    object go lower than it was at the start: a transit over walls and other objects stays flat.
     """
 
-    def __init__(self, name: str, obj: str, target: Target, gripper: float = CLOSE, **kwargs) -> None:
+    def __init__(self, name: str, obj: str, target: Target, gripper: float = CLOSE,
+                 keep_height: bool = False, **kwargs) -> None:
         super().__init__(name, target, gripper=gripper, **kwargs)
-        self.obj = obj
+        self.obj, self.keep_height = obj, keep_height
         self._offset = np.zeros(3)
+        self._start_z = 0.0
 
     def start(self, ctx: Context) -> None:
         super().start(ctx)
-        self._offset = ctx.priv.object_pos(self.obj) - ctx.eef()
+        obj_pos = ctx.priv.object_pos(self.obj)
+        self._offset = obj_pos - ctx.eef()
+        self._start_z = float(obj_pos[2])
         ctx.memory[f"offset/{self.obj}"] = self._offset
 
     def goal(self, ctx: Context) -> np.ndarray:
-        return resolve(self.target, ctx) - self._offset
+        target = resolve(self.target, ctx)
+        if self.keep_height:
+            target[2] = max(target[2], self._start_z)
+        return target - self._offset
 
 
 class RotateZ(Phase):
@@ -331,13 +427,20 @@ def pick(obj: str, grasp: Target, hover: float = 0.10, lift: float = 0.12, close
     ]
 
 
-def place(obj: str, goal: Target, hover: float = 0.10, release_steps: int = 10, retreat: float = 0.08,
-          carry_tol: float = 0.01, lower_tol: float = 0.008) -> list[Phase]:
-    """Carry a held ``obj`` to ``hover`` above ``goal`` (object coordinates), lower it, release, retreat."""
+def place(obj: str, goal: Target, hover: float = 0.10, release_above: float = 0.0, release_steps: int = 10,
+          retreat: float = 0.08, carry_tol: float = 0.01, lower_tol: float = 0.008) -> list[Phase]:
+    """Carry a held ``obj`` to ``hover`` above ``goal``, lower it, release, retreat.
+
+    ``goal`` is where the object's body origin should be when placed; it is let go
+    ``release_above`` metres above that (0 for a snug placement, a few cm to drop into a bin).
+    """
     hover_goal = lambda ctx: resolve(goal, ctx) + np.array([0.0, 0.0, hover])  # noqa: E731
+    release_goal = lambda ctx: resolve(goal, ctx) + np.array([0.0, 0.0, release_above])  # noqa: E731
     return [
-        CarryTo(f"carry/{obj}", obj, hover_goal, tol=carry_tol, max_steps=120),
-        CarryTo(f"lower/{obj}", obj, goal, tol=lower_tol, max_steps=50, speed=0.5),
+        # Level transit first (never below the lift height), then down to the hover point.
+        CarryTo(f"carry/{obj}", obj, hover_goal, tol=carry_tol, max_steps=120, keep_height=True),
+        CarryTo(f"approach/{obj}", obj, hover_goal, tol=carry_tol, max_steps=40),
+        CarryTo(f"lower/{obj}", obj, release_goal, tol=lower_tol, max_steps=50, speed=0.5),
         Hold(f"release/{obj}", release_steps, OPEN),
         MoveTo(f"retreat/{obj}", relative((0.0, 0.0, retreat)), OPEN, tol=0.02, max_steps=30),
     ]

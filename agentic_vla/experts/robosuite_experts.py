@@ -1,0 +1,161 @@
+"""Scripted experts for robosuite's single-arm tasks (Lift, Stack, PickPlace*, NutAssembly*, Door).
+
+Every pick-and-place task is one plan, ``_pick_and_place``, parameterised by what to grasp,
+where the grasped object must go and how high above that spot it is let go; geometry (grasp
+height, which way the fingers close) comes from the object's collision boxes, not per-task numbers.
+The door is its own plan: grasp the lever, press it down to free the latch, pull the door open.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from agentic_vla.envs.base import TaskSpec
+from agentic_vla.experts.primitives import (
+    CLOSE, OPEN, Context, Hold, MoveTo, Phase, RotateZ, SetHeading, WaypointExpert, fingers_along,
+    object_box, pick, place, relative, yaw_of,
+)
+
+# Fingers are ~5 cm long: grasping deeper than this below an object's top brings the hand
+# down onto it, so tall objects (milk, cereal) are held near the top.
+MAX_GRASP_DEPTH = 0.025
+
+
+def _grasp_offset(ctx: Context, obj: str) -> np.ndarray:
+    """Where the gripper closes on ``obj``, relative to its body origin (world axes)."""
+    box = object_box(ctx, obj)
+    point = box.center.copy()
+    point[2] = max(box.center[2], box.top - MAX_GRASP_DEPTH)
+    return point - ctx.priv.object_pos(obj)
+
+
+def _tracking(obj: str, offset: np.ndarray) -> Callable[[Context], np.ndarray]:
+    return lambda ctx: ctx.priv.object_pos(obj) + offset
+
+
+def _pick_and_place(obj: str, goal: Callable[[Context], np.ndarray] | None, release_above: float = 0.0,
+                    lift: float = 0.12, hover: float = 0.08, align: Callable[[Context], float] | None = None,
+                    grasp_site: str | None = None) -> Callable[[Context], list[Phase]]:
+    """Plan: turn the fingers across the object's thin side, pick it, carry it to ``goal``, release.
+
+    ``goal(ctx)`` is where the object's body origin should end up; ``goal=None`` only picks and
+    lifts (Lift). ``align(ctx)`` optionally returns a wrist turn (radians) made after the lift so
+    the object's faces match the target's (nut on peg). ``grasp_site`` grasps a named site (a
+    handle) instead of the middle of the object's box.
+    """
+
+    def plan(ctx: Context) -> list[Phase]:
+        box = object_box(ctx, obj)
+        if grasp_site is None:
+            thin_axis = box.horizontal_axes()[0]
+            grasp = _tracking(obj, _grasp_offset(ctx, obj))
+        else:
+            # Nut handles stick out along the body x axis and are thinner across it: close along body y.
+            thin_axis = box.rot[:2, 1]
+            grasp = _tracking(obj, ctx.priv.object_pos(grasp_site) - ctx.priv.object_pos(obj))
+        phases: list[Phase] = [
+            SetHeading("orient", lambda c: fingers_along(thin_axis, yaw_of(c.target_rot))),
+            *pick(obj, grasp, lift=lift),
+        ]
+        if align is not None:
+            phases.append(_AlignYaw("align", align))
+        if goal is not None:
+            phases += place(obj, goal, hover=hover, release_above=release_above)
+        return phases
+
+    return plan
+
+
+class _AlignYaw(RotateZ):
+    """RotateZ by an angle computed when the phase starts (the held object's current misalignment)."""
+
+    def __init__(self, name: str, angle_fn: Callable[[Context], float]) -> None:
+        super().__init__(name, 0.0, gripper=CLOSE, max_steps=30)
+        self.angle_fn = angle_fn
+
+    def start(self, ctx: Context) -> None:
+        self.angle = self.angle_fn(ctx)
+        super().start(ctx)
+
+
+# ---------------------------------------------------------------------- per-task goals
+def _stack_goal(ctx: Context) -> np.ndarray:
+    top = object_box(ctx, "green cube").top
+    half_red = object_box(ctx, "red cube").half[2]
+    return np.r_[ctx.priv.object_pos("green cube")[:2], top + half_red + 0.004]
+
+
+def _bin_goal(obj: str) -> Callable[[Context], np.ndarray]:
+    """The point of the object's compartment nearest the robot, with the object's width as margin.
+
+    The far compartments' centres lie at the Panda's reach limit (the arm stalled ~5 cm short of
+    the can's), while success only asks for the object anywhere inside its compartment.
+    """
+
+    def goal(ctx: Context) -> np.ndarray:
+        raw = ctx.env.raw
+        centre = ctx.priv.object_pos(f"{obj} compartment")  # the compartment's floor centre
+        box = object_box(ctx, obj)
+        room = raw.bin_size[:2] / 4 - (box.horizontal_axes()[3] + 0.015)
+        toward_robot = np.asarray(raw.robots[0].base_pos)[:2] - centre[:2]
+        xy = centre[:2] + np.clip(toward_robot, -room, room)
+        z = centre[2] + (ctx.priv.object_pos(obj)[2] - box.bottom)
+        return np.array([xy[0], xy[1], z])
+
+    return goal
+
+
+def _peg_goal(label: str) -> Callable[[Context], np.ndarray]:
+    def goal(ctx: Context) -> np.ndarray:
+        # The nut counts as on the peg once its origin is below table + 5 cm; peg tops are ~13 cm up.
+        peg = ctx.priv.object_pos(f"{label} peg")
+        return np.array([peg[0], peg[1], ctx.env.raw.table_offset[2] + 0.012])
+    return goal
+
+
+def _nut_alignment(label: str) -> Callable[[Context], float]:
+    def angle(ctx: Context) -> float:
+        # Square hole on a square peg (axis-aligned): bring the nut's yaw to a multiple of 90 deg.
+        yaw = yaw_of(object_box(ctx, f"{label} nut").rot)
+        return -((yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+    return angle
+
+
+def _door_plan(ctx: Context) -> list[Phase]:
+    """Grasp the lever near its end, press it down (unlatching), then pull the door open."""
+    hinge = "Door_hinge"
+    handle = lambda c: c.priv.object_pos("door handle")  # noqa: E731
+    # The lever is a horizontal bar ~3 cm thick across the door's normal: fingers along the normal.
+    door_rot = object_box(ctx, "door").rot
+    normal = door_rot[:2, 1] if abs(door_rot[2, 1]) < 0.7 else door_rot[:2, 0]
+    return [
+        SetHeading("orient", lambda c: fingers_along(normal, yaw_of(c.target_rot))),
+        MoveTo("hover", lambda c: handle(c) + np.array([0.0, 0.0, 0.08]), OPEN, tol=0.012, max_steps=80),
+        MoveTo("descend", lambda c: handle(c) + np.array([0.0, 0.0, 0.0]), OPEN, tol=0.006, max_steps=50),
+        Hold("close", 12, CLOSE),
+        MoveTo("press", relative((0.0, 0.0, -0.06)), CLOSE, tol=0.01, max_steps=40, speed=0.5),
+        MoveTo("pull", relative((0.0, 0.25, 0.0)), CLOSE, tol=0.01, max_steps=120, speed=0.6,
+               until=lambda c: c.priv.joint_qpos(hinge) > 0.33),
+    ]
+
+
+_PLANS: dict[str, Callable[[Context], list[Phase]]] = {
+    "lift": _pick_and_place("cube", None, lift=0.10),
+    "stack": _pick_and_place("red cube", _stack_goal, lift=0.08),
+    # Let go 3 cm above the compartment floor: dropping clears the bin walls' friction.
+    **{f"pick_place_{key}": _pick_and_place(label, _bin_goal(label), release_above=0.03, lift=0.15)
+       for key, label in (("milk", "milk carton"), ("bread", "bread"), ("cereal", "cereal box"), ("can", "soda can"))},
+    # Hover 16 cm above the goal: the nut must clear the peg's top (~13 cm above the table) first.
+    **{f"nut_assembly_{label}": _pick_and_place(f"{label} nut", _peg_goal(label), lift=0.16, hover=0.16,
+                                                align=_nut_alignment(label), grasp_site=f"{label} nut handle")
+       for label in ("square", "round")},
+    "door": _door_plan,
+}
+
+
+def make_expert(spec: TaskSpec) -> WaypointExpert | None:
+    short = spec.name.split("/", 1)[1]
+    plan = _PLANS.get(short)
+    return None if plan is None else WaypointExpert(plan, name=f"robosuite/{short}")
