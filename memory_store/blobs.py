@@ -23,6 +23,7 @@ from memory_store.fileio import TMP_PREFIX, atomic_write, fsync_dir, sha256_file
 
 SUFFIX = ".safetensors"
 FORMAT = "agentic-vla-memory/1"
+_HEADER_KEY = "agentic_vla_memory"
 # The dtypes safetensors can store (complex128 and the like cannot be written).
 _STORABLE_DTYPES = {
     torch.float64, torch.float32, torch.float16, torch.bfloat16, torch.float8_e4m3fn, torch.float8_e5m2,
@@ -79,8 +80,10 @@ def encode(tensors: Mapping[str, torch.Tensor], names: list[str], base: str | No
         flat[name] = t.contiguous() if ptr not in seen_storage and t.is_contiguous() else t.clone(memory_format=torch.contiguous_format)
         if t.numel():
             seen_storage.add(ptr)
-    header = {"format": FORMAT, "names": json.dumps(names), "base": base or ""}
-    return safetensors_save(flat, metadata=header)
+    # One metadata key: safetensors writes a multi-key metadata map in random order, and the bytes
+    # must be deterministic for identical weights to get the same content hash.
+    header = json.dumps({"format": FORMAT, "names": names, "base": base}, sort_keys=True)
+    return safetensors_save(flat, metadata={_HEADER_KEY: header})
 
 
 class BlobStore:
@@ -133,7 +136,7 @@ class WeightsReader:
         self._own = self._stack.enter_context(safe_open(str(path), framework="pt"))
         self._base = self._stack.enter_context(safe_open(str(base_path), framework="pt")) if base_path else None
         self._own_keys = set(self._own.keys())
-        self.names: list[str] = json.loads(self._own.metadata()["names"])
+        self.names: list[str] = json.loads(self._own.metadata()[_HEADER_KEY])["names"]
 
     def get(self, name: str) -> torch.Tensor:
         if name in self._own_keys:

@@ -332,7 +332,7 @@ class MemoryStore:
         which repair deletes, as the caller intended."""
         paths: set[tuple[str, str]] = set()
         for chunk in _chunks(list(ids)):
-            paths.update(conn.execute(sa.select(_E.c.weights_path, _E.c.weights_sha256).where(_E.c.id.in_(chunk))).tuples())
+            paths.update(conn.execute(sa.select(_E.c.weights_path, _E.c.weights_sha256).where(_E.c.id.in_(chunk))).all())
             conn.execute(sa.delete(_E).where(_E.c.id.in_(chunk)))
         for relpath, sha in sorted(paths):
             if not self._is_referenced(conn, sha):
