@@ -4,7 +4,7 @@ import torch
 
 from agentic_vla.policy import collate
 
-from conftest import NAMES, random_observation
+from policy_helpers import NAMES, random_observation
 
 
 def test_collate_pads_and_masks_different_object_counts(batch):

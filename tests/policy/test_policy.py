@@ -10,7 +10,7 @@ from agentic_vla.errors import ConfigError
 from agentic_vla.policy import (TinyVLAConfig, TinyVLAPolicy, VLAPolicy, collate, load_policy,
                                 make_policy)
 
-from conftest import NAMES, random_observation
+from policy_helpers import NAMES, random_observation
 
 
 def test_policy_satisfies_the_protocol(policy):

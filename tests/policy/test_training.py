@@ -1,0 +1,61 @@
+import numpy as np
+import torch
+
+from agentic_vla.policy import TinyVLAConfig, TinyVLAPolicy
+from agentic_vla.policy.training import TrainConfig, augment, bc_loss, build_chunk_dataset, train_supervised
+
+from policy_helpers import reach_demo
+
+
+def test_chunk_targets_follow_the_demo_and_mask_its_tail():
+    demo = reach_demo(np.random.default_rng(0), T=10)
+    policy = TinyVLAPolicy(TinyVLAConfig(chunk_size=4, n_action_steps=4))
+    data = build_chunk_dataset([demo, demo], 4, policy.tokenizer)
+    assert len(data) == 20 and data.targets.shape == (20, 4, 7)
+    tokens = policy.tokenizer.encode(demo.actions)
+    assert torch.equal(data.targets[3], tokens[3:7])
+    assert data.valid[9].tolist() == [True, False, False, False]
+    assert data.valid[7].tolist() == [True, True, True, False]
+    assert data.inputs.instructions[0] == demo.instruction
+
+
+def test_augmentation_keeps_relative_positions_consistent():
+    demo = reach_demo(np.random.default_rng(0), T=5)
+    policy = TinyVLAPolicy(TinyVLAConfig())
+    batch = build_chunk_dataset([demo], 8, policy.tokenizer).inputs
+    noisy = augment(batch, 0.01, torch.Generator().manual_seed(0))
+    rel = noisy.object_poses[..., 0:3] - noisy.proprio[:, None, 0:3]
+    assert torch.allclose(rel, noisy.object_poses[..., 7:10], atol=1e-5)
+    assert not torch.allclose(noisy.proprio, batch.proprio)
+
+
+def test_sft_loss_falls():
+    rng = np.random.default_rng(0)
+    demos = [reach_demo(rng) for _ in range(6)]
+    config = TrainConfig(steps=120, batch_size=32, warmup_steps=10, log_every=20, seed=0)
+
+    torch.manual_seed(0)
+    policy = TinyVLAPolicy(TinyVLAConfig())
+    data = build_chunk_dataset(demos, policy.config.chunk_size, policy.tokenizer)
+    with torch.no_grad():
+        initial, _ = bc_loss(policy.eval(), data.inputs, data.targets, data.valid)
+    history = train_supervised(policy, demos, config, progress=False)
+    assert [r["step"] for r in history] == [20, 40, 60, 80, 100, 120]
+    assert not policy.training
+    with torch.no_grad():
+        final, metrics = bc_loss(policy, data.inputs, data.targets, data.valid)
+    assert final < 0.5 * initial and history[-1]["loss"] < history[0]["loss"]
+    assert metrics["token_accuracy"] > 0.4  # chance is 1/256
+
+
+def test_sft_is_deterministic_given_the_seed():
+    demos = [reach_demo(np.random.default_rng(1)) for _ in range(2)]
+    runs = []
+    for seed in (0, 0, 1):
+        torch.manual_seed(0)  # same initial weights; the TrainConfig seed drives batches, noise, dropout
+        policy = TinyVLAPolicy(TinyVLAConfig())
+        history = train_supervised(policy, demos, TrainConfig(steps=10, batch_size=16, log_every=5, seed=seed),
+                                   progress=False)
+        runs.append(([(r["loss"], r["token_accuracy"]) for r in history], policy.state_dict()))
+    assert runs[0][0] == runs[1][0] != runs[2][0]
+    assert all(torch.equal(v, runs[1][1][k]) for k, v in runs[0][1].items())
