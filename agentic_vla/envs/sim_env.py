@@ -124,7 +124,8 @@ class SimEnv:
 
         ``init_state_index`` picks one of LIBERO's fixed initial states (or, for robosuite tasks,
         the placement drawn with that seed); ``init_state`` restores a flattened MuJoCo state
-        (``get_state()``) exactly, which is how a GRPO group shares one initial state.
+        (``get_state()``) exactly, with no settling steps, which is how a GRPO group shares one
+        initial state.
         """
         index = init_state_index if init_state_index is not None else seed
         if self.init_states is not None and index is not None:
@@ -140,8 +141,11 @@ class SimEnv:
             state = self.init_states[index or 0]
         if state is not None:
             self._restore(np.asarray(state, dtype=np.float64))
-        for _ in range(self.config.settle_steps):
-            self._raw_obs, *_ = self.raw.step(NOOP_ACTION)
+        if init_state is None:
+            # An explicit state was captured from a settled scene and is restored exactly as is.
+            for _ in range(self.config.settle_steps):
+                self._raw_obs, *_ = self.raw.step(NOOP_ACTION)
+            self.raw.sim.forward()
         self.steps = 0
         return self._observation(), {"init_state_index": index, "success": self.check_success()}
 
@@ -150,6 +154,9 @@ class SimEnv:
         if action.shape != (7,):
             raise ValueError(f"actions are 7-dim OSC_POSE deltas, got shape {action.shape}")
         self._raw_obs, env_reward, _, _ = self.raw.step(action)
+        # mj_step leaves body poses at the kinematics of the last substep's start; recompute them
+        # so that object_poses always match get_state() (and a restored state's observation).
+        self.raw.sim.forward()
         self.steps += 1
         success = self.check_success()
         truncated = (not success) and self.steps >= self.max_steps
@@ -209,9 +216,14 @@ class SimEnv:
 
     def _observation(self) -> dict:
         raw = self._raw_obs
-        eef_pos = np.asarray(raw["robot0_eef_pos"], dtype=np.float64)
-        eef_quat = np.asarray(raw["robot0_eef_quat"], dtype=np.float64)
-        gripper = np.asarray(raw["robot0_gripper_qpos"], dtype=np.float64)
+        # Read the robot from the simulator rather than robosuite's observables, which were
+        # computed before the forward() in step(): proprio and object poses share one instant.
+        robot = self.raw.robots[0]
+        data = self.raw.sim.data
+        eef_pos = np.array(data.site_xpos[robot.eef_site_id])
+        wxyz = data.get_body_xquat(robot.robot_model.eef_name)
+        eef_quat = np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
+        gripper = np.array([data.qpos[i] for i in robot._ref_gripper_joint_pos_indexes])
         poses = np.zeros((len(self.objects), OBJECT_POSE_DIM), dtype=np.float32)
         eef_inv = _quat_conj_xyzw(eef_quat)
         for i, obj in enumerate(self.objects):
