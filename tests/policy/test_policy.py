@@ -52,9 +52,16 @@ def test_log_prob_is_differentiable(batch):
 def test_greedy_is_argmax_and_low_temperature_sampling_agrees(policy, batch):
     greedy = policy.act(batch, greedy=True)
     with torch.no_grad():
-        assert torch.equal(greedy.tokens, policy(batch).argmax(-1))
-    cold = policy.act(batch, temperature=1e-4, generator=torch.Generator().manual_seed(0))
-    assert torch.equal(cold.tokens, greedy.tokens)
+        logits = policy(batch)
+    assert torch.equal(greedy.tokens, logits.argmax(-1))
+    temperature = 1e-4
+    cold = policy.act(batch, temperature=temperature, generator=torch.Generator().manual_seed(0))
+    # Where the runner-up trails by 50 T it has probability below e^-50: sampling must pick the argmax.
+    # (An untrained model has near-ties elsewhere, where either token is a fair sample.)
+    top2 = logits.topk(2, dim=-1).values
+    clear = (top2[..., 0] - top2[..., 1]) > 50 * temperature
+    assert clear.float().mean() > 0.5
+    assert torch.equal(cold.tokens[clear], greedy.tokens[clear])
     with pytest.raises(ValueError, match="temperature must be positive"):
         policy.act(batch, temperature=0.0)
 
