@@ -354,20 +354,26 @@ class CarryTo(MoveTo):
 class RotateZ(Phase):
     """Turn the gripper by ``angle`` radians about world z with its position held (knobs, handles).
 
-    Changes ``ctx.target_rot`` for every later phase, so what follows keeps the new heading.
-    Done when the orientation is within ``tol`` radians, or when ``until(ctx)`` is true.
+    The commanded heading advances at most ``rate`` radians per step, so turns beyond a quarter
+    turn go the intended way (a rotation-vector error near a half turn has no preferred side) and
+    a grasped knob is turned smoothly. Sets ``ctx.target_rot`` to the final orientation for every
+    later phase. Done when the turn is within ``tol`` radians, or when ``until(ctx)`` is true.
     """
 
     def __init__(self, name: str, angle: float, gripper: float = CLOSE, tol: float = 0.05,
-                 max_steps: int = 40, until: Callable[[Context], bool] | None = None) -> None:
+                 max_steps: int = 40, rate: float = 0.1, until: Callable[[Context], bool] | None = None) -> None:
         super().__init__(name, max_steps)
-        self.angle, self.gripper, self.tol, self.until = angle, gripper, tol, until
+        self.angle, self.gripper, self.tol, self.rate, self.until = angle, gripper, tol, rate, until
         self._pos: np.ndarray | None = None
+        self._start_rot = np.eye(3)
+        self._commanded = 0.0
 
     def start(self, ctx: Context) -> None:
         super().start(ctx)
         self._pos = ctx.eef()
-        ctx.target_rot = rot_z(self.angle) @ ctx.target_rot
+        self._start_rot = ctx.target_rot
+        self._commanded = 0.0
+        ctx.target_rot = rot_z(self.angle) @ self._start_rot
 
     def finished(self, ctx: Context) -> bool:
         if self.until is not None and self.until(ctx):
@@ -375,7 +381,12 @@ class RotateZ(Phase):
         return float(np.linalg.norm(mat_to_rotvec(ctx.target_rot @ ctx.eef_rot().T))) < self.tol
 
     def action(self, ctx: Context) -> np.ndarray:
-        return ctx.action(self._pos, self.gripper)
+        self._commanded += float(np.clip(self.angle - self._commanded, -self.rate, self.rate))
+        a = np.zeros(7)
+        a[:3] = position_action(ctx.eef(), self._pos)
+        a[3:6] = orientation_action(ctx.eef_rot(), rot_z(self._commanded) @ self._start_rot)
+        a[6] = self.gripper
+        return a
 
 
 class SetHeading(Phase):

@@ -72,7 +72,7 @@ class _AlignYaw(RotateZ):
     """RotateZ by an angle computed when the phase starts (the held object's current misalignment)."""
 
     def __init__(self, name: str, angle_fn: Callable[[Context], float]) -> None:
-        super().__init__(name, 0.0, gripper=CLOSE, max_steps=30)
+        super().__init__(name, 0.0, gripper=CLOSE, max_steps=50)
         self.angle_fn = angle_fn
 
     def start(self, ctx: Context) -> None:
@@ -115,11 +115,23 @@ def _peg_goal(label: str) -> Callable[[Context], np.ndarray]:
     return goal
 
 
-def _nut_alignment(label: str) -> Callable[[Context], float]:
+def _handle_toward_robot(label: str) -> Callable[[Context], float]:
+    """Wrist turn that points the held nut's handle toward the robot, or square to the side.
+
+    The pegs stand near the Panda's reach limit: with the handle pointing away, the hand would
+    have to be 6 cm beyond the peg, and the arm stalled there. Of the headings toward the robot
+    or square to either side, the nearest is taken (at most a quarter turn; half turns stalled
+    the wrist). All three are multiples of 90 deg from the axis-aligned pegs, which squares a
+    square nut with its peg, since the handle runs along the nut's x axis.
+    """
+
     def angle(ctx: Context) -> float:
-        # Square hole on a square peg (axis-aligned): bring the nut's yaw to a multiple of 90 deg.
-        yaw = yaw_of(object_box(ctx, f"{label} nut").rot)
-        return -((yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+        handle_yaw = yaw_of(object_box(ctx, f"{label} nut").rot)
+        toward = np.asarray(ctx.env.raw.robots[0].base_pos)[:2] - ctx.priv.object_pos(f"{label} peg")[:2]
+        toward_yaw = np.round(np.arctan2(toward[1], toward[0]) / (np.pi / 2)) * (np.pi / 2)
+        turns = [(toward_yaw + k * np.pi / 2 - handle_yaw + np.pi) % (2 * np.pi) - np.pi for k in (-1, 0, 1)]
+        return float(min(turns, key=abs))
+
     return angle
 
 
@@ -147,9 +159,9 @@ _PLANS: dict[str, Callable[[Context], list[Phase]]] = {
     # Let go 3 cm above the compartment floor: dropping clears the bin walls' friction.
     **{f"pick_place_{key}": _pick_and_place(label, _bin_goal(label), release_above=0.03, lift=0.15)
        for key, label in (("milk", "milk carton"), ("bread", "bread"), ("cereal", "cereal box"), ("can", "soda can"))},
-    # Hover 16 cm above the goal: the nut must clear the peg's top (~13 cm above the table) first.
-    **{f"nut_assembly_{label}": _pick_and_place(f"{label} nut", _peg_goal(label), lift=0.16, hover=0.16,
-                                                align=_nut_alignment(label), grasp_site=f"{label} nut handle")
+    # Hover 20 cm above the goal: the nut must clear the peg top (13 cm above the table) despite sag.
+    **{f"nut_assembly_{label}": _pick_and_place(f"{label} nut", _peg_goal(label), lift=0.2, hover=0.2,
+                                                align=_handle_toward_robot(label), grasp_site=f"{label} nut handle")
        for label in ("square", "round")},
     "door": _door_plan,
 }
