@@ -144,3 +144,16 @@ def test_camera_mode_uses_images_of_any_size():
     del batch.images["agentview_image"]
     with pytest.raises(ConfigError, match="camera mode"):
         policy(batch)
+
+
+def test_sampling_follows_the_temperature_scaled_distribution(policy, batch):
+    n = 4000
+    repeated = batch.select([0] * n)
+    tokens = policy.act(repeated, temperature=2.0, generator=torch.Generator().manual_seed(0)).tokens
+    with torch.no_grad():
+        probs = torch.softmax(policy(batch.select([0]))[0] / 2.0, dim=-1)  # (H, 7, 256)
+    bins = torch.arange(256, dtype=torch.float64)
+    expected_mean = (probs.double() * bins).sum(-1)
+    expected_std = ((probs.double() * bins**2).sum(-1) - expected_mean**2).sqrt()
+    # The sample mean of every token position is within 4 standard errors of its expectation.
+    assert torch.all((tokens.double().mean(0) - expected_mean).abs() < 4 * expected_std / n**0.5)
