@@ -1,0 +1,96 @@
+"""Typed, self-validating run configurations: the one way to configure a flow.
+
+The CLI, YAML files and the benchmark suite all build these; each validates itself in
+``__post_init__`` with a message that says what to change.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from agentic_vla.envs import EnvConfig, get_task
+from agentic_vla.errors import ConfigError
+from agentic_vla.policy import TinyVLAConfig
+from agentic_vla.policy.training import TrainConfig
+
+
+def default_run_dir(kind: str) -> str:
+    return str(Path("runs") / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def _check_tasks(tasks: list[str], what: str) -> list[str]:
+    if not tasks:
+        raise ConfigError(f"{what}.tasks is empty: name at least one task (see `agentic-vla tasks`)")
+    return [get_task(t).name for t in tasks]  # raises UnknownTaskError listing what exists
+
+
+@dataclass
+class SFTRunConfig:
+    """Pre-train the base policy on scripted-expert demos of ``tasks``."""
+
+    tasks: list[str]
+    demos_per_task: int = 50  # 1 is the paper's one-shot setting
+    seeds: list[int] = field(default_factory=lambda: [0])
+    run_dir: str = field(default_factory=lambda: default_run_dir("sft"))
+    data_dir: str = "data/demos"
+    obs_mode: str = "lowdim"
+    image_size: int = 84
+    policy: dict = field(default_factory=dict)  # TinyVLAConfig fields (or another policy's, with "type")
+    train: TrainConfig = field(default_factory=TrainConfig)
+    collect_workers: int | None = None
+
+    def __post_init__(self) -> None:
+        self.tasks = _check_tasks(self.tasks, "SFTRunConfig")
+        if self.demos_per_task < 1:
+            raise ConfigError(f"SFTRunConfig.demos_per_task must be at least 1, got {self.demos_per_task}")
+        if not self.seeds:
+            raise ConfigError("SFTRunConfig.seeds is empty: give at least one training seed")
+        if isinstance(self.train, dict):
+            self.train = TrainConfig(**self.train)
+        EnvConfig(obs_mode=self.obs_mode, image_size=self.image_size)  # validates both
+        if self.obs_mode == "camera":
+            self.policy = {"use_images": True, **self.policy}
+        if self.policy.get("type", TinyVLAConfig.type) == TinyVLAConfig.type:
+            TinyVLAConfig.from_dict(self.policy)  # raises a ConfigError naming the bad field
+
+    def checkpoint_dir(self, seed: int) -> str:
+        return str(Path(self.run_dir) / "checkpoints" / f"seed{seed}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class EvalRunConfig:
+    """Evaluate one checkpoint per seed on ``tasks``; report mean and std over the checkpoints."""
+
+    checkpoints: list[str]
+    tasks: list[str]
+    episodes: int = 50  # per task and checkpoint, as in the paper
+    run_dir: str = field(default_factory=lambda: default_run_dir("eval"))
+    obs_mode: str = "lowdim"
+    image_size: int = 84
+    workers: int = 0  # 0: in-process; n: n environment worker processes
+    greedy: bool = True
+    max_steps: int | None = None  # override the tasks' episode length (smoke tests, benchmarks)
+
+    def __post_init__(self) -> None:
+        self.tasks = _check_tasks(self.tasks, "EvalRunConfig")
+        if not self.checkpoints:
+            raise ConfigError("EvalRunConfig.checkpoints is empty: pass a policy folder written by `agentic-vla sft`")
+        for checkpoint in self.checkpoints:
+            if not (Path(checkpoint) / "config.json").is_file():
+                raise ConfigError(f"{checkpoint} is not a policy checkpoint (no config.json inside)")
+        if self.episodes < 1:
+            raise ConfigError(f"EvalRunConfig.episodes must be at least 1, got {self.episodes}")
+        if self.workers < 0:
+            raise ConfigError("EvalRunConfig.workers must be >= 0")
+        self.env_config()
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(obs_mode=self.obs_mode, image_size=self.image_size, max_steps=self.max_steps)
+
+    def to_dict(self) -> dict:
+        return asdict(self)

@@ -1,0 +1,42 @@
+"""Flow ``sft``: collect expert demos for each task, then pre-train one base policy per seed."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from prefect import flow
+
+from flows.config import SFTRunConfig
+from tasks.artifacts import publish_table
+from tasks.collect import collect_demos_task
+from tasks.sft import train_base_policy_task
+
+
+@flow(name="sft", log_prints=True)
+def sft_flow(config: SFTRunConfig) -> dict:
+    run_dir = Path(config.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "sft_config.json").write_text(json.dumps(config.to_dict(), indent=2))
+
+    # 1. Demonstrations: one HDF5 file per task, reused across runs once collected.
+    reports = [collect_demos_task(t, config.demos_per_task, config.data_dir, config.obs_mode,
+                                  config.image_size, config.collect_workers) for t in config.tasks]
+    publish_table([{"task": r.task_name, "demos": r.kept, "expert_success_rate": round(r.expert_success_rate, 3),
+                    "attempted": r.attempted} for r in reports], "sft-demos", "expert demonstrations per task")
+
+    # 2. Behaviour cloning, one policy per seed (the paper reports mean and std over seeds).
+    demo_files = {r.task_name: r.path for r in reports}
+    summaries = [train_base_policy_task(demo_files, config.demos_per_task, config.policy,
+                                        _with_seed(config.train, seed), config.checkpoint_dir(seed))
+                 for seed in config.seeds]
+    result = {"run_dir": str(run_dir), "checkpoints": [s["checkpoint"] for s in summaries],
+              "demos": [vars(r) for r in reports], "training": summaries}
+    (run_dir / "sft_result.json").write_text(json.dumps(result, indent=2))
+    print(f"SFT done: {len(summaries)} checkpoint(s) under {run_dir / 'checkpoints'}")
+    return result
+
+
+def _with_seed(train, seed: int):
+    from dataclasses import replace
+    return replace(train, seed=seed)

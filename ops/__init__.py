@@ -1,0 +1,1 @@
+"""Operations: the local Prefect server, deployments and schedules, curricula, benchmarks."""

@@ -1,0 +1,97 @@
+"""The local Prefect server the flows report to.
+
+Prefect's ephemeral mode (no server) starts a throw-away server per process and lost task-run
+records in our measurements (5 of 50 stored), so every CLI command that runs a flow first ensures
+a real server: the one ``PREFECT_API_URL`` names, or one this module starts on 127.0.0.1.
+
+The server keeps its own SQLite database under ``PREFECT_HOME`` (default
+``~/.cache/agentic-vla/prefect``); the experience memory never shares it (Prefect's SQLite logs
+lock errors under concurrency). Analytics are off: telemetry fails offline.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 4200
+
+
+def prefect_home() -> Path:
+    return Path(os.environ.get("PREFECT_HOME", Path.home() / ".cache" / "agentic-vla" / "prefect"))
+
+
+def quiet_prefect_environment() -> None:
+    """Settings every process that talks to Prefect should have here."""
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    os.environ.setdefault("PREFECT_HOME", str(prefect_home()))
+    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+
+
+def is_healthy(api_url: str, timeout: float = 2.0) -> bool:
+    try:
+        with urllib.request.urlopen(f"{api_url.rstrip('/')}/health", timeout=timeout) as response:
+            return response.status == 200
+    except (urllib.error.URLError, OSError, ValueError):
+        return False
+
+
+def ensure_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, timeout: float = 90.0) -> str:
+    """Return the API URL of a healthy Prefect server, starting one in the background if needed.
+
+    The server outlives this process (it is the UI users keep open); ``stop_server`` ends it.
+    """
+    quiet_prefect_environment()
+    configured = os.environ.get("PREFECT_API_URL")
+    if configured:
+        if not is_healthy(configured):
+            raise RuntimeError(f"PREFECT_API_URL={configured} does not answer /health; start that server "
+                               "or unset PREFECT_API_URL to let agentic-vla start a local one")
+        return configured
+    api_url = f"http://{host}:{port}/api"
+    if not is_healthy(api_url):
+        home = prefect_home()
+        home.mkdir(parents=True, exist_ok=True)
+        log = open(home / "server.log", "ab")
+        env = dict(os.environ, PREFECT_SERVER_ANALYTICS_ENABLED="false", PREFECT_UI_API_URL=api_url)
+        process = subprocess.Popen(
+            [sys.executable, "-m", "prefect", "server", "start", "--host", host, "--port", str(port)],
+            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, start_new_session=True,
+        )
+        (home / "server.pid").write_text(str(process.pid))
+        deadline = time.monotonic() + timeout
+        while not is_healthy(api_url):
+            if process.poll() is not None:
+                raise RuntimeError(f"the Prefect server exited with code {process.returncode}; see {home / 'server.log'}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the Prefect server did not become healthy within {timeout:.0f} s; "
+                                   f"see {home / 'server.log'}")
+            time.sleep(0.5)
+    os.environ["PREFECT_API_URL"] = api_url
+    return api_url
+
+
+def ui_url(api_url: str) -> str:
+    return api_url[: -len("/api")] if api_url.endswith("/api") else api_url
+
+
+def stop_server() -> bool:
+    """Stop the server ``ensure_server`` started (if any); True if one was stopped."""
+    import signal
+
+    pid_file = prefect_home() / "server.pid"
+    if not pid_file.exists():
+        return False
+    pid = int(pid_file.read_text())
+    pid_file.unlink()
+    try:
+        os.killpg(pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return False
+    return True

@@ -1,0 +1,2 @@
+"""Pipeline stages. Each module holds plain, testable functions and, at its bottom, the thin
+Prefect ``@task`` wrappers that the flows in ``flows/`` call. Nothing here imports ``flows``."""

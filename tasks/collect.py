@@ -1,0 +1,129 @@
+"""Stage: collect scripted-expert demonstrations into robomimic-layout HDF5 files.
+
+Only successful episodes become demos; the expert's success rate over every attempted initial
+state is reported alongside. Episodes run in worker processes (one per core), each of which builds
+its environment itself.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+from prefect import task
+from prefect.cache_policies import NO_CACHE
+from tqdm.auto import tqdm
+
+from agentic_vla.envs import EnvConfig, get_task
+from agentic_vla.errors import AgenticVLAError
+
+
+@dataclass
+class CollectReport:
+    task_name: str
+    path: str
+    requested: int
+    kept: int  # successful demos written
+    attempted: int  # expert episodes run
+    expert_success_rate: float
+    failed_init_states: list[int]
+    wall_time_s: float
+
+
+def demo_path(data_dir: str | os.PathLike, task_name: str, obs_mode: str) -> Path:
+    return Path(data_dir) / obs_mode / f"{get_task(task_name).slug}.hdf5"
+
+
+_WORKER_ENVS: dict = {}
+
+
+def _expert_episode(task_name: str, env_config: EnvConfig, init_state_index: int):
+    """Runs in a worker process: one expert episode; the environment is cached per worker."""
+    import torch
+
+    from agentic_vla.envs import make_env
+    from agentic_vla.experts import expert_for, run_expert_episode
+
+    torch.set_num_threads(1)
+    key = (task_name, env_config.obs_mode, env_config.image_size)
+    if key not in _WORKER_ENVS:
+        _WORKER_ENVS[key] = make_env(task_name, env_config)
+    episode = run_expert_episode(_WORKER_ENVS[key], expert_for(task_name), init_state_index, record=True)
+    return init_state_index, (episode.to_demo() if episode.success else None), episode.steps
+
+
+def candidate_init_states(task_name: str, n: int, offset: int = 0) -> list[int]:
+    """Initial states to try, in order: LIBERO has 50 fixed ones; robosuite seeds are unbounded
+    (we allow 3x the request so that a weak expert still yields its demos)."""
+    spec = get_task(task_name)
+    limit = spec.n_init_states if spec.n_init_states is not None else offset + 3 * n
+    return list(range(offset, limit))
+
+
+def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "data/demos",
+                  obs_mode: str = "lowdim", image_size: int = 84, workers: int | None = None,
+                  init_state_offset: int = 0, progress: bool = True, overwrite: bool = False) -> CollectReport:
+    """Collect ``n_demos`` successful expert demos of one task (reuses a file that already has them)."""
+    from agentic_vla.data import read_demos, write_demos
+    from agentic_vla.experts import has_expert
+
+    spec = get_task(task_name)
+    if n_demos < 1:
+        raise AgenticVLAError(f"n_demos must be at least 1, got {n_demos}")
+    if not has_expert(spec):
+        raise AgenticVLAError(f"{spec.name} has no scripted expert, so no demos can be collected for it "
+                              "(see README, 'Scripted experts', for the tasks that have one)")
+    path = demo_path(data_dir, spec.name, obs_mode)
+    report_path = path.with_suffix(".json")
+    if path.exists() and report_path.exists() and not overwrite:
+        cached = CollectReport(**json.loads(report_path.read_text()))
+        if cached.kept >= n_demos and len(read_demos(path, limit=n_demos)) >= n_demos:
+            return cached
+
+    env_config = EnvConfig(obs_mode=obs_mode, image_size=image_size)
+    candidates = candidate_init_states(spec.name, n_demos, init_state_offset)
+    workers = workers or min(os.cpu_count() or 1, n_demos)
+    start = time.perf_counter()
+    demos: dict[int, object] = {}
+    failed: list[int] = []
+    attempted = 0
+    bar = tqdm(total=n_demos, desc=f"collect {spec.name}", disable=not progress, leave=False)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        queue = iter(candidates)
+        running = {pool.submit(_expert_episode, spec.name, env_config, i): i
+                   for i in (next(queue) for _ in range(min(workers, len(candidates))))}
+        while running:
+            future = next(as_completed(running))
+            running.pop(future)
+            index, demo, _steps = future.result()
+            attempted += 1
+            if demo is None:
+                failed.append(index)
+            else:
+                demos[index] = demo
+                bar.update(1)
+            if len(demos) + len(running) < n_demos:
+                nxt = next(queue, None)
+                if nxt is not None:
+                    running[pool.submit(_expert_episode, spec.name, env_config, nxt)] = nxt
+    bar.close()
+    if not demos:
+        raise AgenticVLAError(f"the expert for {spec.name} failed on all {attempted} initial states tried")
+    kept = [demos[i] for i in sorted(demos)][:n_demos]
+    write_demos(path, kept, env_args={"env_name": spec.name, "type": spec.family,
+                                      "env_kwargs": {"obs_mode": obs_mode, "image_size": image_size}})
+    report = CollectReport(spec.name, str(path), n_demos, len(kept), attempted,
+                           len(demos) / attempted, sorted(failed), time.perf_counter() - start)
+    report_path.write_text(json.dumps(asdict(report), indent=2))
+    return report
+
+
+@task(name="collect-demos", cache_policy=NO_CACHE, task_run_name="collect {task_name}")
+def collect_demos_task(task_name: str, n_demos: int, data_dir: str, obs_mode: str = "lowdim",
+                       image_size: int = 84, workers: int | None = None) -> CollectReport:
+    return collect_demos(task_name, n_demos, data_dir, obs_mode, image_size, workers)

@@ -1,0 +1,94 @@
+"""Stage: supervised pre-training (behaviour cloning) of the base policy on expert demos.
+
+This is the "SFT base" the paper adapts from; ``demos_per_task=1`` is its one-shot setting.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+from prefect import task
+from prefect.cache_policies import NO_CACHE
+
+from agentic_vla.data import read_demos
+from agentic_vla.policy import make_policy
+from agentic_vla.policy.training import TrainConfig, train_supervised
+from tasks.artifacts import publish_media, publish_table
+
+
+def load_training_demos(demo_files: dict[str, str], demos_per_task: int) -> list:
+    """The first ``demos_per_task`` demos of each task's file."""
+    demos = []
+    for task_name, path in demo_files.items():
+        loaded = read_demos(path, limit=demos_per_task)
+        if len(loaded) < demos_per_task:
+            raise ValueError(f"{path} holds {len(loaded)} demos of {task_name}; {demos_per_task} were asked for")
+        demos.extend(loaded)
+    return demos
+
+
+def plot_training_curve(history: list[dict], path: Path, title: str) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [h["step"] for h in history]
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ax.plot(steps, [h["loss"] for h in history], label="loss", color="tab:blue")
+    ax.set_xlabel("step")
+    ax.set_ylabel("token cross-entropy", color="tab:blue")
+    ax2 = ax.twinx()
+    ax2.plot(steps, [h["token_accuracy"] for h in history], label="token accuracy", color="tab:orange")
+    ax2.set_ylabel("token accuracy", color="tab:orange")
+    ax2.set_ylim(0, 1)
+    ax.set_title(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def train_base_policy(demo_files: dict[str, str], demos_per_task: int, policy_config: dict,
+                      train_config: TrainConfig, checkpoint_dir: str | Path, progress: bool = True) -> dict:
+    """Train one policy and save it (safetensors + config.json) with its training history."""
+    torch.set_num_threads(1)
+    torch.manual_seed(train_config.seed)
+    checkpoint_dir = Path(checkpoint_dir)
+    demos = load_training_demos(demo_files, demos_per_task)
+    policy = make_policy(policy_config)
+    start = time.perf_counter()
+    history = train_supervised(policy, demos, train_config, progress=progress)
+    wall = time.perf_counter() - start
+    policy.save(checkpoint_dir)
+    summary = {
+        "checkpoint": str(checkpoint_dir),
+        "tasks": sorted(demo_files),
+        "demos_per_task": demos_per_task,
+        "n_demos": len(demos),
+        "n_samples": int(sum(len(d) for d in demos)),
+        "train_config": asdict(train_config),
+        "wall_time_s": wall,
+        "final_loss": history[-1]["loss"],
+        "final_token_accuracy": history[-1]["token_accuracy"],
+        "history": history,
+    }
+    (checkpoint_dir / "training.json").write_text(json.dumps(summary, indent=2))
+    plot_training_curve(history, checkpoint_dir / "training_curve.png",
+                        f"SFT, {len(demo_files)} task(s) x {demos_per_task} demo(s), seed {train_config.seed}")
+    return summary
+
+
+@task(name="train-base-policy", cache_policy=NO_CACHE, task_run_name="sft seed {train_config.seed}")
+def train_base_policy_task(demo_files: dict[str, str], demos_per_task: int, policy_config: dict,
+                           train_config: TrainConfig, checkpoint_dir: str) -> dict:
+    summary = train_base_policy(demo_files, demos_per_task, policy_config, train_config, checkpoint_dir)
+    seed = train_config.seed
+    publish_media(Path(checkpoint_dir) / "training_curve.png", f"sft-curve-seed-{seed}", f"SFT training curve (seed {seed})")
+    publish_table([{k: h[k] for k in ("step", "loss", "token_accuracy")} for h in summary["history"]][-20:],
+                  f"sft-history-seed-{seed}", "last logged SFT steps")
+    return {k: v for k, v in summary.items() if k != "history"}
