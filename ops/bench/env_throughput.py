@@ -1,0 +1,73 @@
+"""Environment steps per second, raw robosuite/LIBERO stepping against the project's interface.
+
+    python -m ops.bench.env_throughput [--steps 300]
+
+Both are measured in the same process, same task, same actions, one after the other, so the
+difference is the interface's own cost (observation building and the success check per step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from agentic_vla.envs import EnvConfig, make_env
+from ops.bench.common import BenchmarkRecord
+
+LOWDIM_TASKS = ["robosuite/lift", "robosuite/stack", "robosuite/pick_place_can", "robosuite/nut_assembly_square",
+                "robosuite/door", "libero_spatial/0", "libero_object/0", "libero_goal/0", "libero_10/0"]
+CAMERA_TASKS = ["robosuite/lift", "libero_object/0"]
+
+
+def measure(task: str, config: EnvConfig, steps: int, seed: int = 0) -> dict:
+    env = make_env(task, config)
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-0.3, 0.3, size=(steps, 7))
+    try:
+        env.reset(init_state_index=0)
+        start = time.perf_counter()
+        for a in actions:
+            env.raw.step(a)
+        raw = steps / (time.perf_counter() - start)
+        env.reset(init_state_index=0)
+        start = time.perf_counter()
+        for a in actions:
+            env.step(a)
+        wrapped = steps / (time.perf_counter() - start)
+        start = time.perf_counter()
+        env.reset(init_state_index=1)
+        reset_s = time.perf_counter() - start
+    finally:
+        env.close()
+    return {"raw_steps_per_s": round(raw, 1), "interface_steps_per_s": round(wrapped, 1),
+            "interface_overhead_pct": round(100 * (raw / wrapped - 1), 1), "reset_s": round(reset_s, 2)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--out", default="results/env_throughput/env_throughput.json")
+    args = parser.parse_args()
+    import torch
+    torch.set_num_threads(1)
+
+    record = BenchmarkRecord("env_throughput", notes="one process, one core; the other core may be busy")
+    record.settings = {"steps": args.steps, "actions": "uniform(-0.3, 0.3)", "camera_size": 84,
+                       "controller": "OSC_POSE", "control_freq_hz": 20}
+    rows = []
+    for mode, tasks in (("lowdim", LOWDIM_TASKS), ("camera", CAMERA_TASKS)):
+        for task in tasks:
+            result = measure(task, EnvConfig(obs_mode=mode, image_size=84), args.steps)
+            record.results[f"{mode}:{task}"] = result
+            rows.append(f"| {task} | {mode} | {result['raw_steps_per_s']} | {result['interface_steps_per_s']} | "
+                        f"{result['interface_overhead_pct']} | {result['reset_s']} |")
+            print(rows[-1], flush=True)
+    table = ("| task | obs | raw steps/s | interface steps/s | overhead % | reset s |\n"
+             "|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
+    record.write(args.out, markdown=table)
+
+
+if __name__ == "__main__":
+    main()
