@@ -23,97 +23,55 @@ import numpy as np
 
 from agentic_vla.envs.base import TaskSpec
 from agentic_vla.experts.primitives import (
-    CLOSE, OPEN, Context, Hold, MoveTo, Phase, RotateZ, SetHeading, WaypointExpert, pick, place, push, relative, rot_z,
+    CLOSE, OPEN, CarryTo, Context, Hold, MoveTo, Phase, RotateZ, SetHeading, WaypointExpert, _descends_from,
+    fingers_along, object_box, pick, relative, yaw_of,
 )
 
 
 # ---------------------------------------------------------------------- geometry from the simulator
-def _body_id(ctx: Context, name: str) -> int:
-    raw = ctx.env.raw
-    obj = raw.objects_dict.get(name) or raw.fixtures_dict[name]
-    return raw.sim.model.body_name2id(obj.root_body)
+def part_corners(ctx: Context, body: int) -> np.ndarray:
+    """World corners (8 per geom, shape (n, 8, 3)) of the collision-geom boxes of one body's subtree.
 
-
-def _subtree_geoms(model, root: int) -> list[int]:
-    """Collision geoms of the bodies below ``root`` (an object and its links)."""
-    geoms = []
-    for g in range(model.ngeom):
-        body = model.geom_bodyid[g]
-        while body not in (0, root):
-            body = model.body_parentid[body]
-        if body == root and (model.geom_contype[g] or model.geom_conaffinity[g]):
-            geoms.append(g)
-    return geoms
-
-
-def geom_corners(ctx: Context, name: str, root: int | None = None) -> np.ndarray:
-    """World corners (8 per geom) of the bounding boxes of an object's collision geoms."""
+    For fixture parts (a drawer, a knob) that are not registered objects, so ``object_box`` does
+    not apply to them.
+    """
     model, data = ctx.env.raw.sim.model, ctx.env.raw.sim.data
     signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-    points = []
-    for g in _subtree_geoms(model, _body_id(ctx, name) if root is None else root):
+    boxes = []
+    for g in range(model.ngeom):
+        b = int(model.geom_bodyid[g])
+        if not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        if b != body and not _descends_from(model, b, body):
+            continue
         rot = data.geom_xmat[g].reshape(3, 3)
-        local = model.geom_aabb[g][:3] + signs * model.geom_aabb[g][3:]
-        points.append(data.geom_xpos[g] + local @ rot.T)
-    return np.concatenate(points)
+        boxes.append(data.geom_xpos[g] + (model.geom_aabb[g][:3] + signs * model.geom_aabb[g][3:]) @ rot.T)
+    return np.stack(boxes)
 
 
-def object_extent(ctx: Context, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """World axis-aligned bounds (lo, hi). Heights come from the geometry because body origins
-    sit at the bottom of some meshes and at the centre of others."""
-    corners = geom_corners(ctx, name)
-    return corners.min(axis=0), corners.max(axis=0)
+def joint_body(ctx: Context, joint: str) -> int:
+    model = ctx.env.raw.sim.model
+    return int(model.jnt_bodyid[model.joint_name2id(joint)])
 
 
-def body_rot(ctx: Context, name: str) -> np.ndarray:
-    return np.array(ctx.env.raw.sim.data.body_xmat[_body_id(ctx, name)]).reshape(3, 3)
-
-
-def narrow_axis(ctx: Context, name: str) -> np.ndarray:
-    """Unit world xy direction across an object's footprint at its narrowest (of its two most
-    horizontal body axes): boxes and books are held across it."""
-    rot = body_rot(ctx, name)
-    xy = geom_corners(ctx, name)[:, :2]
-    axes = [rot[:2, i] / np.linalg.norm(rot[:2, i]) for i in sorted(range(3), key=lambda i: abs(rot[2, i]))[:2]]
-    return min(axes, key=lambda u: float(np.ptp(xy @ u)))
-
-
-def finger_yaw(ctx: Context) -> float:
-    """World yaw of the line through the two fingers (the direction the gripper squeezes along)."""
-    model, data = ctx.env.raw.sim.model, ctx.env.raw.sim.data
-    d = data.body_xpos[model.body_name2id("gripper0_leftfinger")] - data.body_xpos[model.body_name2id("gripper0_rightfinger")]
-    return float(np.arctan2(d[1], d[0]))
-
-
-def surface_below(ctx: Context, point: np.ndarray, ignore: tuple[str, ...] = ()) -> float:
-    """Height of the first surface straight below ``point``, looking through the robot and ``ignore``."""
-    import mujoco
-
+def entity_top(ctx: Context, name: str) -> float | None:
+    """Highest point of a scene object or fixture; None for the table, which LIBERO does not register."""
     raw = ctx.env.raw
-    model, data = raw.sim.model._model, raw.sim.data._data
-    skip = [_body_id(ctx, n) for n in ignore] + [raw.sim.model.body_name2id(raw.robots[0].robot_model.root_body)]
-    start = np.asarray(point, dtype=np.float64).copy()
-    geom = np.zeros(1, dtype=np.int32)
-    while True:
-        dist = mujoco.mj_ray(model, data, start, np.array([0.0, 0.0, -1.0]), None, 1, -1, geom)
-        if dist < 0:
-            return float(point[2])
-        start[2] -= dist + 1e-4
-        if not any(_descends_from(model, int(model.geom_bodyid[geom[0]]), root) for root in skip):
-            return float(start[2])
+    entity = raw.get_object(name)
+    if entity is None:
+        return None
+    return float(part_corners(ctx, raw.sim.model.body_name2id(entity.root_body))[..., 2].max())
 
 
-def _descends_from(model, body: int, root: int) -> bool:
-    while body != 0:
-        if body == root:
-            return True
-        body = int(model.body_parentid[body])
-    return False
-
-
-def wrap_half_turn(angle: float) -> float:
-    """The equivalent yaw in [-pi/2, pi/2): a parallel gripper is symmetric under a half turn."""
-    return float((angle + np.pi / 2) % np.pi - np.pi / 2)
+def landed(ctx: Context, name: str, support: str) -> bool:
+    """A carried object has come down on its support: it touches it, or (for a support LIBERO
+    does not register, the table) the hand has kept going down while the object stayed."""
+    raw = ctx.env.raw
+    entity = raw.get_object(support)
+    if entity is not None and raw.check_contact(raw.get_object(name), entity):
+        return True
+    carried = ctx.memory.get(f"offset/{name}")
+    return carried is not None and (ctx.priv.object_pos(name) - ctx.eef())[2] - carried[2] > 0.004
 
 
 # ---------------------------------------------------------------------- how to hold each object
@@ -167,70 +125,122 @@ def grasp_for(name: str) -> Grasp:
     return GRASPS.get(category(name), Grasp())
 
 
-def grasp_point(ctx: Context, name: str) -> np.ndarray:
-    """Where the gripper site closes on ``name`` now (tracked: objects settle after reset)."""
-    g = grasp_for(name)
-    rot = body_rot(ctx, name)
-    point = ctx.priv.object_pos(name) + rot[:, :2] @ np.asarray(g.local_xy)
-    point[2] = object_extent(ctx, name)[1][2] - g.depth
-    return point
+# The Panda hand seen from above: long along the finger axis, thin across it (half extents, m).
+HAND_HALF_ALONG, HAND_HALF_ACROSS = 0.10, 0.03
 
 
-def squeeze_yaw(ctx: Context, name: str) -> float | None:
-    """World yaw the fingers should squeeze along for ``name``, or None to keep the heading."""
-    axis = grasp_for(name).squeeze
-    if axis is None:
-        return None
-    u = narrow_axis(ctx, name) if axis == "narrow" else body_rot(ctx, name)[:2, "xyz".index(axis)]
-    return float(np.arctan2(u[1], u[0]))
+def clear_slide(ctx: Context, name: str) -> float:
+    """Offset along a box's long axis at which the hand, squeezing across the box, overlaps the
+    footprints of the fewest tall neighbours (a milk carton 6 cm away blocks a centred grasp).
 
-
-def turn_fingers(name: str, yaw: Callable[[Context], float | None]) -> SetHeading:
-    """From the next phase on, hold a heading whose fingers squeeze along world ``yaw(ctx)``
-    (evaluated when the phase starts; None keeps the heading)."""
-    def rotation(ctx: Context) -> np.ndarray:
-        target = yaw(ctx)
-        if target is None:
-            return ctx.target_rot
-        return rot_z(wrap_half_turn(target - finger_yaw(ctx))) @ ctx.target_rot
-    return SetHeading(name, rotation)
-
-
-# ---------------------------------------------------------------------- skills, as phase lists
-def pick_object(name: str) -> list[Phase]:
-    return [turn_fingers(f"heading/{name}", lambda ctx: squeeze_yaw(ctx, name)),
-            *pick(name, lambda ctx: grasp_point(ctx, name), hover=0.12, lift=0.15, retries=2)]
-
-
-def resting_offset(ctx: Context, name: str) -> float:
-    """Height of ``name``'s body origin above its lowest point (measured before it is lifted)."""
-    key = f"rest/{name}"
+    Measured once per episode, before the box moves.
+    """
+    key = f"slide/{name}"
     if key not in ctx.memory:
-        ctx.memory[key] = float(ctx.priv.object_pos(name)[2] - object_extent(ctx, name)[0][2])
+        box = object_box(ctx, name)
+        thin, _, long_, w_long = box.horizontal_axes()
+        grasp_z = box.top - grasp_for(name).depth
+        obstacles = []
+        for other in ctx.env.object_names:
+            raw_other = ctx.priv._ref(other).raw_name
+            if raw_other == name or ctx.priv._ref(other).model is None:
+                continue
+            ob = object_box(ctx, other)
+            if ob.top > grasp_z + 0.02 and ob.bottom < grasp_z + 0.10:
+                corners = np.array([[x, y] for x in (-1, 1) for y in (-1, 1)]) * ob.half[:2] @ ob.rot[:2, :2].T
+                obstacles.append(ob.center[:2] + corners)
+
+        def overlap(offset: float) -> float:
+            centre = box.center[:2] + long_ * offset
+            total = 0.0
+            for pts in obstacles:
+                a, b = (pts - centre) @ thin, (pts - centre) @ long_
+                total += (max(0.0, min(a.max(), HAND_HALF_ALONG) - max(a.min(), -HAND_HALF_ALONG))
+                          * max(0.0, min(b.max(), HAND_HALF_ACROSS) - max(b.min(), -HAND_HALF_ACROSS)))
+            return total
+
+        candidates = np.linspace(-(w_long - 0.015), w_long - 0.015, 9)
+        ctx.memory[key] = float(min(candidates, key=lambda c: (round(overlap(c), 5), abs(c))))
     return ctx.memory[key]
 
 
-def place_on_target(ctx: Context, name: str, target: str, dxy: np.ndarray) -> np.ndarray:
-    """Where ``name``'s origin should be to stand on (or in) ``target``, just above the surface."""
-    if target in ctx.env.raw.object_sites_dict:
-        site = ctx.priv.site_pos(target)
-        half_z = abs(ctx.env.raw.object_sites_dict[target].size[2])
-        # Look down from the region's top: the floor of a basket, drawer or compartment, a stove top.
-        xy = site[:2] + dxy
-        floor = surface_below(ctx, np.array([*xy, site[2] + half_z]), ignore=(name,))
+def grasp_point(ctx: Context, name: str) -> np.ndarray:
+    """Where the gripper site closes on ``name`` now (tracked: objects settle after reset)."""
+    g = grasp_for(name)
+    box = object_box(ctx, name)
+    if g.squeeze == "narrow":
+        point = box.center + np.array([*box.horizontal_axes()[2], 0.0]) * clear_slide(ctx, name)
     else:
-        xy = ctx.priv.object_pos(target)[:2] + dxy
-        floor = object_extent(ctx, target)[1][2]
-    return np.array([*xy, floor + resting_offset(ctx, name) + 0.015])
+        point = ctx.priv.object_pos(name) + box.rot[:, :2] @ np.asarray(g.local_xy)
+    point[2] = box.top - g.depth
+    return point
 
 
-def pick_and_place(ctx: Context, name: str, target: str, dxy: np.ndarray) -> list[Phase]:
-    # Carry high enough that the object's bottom clears the target's rim (a basket is 14 cm tall).
-    target_owner = ctx.env.raw.object_sites_dict[target].parent_name if target in ctx.env.raw.object_sites_dict else target
-    floor = place_on_target(ctx, name, target, dxy)[2] - resting_offset(ctx, name)
-    hover = max(0.10, object_extent(ctx, target_owner)[1][2] - floor + 0.05)
-    return [*pick_object(name),
-            *place(name, lambda c: place_on_target(c, name, target, dxy), hover=hover, retreat=0.10)]
+def squeeze_axis(ctx: Context, name: str) -> np.ndarray | None:
+    """World xy direction the fingers should squeeze along for ``name``, or None to keep the heading."""
+    axis = grasp_for(name).squeeze
+    if axis is None:
+        return None
+    box = object_box(ctx, name)
+    return box.horizontal_axes()[0] if axis == "narrow" else box.rot[:2, "xyz".index(axis)]
+
+
+def turn_fingers(name: str, axis: Callable[[Context], np.ndarray | None]) -> SetHeading:
+    """From the next phase on, point down with the fingers squeezing along ``axis(ctx)``
+    (evaluated when the phase starts; None keeps the heading)."""
+    def rotation(ctx: Context) -> np.ndarray:
+        direction = axis(ctx)
+        return ctx.target_rot if direction is None else fingers_along(direction, yaw_of(ctx.target_rot))
+    return SetHeading(name, rotation)
+
+
+# ---------------------------------------------------------------------- pick and place
+def pick_object(name: str) -> list[Phase]:
+    return [turn_fingers(f"heading/{name}", lambda ctx: squeeze_axis(ctx, name)),
+            *pick(name, lambda ctx: grasp_point(ctx, name), hover=0.12, lift=0.15, retries=2)]
+
+
+def support_of(ctx: Context, target: str) -> tuple[str, np.ndarray, float]:
+    """(entity the placed object ends up touching, xy to aim at, height of the lowest floor).
+
+    A region site ('basket_1_contain_region', 'flat_stove_1_cook_region') belongs to its parent
+    fixture or object; its floor is at most the site's bottom face. An object target (a plate,
+    a bowl) is stood on from its top.
+    """
+    sites = ctx.env.raw.object_sites_dict
+    if target in sites:
+        site = ctx.priv.site_pos(target)
+        return sites[target].parent_name, site[:2], float(site[2] - abs(sites[target].size[2]))
+    return target, ctx.priv.object_pos(target)[:2], object_box(ctx, target).top
+
+
+def place_object(ctx: Context, name: str, target: str, dxy: np.ndarray) -> list[Phase]:
+    """Carry ``name`` above ``target``, lower it until it touches the support, let go, back off.
+
+    Lowering stops on contact rather than at a computed height: meshes' collision geometry and
+    their visual floors differ by centimetres (a basket's bottom, a drawer's).
+    """
+    support, _, floor = support_of(ctx, target)
+    top = entity_top(ctx, support)
+    lift_to = (floor if top is None else top) + (ctx.priv.object_pos(name)[2] - object_box(ctx, name).bottom) + 0.05
+
+    def above_target(dz: float):
+        def goal(c: Context) -> np.ndarray:
+            _, xy, floor = support_of(c, target)
+            return np.array([*(xy + dxy), max(lift_to, floor) + dz])
+        return goal
+
+    def floor_target(c: Context) -> np.ndarray:
+        _, xy, floor = support_of(c, target)
+        return np.array([*(xy + dxy), floor - 0.02])
+
+    return [
+        CarryTo(f"carry/{name}", name, above_target(0.0), tol=0.015, max_steps=120, keep_height=True),
+        CarryTo(f"lower/{name}", name, floor_target, tol=0.005, max_steps=60, speed=0.5,
+                until=lambda c: landed(c, name, support)),
+        Hold(f"release/{name}", 10, OPEN),
+        MoveTo(f"retreat/{name}", relative((0.0, 0.0, 0.10)), OPEN, tol=0.02, max_steps=30),
+    ]
 
 
 # ---------------------------------------------------------------------- articulated fixtures
@@ -255,8 +265,7 @@ class Drawer:
 
     def handle(self, ctx: Context) -> np.ndarray:
         """Centre of the drawer's handle bar: its geom that sticks out furthest along ``out``."""
-        corners = geom_corners(ctx, "", root=self.body).reshape(-1, 8, 3)
-        centres = corners.mean(axis=1)
+        centres = part_corners(ctx, self.body).mean(axis=1)
         return centres[int(np.argmax(centres @ self.out(ctx)))]
 
     def qpos(self, ctx: Context) -> float:
@@ -311,21 +320,19 @@ def turn_on_stove(stove: str) -> list[Phase]:
     """Grasp the knob's handle bar across its thickness and twist it about +z (position held)."""
     joint = f"{stove}_button"
 
-    def knob_rot(ctx: Context) -> np.ndarray:
-        model = ctx.env.raw.sim.model
-        return np.array(ctx.env.raw.sim.data.body_xmat[model.jnt_bodyid[model.joint_name2id(joint)]]).reshape(3, 3)
+    def across_handle(ctx: Context) -> np.ndarray:  # the handle runs along the knob's x axis
+        return np.array(ctx.env.raw.sim.data.body_xmat[joint_body(ctx, joint)]).reshape(3, 3)[:2, 1]
 
     def handle(dz: float):
         def target(ctx: Context) -> np.ndarray:
-            model = ctx.env.raw.sim.model
-            body = int(model.jnt_bodyid[model.joint_name2id(joint)])
-            top = geom_corners(ctx, "", root=body)[:, 2].max()
+            body = joint_body(ctx, joint)
+            top = part_corners(ctx, body)[..., 2].max()
             return np.array([*ctx.env.raw.sim.data.body_xpos[body][:2], top - 0.02 + dz])
         return target
 
     on = lambda ctx: ctx.priv.joint_qpos(joint) > KNOB_ON  # noqa: E731
     return [
-        turn_fingers(f"heading/{stove}", lambda ctx: float(np.arctan2(*knob_rot(ctx)[1::-1, 1]))),
+        turn_fingers(f"heading/{stove}", across_handle),
         MoveTo(f"hover/{stove}", handle(0.08), OPEN, tol=0.01, max_steps=80),
         MoveTo(f"descend/{stove}", handle(0.0), OPEN, tol=0.006, max_steps=50),
         Hold(f"grip/{stove}", 12, CLOSE),
@@ -354,9 +361,6 @@ def plan_for_goal(ctx: Context) -> list[Phase]:
     for op, *args in goal:
         if op in ("in", "on"):
             placements.setdefault(args[1], []).append(args[0])
-    for names in placements.values():
-        for name in names:
-            resting_offset(ctx, name)  # measured now, while everything is at rest
 
     phases: list[Phase] = []
     for predicate in goal:
@@ -365,11 +369,11 @@ def plan_for_goal(ctx: Context) -> list[Phase]:
         op, *args = predicate
         if op in ("in", "on"):
             name, target = args
-            if _is_drawer_region(ctx, target) and Drawer.of(ctx, target).qpos(ctx) > DRAWER_OPEN:
+            if _is_drawer_region(ctx, target) and not ctx.priv.eval_predicate(["open", target]):
                 phases += open_drawer(target)
             group = placements[target]
             dx = 0.0 if len(group) == 1 else 0.06 * (group.index(name) - (len(group) - 1) / 2)
-            phases += pick_and_place(ctx, name, target, np.array([dx, 0.0]))
+            phases += pick_object(name) + place_object(ctx, name, target, np.array([dx, 0.0]))
         elif op == "open":
             phases += open_drawer(args[0])
         elif op == "close" and _is_drawer_region(ctx, args[0]):
