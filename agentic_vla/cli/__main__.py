@@ -1,0 +1,5 @@
+import sys
+
+from agentic_vla.cli import main
+
+sys.exit(main())
