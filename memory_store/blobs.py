@@ -117,7 +117,10 @@ class BlobStore:
         return sha256_file(self.path(relpath)) == sha
 
     def scan(self) -> Iterator[tuple[str, bool]]:
-        """Every weights or temporary file under the root as (relative path, is_temporary)."""
+        """Every weights or temporary file under the root as (relative path, is_temporary); the
+        temporary files of index writes lie in the root itself."""
+        for path in sorted(self.root.glob(TMP_PREFIX + "*")):
+            yield path.name, True
         for sub in sorted(p for p in self.root.iterdir() if p.is_dir()):
             for path in sorted(sub.iterdir()):
                 rel = f"{sub.name}/{path.name}"

@@ -75,7 +75,8 @@ def _validate_embedding(embedding: object) -> np.ndarray:
         raise InvalidInputError(f"embedding must hold real numbers, got dtype {array.dtype}")
     if array.ndim != 1 or array.size == 0:
         raise InvalidInputError(f"embedding must be one non-empty vector (1-D), got shape {array.shape}")
-    vector = array.astype(np.float32)
+    with np.errstate(over="ignore"):  # an overflow becomes inf, refused just below
+        vector = array.astype(np.float32)
     if not np.isfinite(vector).all():
         raise InvalidInputError("embedding contains NaN or infinite values (as float32)")
     if not np.any(vector):
@@ -466,13 +467,16 @@ class MemoryStore:
         chosen: list[tuple[Hit, WeightsReader]] = []
         skipped: list[tuple[int, str]] = []
         try:
-            seen = 0
+            considered: set[int] = set()
             search_k = k
             while len(chosen) < k:
                 hits, total = self._nearest(embedding, search_k, encoder)
-                for hit in hits[seen:]:
+                for hit in hits:
                     if len(chosen) == k:
                         break
+                    if hit.id in considered:  # found by a previous, narrower search
+                        continue
+                    considered.add(hit.id)
                     if hit.weights.fingerprint != wanted:
                         skipped.append((hit.id, f"architecture fingerprint {hit.weights.fingerprint[:12]} differs from the requested {wanted[:12]}"))
                         continue
@@ -480,7 +484,6 @@ class MemoryStore:
                         chosen.append((hit, self._reader(hit).__enter__()))
                     except CorruptEntryError as exc:
                         skipped.append((hit.id, str(exc)))
-                seen = len(hits)
                 if search_k >= total:
                     break
                 search_k = min(total, search_k * 4)
@@ -709,27 +712,23 @@ class MemoryStore:
 
     def _repair(self, conn: sa.Connection, problems: list[Problem]) -> None:
         """Act on ``problems`` under the write lock, re-checking each against the current state."""
-        changed = False
         for p in problems:
-            if p.kind == "missing_weights" and p.entry_id is not None and not self._blobs.exists(p.path):
-                changed |= conn.execute(sa.delete(_E).where(_E.c.id == p.entry_id)).rowcount > 0
-            elif p.kind == "missing_weights" and p.entry_id is None and not self._blobs.exists(p.path):
-                # A lost base model: its dependants were reported (and deleted) above.
-                base_names = conn.execute(sa.select(_B.c.name).where(_B.c.weights_path == p.path)).scalars().all()
-                conn.execute(sa.delete(_E).where(_E.c.base_model.in_(base_names)))
-                conn.execute(sa.delete(_B).where(_B.c.name.in_(base_names)))
-                changed = True
+            if p.kind == "missing_weights" and p.entry_id is not None:
+                row = conn.execute(sa.select(_E.c.weights_path, _B.c.weights_path.label("base_path"))
+                                   .outerjoin(_B, _E.c.base_model == _B.c.name).where(_E.c.id == p.entry_id)).first()
+                if row is not None and not (self._blobs.exists(row.weights_path) and (row.base_path is None or self._blobs.exists(row.base_path))):
+                    self._delete_rows(conn, [p.entry_id])  # also removes its own file if the base was what got lost
+            elif p.kind == "missing_weights" and not self._blobs.exists(p.path):
+                # A lost base model; its dependants were reported, and deleted, before it.
+                conn.execute(sa.delete(_B).where(_B.c.weights_path == p.path, ~sa.exists().where(_E.c.base_model == _B.c.name)))
             elif p.kind in ("hash_mismatch", "bad_embedding"):
                 self._quarantine_rows(conn, [p.entry_id], p.detail)
-                changed = True
             elif p.kind == "orphan_file":
                 sha = Path(p.path).name.removesuffix(".safetensors")
                 if not self._is_referenced(conn, sha):
                     self._blobs.unlink(p.path)
             elif p.kind == "temp_file" and is_abandoned_tmp(self._blobs.path(p.path)):
                 self._blobs.unlink(p.path)
-        if changed:
-            self._db.bump_generation(conn)
 
     def _index_problem(self) -> Problem | None:
         """The difference between the index file and the database, if any."""
