@@ -19,11 +19,9 @@ from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
-import torch
 
 from memory_store import MemoryStore
 
-torch.set_num_threads(1)
 
 POSTGRES_URL_ENV = "AGENTIC_VLA_TEST_POSTGRES_URL"
 
