@@ -31,7 +31,8 @@ point follows an object that is still settling. ``relative(offset)`` is a target
 phase's start relative to the gripper (lift, push, pull).
 
 For articulated objects: ``MoveTo(..., until=lambda ctx: ctx.priv.joint_qpos(j) < -0.14)`` pulls
-until a drawer is open; ``RotateZ`` turns the gripper about world z with its position held (knobs);
+until a drawer is open; ``RotateZ`` turns the gripper about world z with its position held (knobs); ``TurnAbout``
+swings it about any axis through a pivot (a lever, a hinged door: follow the joint's circle);
 ``push(direction, distance)`` moves along a direction; ``RetryIf`` jumps back to a named phase when
 a check fails (e.g. the object is not in the hand after lifting).
 """
@@ -351,42 +352,85 @@ class CarryTo(MoveTo):
         return target - self._offset
 
 
-class RotateZ(Phase):
-    """Turn the gripper by ``angle`` radians about world z with its position held (knobs, handles).
+def axis_rotation(axis: Sequence[float], angle: float) -> np.ndarray:
+    axis = np.asarray(axis, dtype=np.float64)
+    return T.quat2mat(T.axisangle2quat(axis / np.linalg.norm(axis) * angle))
 
-    The commanded heading advances at most ``rate`` radians per step, so turns beyond a quarter
-    turn go the intended way (a rotation-vector error near a half turn has no preferred side) and
-    a grasped knob is turned smoothly. Sets ``ctx.target_rot`` to the final orientation for every
-    later phase. Done when the turn is within ``tol`` radians, or when ``until(ctx)`` is true.
+
+class TurnAbout(Phase):
+    """Swing the gripper (position and orientation together) by ``angle`` about an axis.
+
+    The axis runs along ``axis`` through ``pivot`` (a point, a callable, or None for the gripper
+    itself, i.e. turning on the spot). With a handle, lever or knob grasped and the pivot on its
+    joint, the hand follows the joint's circle instead of fighting it. The commanded angle
+    advances at most ``rate`` radians per step, so turns beyond a quarter turn go the intended way
+    (a rotation-vector error near a half turn has no preferred side). Sets ``ctx.target_rot`` to
+    the final orientation for later phases. Done when the turn is reached within ``tol`` radians,
+    or when ``until(ctx)`` is true.
     """
 
-    def __init__(self, name: str, angle: float, gripper: float = CLOSE, tol: float = 0.05,
-                 max_steps: int = 40, rate: float = 0.1, until: Callable[[Context], bool] | None = None) -> None:
+    def __init__(self, name: str, axis: Sequence[float], angle: float, pivot: Target | None = None,
+                 gripper: float = CLOSE, tol: float = 0.05, max_steps: int = 40, rate: float = 0.1,
+                 until: Callable[[Context], bool] | None = None) -> None:
         super().__init__(name, max_steps)
-        self.angle, self.gripper, self.tol, self.rate, self.until = angle, gripper, tol, rate, until
-        self._pos: np.ndarray | None = None
+        self.axis, self.angle, self.pivot = np.asarray(axis, dtype=np.float64), angle, pivot
+        self.gripper, self.tol, self.rate, self.until = gripper, tol, rate, until
+        self._pivot = np.zeros(3)
+        self._arm = np.zeros(3)  # gripper position relative to the pivot at the start
         self._start_rot = np.eye(3)
         self._commanded = 0.0
 
     def start(self, ctx: Context) -> None:
         super().start(ctx)
-        self._pos = ctx.eef()
+        eef = ctx.eef()
+        self._pivot = eef if self.pivot is None else resolve(self.pivot, ctx)
+        self._arm = eef - self._pivot
         self._start_rot = ctx.target_rot
         self._commanded = 0.0
-        ctx.target_rot = rot_z(self.angle) @ self._start_rot
+        ctx.target_rot = axis_rotation(self.axis, self.angle) @ self._start_rot
 
     def finished(self, ctx: Context) -> bool:
         if self.until is not None and self.until(ctx):
             return True
-        return float(np.linalg.norm(mat_to_rotvec(ctx.target_rot @ ctx.eef_rot().T))) < self.tol
+        reached = abs(self._commanded - self.angle) < 1e-9
+        return reached and float(np.linalg.norm(mat_to_rotvec(ctx.target_rot @ ctx.eef_rot().T))) < self.tol
 
     def action(self, ctx: Context) -> np.ndarray:
         self._commanded += float(np.clip(self.angle - self._commanded, -self.rate, self.rate))
+        turn = axis_rotation(self.axis, self._commanded)
         a = np.zeros(7)
-        a[:3] = position_action(ctx.eef(), self._pos)
-        a[3:6] = orientation_action(ctx.eef_rot(), rot_z(self._commanded) @ self._start_rot)
+        a[:3] = position_action(ctx.eef(), self._pivot + turn @ self._arm)
+        a[3:6] = orientation_action(ctx.eef_rot(), turn @ self._start_rot)
         a[6] = self.gripper
         return a
+
+
+class TurnTo(TurnAbout):
+    """Turn the gripper on the spot to the orientation ``rotation(ctx)`` (taken at the start).
+
+    Large reorientations (pointing the hand at a door instead of down) go through the
+    rate-limited turn of ``TurnAbout`` about the single axis that joins the two orientations;
+    commanding the end orientation at once while moving sent the arm astray.
+    """
+
+    def __init__(self, name: str, rotation: Callable[[Context], np.ndarray], gripper: float = OPEN,
+                 tol: float = 0.05, max_steps: int = 60, rate: float = 0.08) -> None:
+        super().__init__(name, (0.0, 0.0, 1.0), 0.0, None, gripper, tol, max_steps, rate)
+        self.rotation = rotation
+
+    def start(self, ctx: Context) -> None:
+        rotvec = mat_to_rotvec(self.rotation(ctx) @ ctx.target_rot.T)
+        self.angle = float(np.linalg.norm(rotvec))
+        self.axis = rotvec / self.angle if self.angle > 1e-9 else np.array([0.0, 0.0, 1.0])
+        super().start(ctx)
+
+
+class RotateZ(TurnAbout):
+    """Turn the gripper by ``angle`` radians about world z with its position held (knobs)."""
+
+    def __init__(self, name: str, angle: float, gripper: float = CLOSE, tol: float = 0.05,
+                 max_steps: int = 40, rate: float = 0.1, until: Callable[[Context], bool] | None = None) -> None:
+        super().__init__(name, (0.0, 0.0, 1.0), angle, None, gripper, tol, max_steps, rate, until)
 
 
 class SetHeading(Phase):

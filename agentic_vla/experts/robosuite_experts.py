@@ -14,8 +14,8 @@ import numpy as np
 
 from agentic_vla.envs.base import TaskSpec
 from agentic_vla.experts.primitives import (
-    CLOSE, OPEN, Context, Hold, MoveTo, Phase, RotateZ, SetHeading, WaypointExpert, fingers_along,
-    object_box, pick, place, relative, yaw_of,
+    CLOSE, OPEN, Context, Hold, MoveTo, Phase, RotateZ, SetHeading, TurnAbout, TurnTo, WaypointExpert, fingers_along,
+    mat_to_rotvec, object_box, pick, place, relative, yaw_of,
 )
 
 # Fingers are ~5 cm long: grasping deeper than this below an object's top brings the hand
@@ -136,21 +136,46 @@ def _handle_toward_robot(label: str) -> Callable[[Context], float]:
 
 
 def _door_plan(ctx: Context) -> list[Phase]:
-    """Grasp the lever near its end, press it down (unlatching), then pull the door open."""
-    hinge = "Door_hinge"
-    handle = lambda c: c.priv.object_pos("door handle")  # noqa: E731
-    # The lever is a horizontal bar ~3 cm thick across the door's normal: fingers along the normal.
-    door_rot = object_box(ctx, "door").rot
-    normal = door_rot[:2, 1] if abs(door_rot[2, 1]) < 0.7 else door_rot[:2, 0]
+    """Grasp the lever from the front, swing it down about its axis (unlatching), swing the door open.
+
+    The lever is a horizontal bar 8 cm in front of the panel; a hand pointing down cannot
+    straddle its 3 cm thickness (the hand is wider than that stand-off), so the gripper turns to
+    point at the door and closes on the lever's 4 cm height, fingers vertical. Both the lever
+    and the door are then moved along their own circles (``TurnAbout`` about each joint).
+    """
+    raw = ctx.env.raw
+    latch_pivot, latch_axis = _joint_frame(raw, "Door_latch_joint")
+    hinge_pivot, hinge_axis = _joint_frame(raw, "Door_hinge")
+    lever_end = ctx.priv.object_pos("door handle")
+    # Out of the door, on the lever's side; and along the lever, from its axis to its end.
+    out = latch_axis * np.sign(latch_axis @ (lever_end - hinge_pivot) or 1.0)
+    out = np.array([out[0], out[1], 0.0]) / np.linalg.norm(out[:2])
+    along = lever_end - latch_pivot
+    along -= (along @ out) * out
+    along /= np.linalg.norm(along)
+    grasp = lever_end - 0.02 * along
+    # Approach axis into the door, fingers vertical: up or down, whichever is the smaller turn.
+    facings = [np.stack([f, np.cross(-out, f), -out], axis=1) for f in (np.array([0.0, 0.0, s]) for s in (1.0, -1.0))]
+    facing = min(facings, key=lambda r: np.linalg.norm(mat_to_rotvec(r @ ctx.target_rot.T)))
+    # Turn signs: the lever's end must go down, the handle must come out of the door.
+    lever_down = np.sign(np.cross(out, along)[2]) * -1.0 or 1.0
+    door_out = np.sign(np.cross(hinge_axis, grasp - hinge_pivot) @ out) or 1.0
     return [
-        SetHeading("orient", lambda c: fingers_along(normal, yaw_of(c.target_rot))),
-        MoveTo("hover", lambda c: handle(c) + np.array([0.0, 0.0, 0.08]), OPEN, tol=0.012, max_steps=80),
-        MoveTo("descend", lambda c: handle(c) + np.array([0.0, 0.0, 0.0]), OPEN, tol=0.006, max_steps=50),
+        TurnTo("face_door", lambda c: facing),
+        MoveTo("hover", grasp + 0.10 * out, OPEN, tol=0.012, max_steps=80),
+        MoveTo("reach", grasp + 0.005 * out, OPEN, tol=0.008, max_steps=40),
         Hold("close", 12, CLOSE),
-        MoveTo("press", relative((0.0, 0.0, -0.06)), CLOSE, tol=0.01, max_steps=40, speed=0.5),
-        MoveTo("pull", relative((0.0, 0.25, 0.0)), CLOSE, tol=0.01, max_steps=120, speed=0.6,
-               until=lambda c: c.priv.joint_qpos(hinge) > 0.33),
+        TurnAbout("unlatch", out * lever_down, 1.2, pivot=latch_pivot, rate=0.06, max_steps=40,
+                  until=lambda c: c.priv.joint_qpos("Door_latch_joint") > 1.1),
+        TurnAbout("open", hinge_axis * door_out, 0.45, pivot=hinge_pivot, rate=0.02, max_steps=60,
+                  until=lambda c: c.priv.joint_qpos("Door_hinge") > 0.33),
     ]
+
+
+def _joint_frame(raw, joint: str) -> tuple[np.ndarray, np.ndarray]:
+    """A joint's anchor point and unit axis in world coordinates."""
+    j = raw.sim.model.joint_name2id(joint)
+    return np.array(raw.sim.data.xanchor[j]), np.array(raw.sim.data.xaxis[j])
 
 
 _PLANS: dict[str, Callable[[Context], list[Phase]]] = {
