@@ -99,7 +99,7 @@ GRASPS = {
     "butter": Grasp(depth=0.012, squeeze="narrow"),
     "chocolate_pudding": Grasp(depth=0.015, squeeze="narrow"),
     # The bowl (10.7 cm) is wider than the open gripper: one finger inside the rim.
-    "akita_black_bowl": Grasp(depth=0.015, local_xy=(0.0, 0.047), squeeze="y"),
+    "akita_black_bowl": Grasp(depth=0.008, local_xy=(0.0, 0.047), squeeze="y"),
     # Mugs: the rim on the side away from the handle (the handle is along body +x), cup centre
     # 1.8 cm behind the body origin.
     "porcelain_mug": Grasp(depth=0.015, local_xy=(-0.058, 0.0), squeeze="x"),
@@ -195,9 +195,22 @@ def turn_fingers(name: str, axis: Callable[[Context], np.ndarray | None]) -> Set
 
 
 # ---------------------------------------------------------------------- pick and place
-def pick_object(name: str) -> list[Phase]:
-    return [turn_fingers(f"heading/{name}", lambda ctx: squeeze_axis(ctx, name)),
-            *pick(name, lambda ctx: grasp_point(ctx, name), hover=0.12, lift=0.15, retries=2)]
+def neighbours(ctx: Context, name: str, radius: float) -> list[str]:
+    """Registered objects (not fixtures) whose centre lies within ``radius`` of ``name`` in xy."""
+    here = ctx.priv.object_pos(name)[:2]
+    raw_names = [ctx.priv._ref(n).raw_name for n in ctx.env.object_names]
+    return [n for n in raw_names if n != name and n in ctx.env.raw.objects_dict
+            and np.linalg.norm(ctx.priv.object_pos(n)[:2] - here) < radius]
+
+
+def pick_object(ctx: Context, name: str) -> list[Phase]:
+    """Turn the fingers, hover high enough to clear tall neighbours (a milk carton next to a
+    cream cheese box), descend, close, lift."""
+    grasp_z = object_box(ctx, name).top - grasp_for(name).depth
+    tops = [object_box(ctx, n).top for n in neighbours(ctx, name, 0.15)]
+    hover = max([0.12] + [t - grasp_z + 0.04 for t in tops])
+    return [turn_fingers(f"heading/{name}", lambda c: squeeze_axis(c, name)),
+            *pick(name, lambda c: grasp_point(c, name), hover=hover, lift=max(0.15, hover), retries=2)]
 
 
 def support_of(ctx: Context, target: str) -> tuple[str, np.ndarray, float]:
@@ -373,7 +386,7 @@ def plan_for_goal(ctx: Context) -> list[Phase]:
                 phases += open_drawer(target)
             group = placements[target]
             dx = 0.0 if len(group) == 1 else 0.06 * (group.index(name) - (len(group) - 1) / 2)
-            phases += pick_object(name) + place_object(ctx, name, target, np.array([dx, 0.0]))
+            phases += pick_object(ctx, name) + place_object(ctx, name, target, np.array([dx, 0.0]))
         elif op == "open":
             phases += open_drawer(args[0])
         elif op == "close" and _is_drawer_region(ctx, args[0]):
@@ -389,5 +402,8 @@ def make_expert(task_spec: TaskSpec) -> WaypointExpert | None:
     """The goal-driven expert for a libero_goal or libero_10 task, or None if one predicate has no skill."""
     goal = task_spec.metadata.get("goal", [])
     if not goal or any(p[0] not in _ORDER for p in goal):
+        return None
+    # Drawers are named by their region; a door ('close microwave_1') has no skill yet.
+    if any(p[0] in ("open", "close") and not p[1].endswith("_region") for p in goal):
         return None
     return WaypointExpert(plan_for_goal, name=f"libero_long_goal:{task_spec.name}")
