@@ -202,6 +202,26 @@ def object_box(ctx: Context, obj: str) -> ObjectBox:
     return ObjectBox(origin + rot @ ((lo + hi) / 2), (hi - lo) / 2, rot)
 
 
+# Fingers are ~5 cm long: grasping deeper than this below an object's top brings the hand down
+# onto it, so tall objects are held near the top.
+MAX_GRASP_DEPTH = 0.025
+
+
+def on_object(obj: str, offset: np.ndarray) -> Callable[[Context], np.ndarray]:
+    """A point fixed to a (possibly moving) object: its origin plus a world-frame offset."""
+    offset = np.asarray(offset, dtype=np.float64)
+    return lambda ctx: ctx.priv.object_pos(obj) + offset
+
+
+def centre_grasp(ctx: Context, obj: str, max_depth: float = MAX_GRASP_DEPTH) -> Callable[[Context], np.ndarray]:
+    """Where to close on an object narrower than the open hand: the middle of its box, but at
+    most ``max_depth`` below its top. Returns a target that follows the object."""
+    box = object_box(ctx, obj)
+    point = box.center.copy()
+    point[2] = max(box.center[2], box.top - max_depth)
+    return on_object(obj, point - ctx.priv.object_pos(obj))
+
+
 def _descends_from(model, body: int, root: int) -> bool:
     while body > 0:
         body = model.body_parentid[body]
@@ -505,8 +525,7 @@ def place(obj: str, goal: Target, hover: float = 0.10, release_above: float = 0.
 class WaypointExpert(ScriptedExpert):
     """Plays the phases that ``plan(ctx)`` returns; ``plan`` is called at every reset.
 
-    The orientation held starts as the gripper's orientation at reset (pointing down in every
-    task here). When the plan is exhausted the gripper holds still with its last finger command.
+    The orientation held starts as straight down at the gripper's heading at reset. When the plan is exhausted the gripper holds still with its last finger command.
     """
 
     def __init__(self, plan: Callable[[Context], list[Phase]], name: str = "waypoint") -> None:
@@ -518,7 +537,9 @@ class WaypointExpert(ScriptedExpert):
         self._last_gripper = OPEN
 
     def reset(self, env, obs: dict) -> None:
-        self.ctx = Context(env, quat_to_mat(env.privileged.eef_quat()))
+        # Hold the gripper level (straight down) at its starting heading: a slight initial tilt
+        # would otherwise be kept all episode and shift every grasp.
+        self.ctx = Context(env, down_rot(yaw_of(quat_to_mat(env.privileged.eef_quat()))))
         self.phases = list(self.plan(self.ctx))
         names = [p.name for p in self.phases]
         if len(set(names)) != len(names):

@@ -18,23 +18,6 @@ from agentic_vla.experts.primitives import (
     mat_to_rotvec, object_box, pick, place, relative, yaw_of,
 )
 
-# Fingers are ~5 cm long: grasping deeper than this below an object's top brings the hand
-# down onto it, so tall objects (milk, cereal) are held near the top.
-MAX_GRASP_DEPTH = 0.025
-
-
-def _grasp_offset(ctx: Context, obj: str) -> np.ndarray:
-    """Where the gripper closes on ``obj``, relative to its body origin (world axes)."""
-    box = object_box(ctx, obj)
-    point = box.center.copy()
-    point[2] = max(box.center[2], box.top - MAX_GRASP_DEPTH)
-    return point - ctx.priv.object_pos(obj)
-
-
-def _tracking(obj: str, offset: np.ndarray) -> Callable[[Context], np.ndarray]:
-    return lambda ctx: ctx.priv.object_pos(obj) + offset
-
-
 def _pick_and_place(obj: str, goal: Callable[[Context], np.ndarray] | None, release_above: float = 0.0,
                     lift: float = 0.12, hover: float = 0.08, align: Callable[[Context], float] | None = None,
                     grasp_site: str | None = None) -> Callable[[Context], list[Phase]]:
@@ -50,11 +33,11 @@ def _pick_and_place(obj: str, goal: Callable[[Context], np.ndarray] | None, rele
         box = object_box(ctx, obj)
         if grasp_site is None:
             thin_axis = box.horizontal_axes()[0]
-            grasp = _tracking(obj, _grasp_offset(ctx, obj))
+            grasp = centre_grasp(ctx, obj)
         else:
             # Nut handles stick out along the body x axis and are thinner across it: close along body y.
             thin_axis = box.rot[:2, 1]
-            grasp = _tracking(obj, ctx.priv.object_pos(grasp_site) - ctx.priv.object_pos(obj))
+            grasp = on_object(obj, ctx.priv.object_pos(grasp_site) - ctx.priv.object_pos(obj))
         phases: list[Phase] = [
             SetHeading("orient", lambda c: fingers_along(thin_axis, yaw_of(c.target_rot))),
             *pick(obj, grasp, lift=lift),
