@@ -42,6 +42,18 @@ def versions() -> dict:
     return out
 
 
+def git_commit() -> str | None:
+    import subprocess
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parents[2])
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, timeout=5, cwd=Path(__file__).resolve().parents[2]).stdout.strip()
+        return out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 class BenchmarkRecord:
     """Collects a benchmark's results and writes them with their provenance.
 
@@ -54,6 +66,7 @@ class BenchmarkRecord:
         self.name = name
         self.notes = notes
         self.started = time.time()
+        self.commit = git_commit()
         self._t0 = time.perf_counter()
         self.results: dict = {}
         self.settings: dict = {}
@@ -64,6 +77,7 @@ class BenchmarkRecord:
             "command": " ".join([Path(sys.executable).name, "-m", *_module_argv()]),
             "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.started)),
             "wall_time_s": round(time.perf_counter() - self._t0, 2),
+            "git_commit": self.commit,
             "machine": machine(),
             "versions": versions(),
             "settings": self.settings,
