@@ -64,3 +64,20 @@ def test_sft_then_evaluate(prefect_harness, tmp_path):
     assert {"collect robosuite/lift", "sft seed 0", f"evaluate {checkpoint}"} <= names
     assert all(t.state.is_completed() for t in task_runs)
     assert {"sft-demos", "sft-curve-seed-0", "sft-history-seed-0", "eval-summary"} <= {a.key for a in artifacts}
+
+
+def test_camera_mode_evaluation_writes_a_rollout_video(tmp_path):
+    """Plain-function use of the evaluate stage (no Prefect run needed): camera mode records a GIF."""
+    from agentic_vla.envs import EnvConfig
+    from agentic_vla.policy import TinyVLAConfig, make_policy
+    from tasks.evaluate import evaluate_policy
+
+    policy = make_policy(TinyVLAConfig(use_images=True))
+    result = evaluate_policy(policy, ["robosuite/lift"], n_episodes=1,
+                             env_config=EnvConfig(obs_mode="camera", image_size=32, max_steps=8),
+                             video_dir=tmp_path / "videos", progress=False)
+    video = result.tasks[0].video
+    assert video is not None and Path(video).stat().st_size > 1000
+    import imageio.v2 as imageio
+    frames = imageio.mimread(video)
+    assert len(frames) >= 4 and frames[0].shape[:2] == (32, 32)
