@@ -1,7 +1,8 @@
-"""Durable file writes: temporary file, fsync, rename, directory fsync.
+"""Atomic file writes: temporary file, fsync, rename, directory fsync.
 
 A reader therefore sees either the old file or the complete new one, and after a crash a file is
-either fully there or absent; at worst a temporary file is left behind. Each writer holds an
+either fully there or absent; at worst a temporary file is left behind. (The FAISS index skips the
+fsyncs: it is rebuilt from the database whenever its checksum fails.) Each writer holds an
 exclusive ``flock`` on its temporary file while it exists, which is how ``verify`` tells a temporary
 file abandoned by a dead process (lock free) from one a live writer is still filling (lock held).
 """
@@ -29,8 +30,9 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write(path: Path, data: bytes | memoryview, label: str) -> None:
-    """Write ``data`` to ``path`` atomically and durably. ``label`` names the crash points."""
+def atomic_write(path: Path, data: bytes | memoryview, label: str, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically, and durably unless ``durable`` is False (for a file
+    that can be rebuilt and carries its own checksum). ``label`` names the crash points."""
     tmp = path.parent / f"{TMP_PREFIX}{path.name}.{os.getpid()}.{secrets.token_hex(4)}"
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
     try:
@@ -38,7 +40,8 @@ def atomic_write(path: Path, data: bytes | memoryview, label: str) -> None:
         with os.fdopen(fd, "wb", closefd=False) as f:
             f.write(data)
             f.flush()
-            os.fsync(f.fileno())
+            if durable:
+                os.fsync(f.fileno())
         crash_point(f"{label}_tmp_written")
         os.replace(tmp, path)
     except BaseException:
@@ -47,7 +50,8 @@ def atomic_write(path: Path, data: bytes | memoryview, label: str) -> None:
     finally:
         os.close(fd)  # releases the flock
     crash_point(f"{label}_renamed")
-    fsync_dir(path.parent)
+    if durable:
+        fsync_dir(path.parent)
 
 
 def is_abandoned_tmp(path: Path) -> bool:

@@ -78,4 +78,6 @@ class IndexFile:
     def save(self, index: faiss.IndexIDMap2, generation: int) -> None:
         payload = faiss.serialize_index(index).tobytes()
         header = _HEADER.pack(_MAGIC, generation, index.ntotal, index.d, hashlib.sha256(payload).digest())
-        atomic_write(self.path, header + payload, label="index")
+        # Not fsynced: the index is derived from the database, and a file torn by a power cut fails
+        # its checksum and is rebuilt. Syncing 150 MB per insert at 100k entries would cost seconds.
+        atomic_write(self.path, header + payload, label="index", durable=False)

@@ -8,7 +8,7 @@ reliable as its weights proved. The kept set S maximises the coverage
 
 over all entries i (the whole task space must stay covered, including by failed attempts'
 neighbours), chosen greedily: F is monotone submodular, so greedy is within (1 - 1/e) of the best
-set. Greedy picks are evaluated lazily (a pick's gain can only shrink as S grows), and ties are broken
+set. Gains are evaluated lazily (a candidate's gain can only shrink as S grows), and ties are broken
 by higher success rate, then by newer entry (larger id), so the result is deterministic.
 """
 
@@ -19,6 +19,7 @@ import heapq
 import numpy as np
 
 _BLOCK = 2048  # rows per block of the similarity matrix, so memory stays O(block * n)
+_EVALUATE = 128  # candidates whose gain is recomputed per step
 
 
 def coverage_order(vectors: np.ndarray, quality: np.ndarray, ids: np.ndarray, count: int) -> list[tuple[int, float]]:
@@ -31,15 +32,22 @@ def coverage_order(vectors: np.ndarray, quality: np.ndarray, ids: np.ndarray, co
         column_sums += np.maximum(block, 0.0).sum(axis=0, dtype=np.float64)
     heap = [(-float(quality[j] * column_sums[j]), -float(quality[j]), -int(ids[j]), j) for j in range(n)]
     heapq.heapify(heap)
-    covered = np.zeros(n, dtype=np.float64)
+    covered = np.zeros(n, dtype=np.float32)
     picks: list[tuple[int, float]] = []
     while heap and len(picks) < count:
-        _, neg_quality, neg_id, j = heapq.heappop(heap)
-        served = quality[j] * np.maximum(vectors @ vectors[j], 0.0).astype(np.float64)
-        gain = float(np.maximum(served - covered, 0.0).sum())
-        if heap and (-gain, neg_quality, neg_id) > heap[0][:3]:
-            heapq.heappush(heap, (-gain, neg_quality, neg_id, j))  # another candidate may now be better
-            continue
-        covered = np.maximum(covered, served)
-        picks.append((j, gain))
+        # Re-evaluate the most promising candidates together (one matrix product instead of many
+        # matrix-vector ones). The best of them is the greedy pick if no stale bound still beats it.
+        batch = [heapq.heappop(heap) for _ in range(min(_EVALUATE, len(heap)))]
+        rows = np.array([item[3] for item in batch])
+        served = np.maximum(vectors @ vectors[rows].T, 0.0)  # (n, batch)
+        served *= quality[rows].astype(np.float32)
+        gains = np.maximum(served - covered[:, None], 0.0).sum(axis=0, dtype=np.float64)
+        fresh = [(-float(g), item[1], item[2], item[3]) for g, item in zip(gains, batch)]
+        best = min(range(len(fresh)), key=lambda b: fresh[b][:3])
+        if not heap or fresh[best][:3] <= heap[0][:3]:
+            covered = np.maximum(covered, served[:, best])
+            picks.append((fresh[best][3], -fresh[best][0]))
+            fresh.pop(best)
+        for item in fresh:  # exact now, upper bounds once ``covered`` grows
+            heapq.heappush(heap, item)
     return picks

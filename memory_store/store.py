@@ -165,14 +165,20 @@ class MemoryStore:
         relpath = self._blobs.relpath(sha)
         params, dtype = describe(tensors)
         fp = architecture_fingerprint(tensors)
+
+        def registered(conn: sa.Connection) -> bool:
+            existing = conn.execute(sa.select(_B.c.weights_sha256).where(_B.c.name == name)).scalar()
+            if existing is not None and existing != sha:
+                raise InvalidInputError(f"a different base model is already registered as {name!r}; pick another name")
+            return existing is not None
+
+        if self._db.read(registered):
+            return fp
         self._blobs.write(sha, data)
 
         def txn(conn: sa.Connection) -> None:
-            existing = conn.execute(sa.select(_B.c.weights_sha256).where(_B.c.name == name)).scalar()
-            if existing == sha:
+            if registered(conn):  # by a concurrent caller since our check
                 return
-            if existing is not None:
-                raise InvalidInputError(f"a different base model is already registered as {name!r}; pick another name")
             self._ensure_file(sha, data)
             conn.execute(sa.insert(_B).values(
                 name=name, weights_sha256=sha, weights_path=relpath, weights_bytes=len(data),
@@ -231,6 +237,7 @@ class MemoryStore:
         dims = sorted({row["embedding_dim"] for row in rows})
         if len(dims) > 1:
             raise InvalidInputError(f"the embeddings have different dimensions {dims}")
+        self._check_space(self._state(), dims[0], encoder)  # before any file is written
         for sha, data in files.items():
             self._blobs.write(sha, data)
 
@@ -246,7 +253,11 @@ class MemoryStore:
             crash_point("row_inserted")
             return ids
 
-        ids = self._db.write(txn)
+        try:
+            ids = self._db.write(txn)
+        except MemoryStoreError:  # refused under the lock (a first insert with another dimension won the race)
+            self._discard_unreferenced(files)
+            raise
         crash_point("committed")
         self._sync_index()
         return ids
@@ -299,6 +310,13 @@ class MemoryStore:
             chosen = encoder or UNSPECIFIED_ENCODER
             conn.execute(sa.update(_S).where(_S.c.id == 1).values(embedding_dim=dim, encoder=chosen))
             return chosen
+        self._check_space(state, dim, encoder)
+        return state.encoder
+
+    @staticmethod
+    def _check_space(state: sa.Row, dim: int, encoder: str | None) -> None:
+        if state.embedding_dim is None:
+            return
         if dim != state.embedding_dim:
             raise InvalidInputError(
                 f"the embedding has {dim} dimensions but this store holds {state.embedding_dim}-dimensional "
@@ -306,7 +324,14 @@ class MemoryStore:
             )
         if encoder is not None and encoder != state.encoder:
             raise InvalidInputError(f"this store holds embeddings from encoder {state.encoder!r}, not {encoder!r}")
-        return state.encoder
+
+    def _discard_unreferenced(self, shas: Iterable[str]) -> None:
+        def txn(conn: sa.Connection) -> None:
+            for sha in shas:
+                if not self._is_referenced(conn, sha):
+                    self._blobs.unlink(self._blobs.relpath(sha))
+
+        self._db.write(txn)
 
     def _ensure_file(self, sha: str, data: bytes) -> None:
         """Inside a write transaction: rewrite a file that a concurrent delete or repair removed
@@ -363,6 +388,19 @@ class MemoryStore:
         self._db.bump_generation(conn)
 
     # ----------------------------------------------------------------------------------- reading
+
+    @property
+    def embedding_dim(self) -> int | None:
+        """The dimension of the store's embeddings (None until the first insert)."""
+        return self._state().embedding_dim
+
+    @property
+    def encoder(self) -> str | None:
+        """The name of the text encoder the store's embeddings come from (None until the first insert)."""
+        return self._state().encoder
+
+    def _state(self) -> sa.Row:
+        return self._db.read(lambda conn: conn.execute(sa.select(_S).where(_S.c.id == 1)).one())
 
     def __len__(self) -> int:
         """The number of healthy (not quarantined) entries."""
@@ -463,7 +501,12 @@ class MemoryStore:
             raise InvalidInputError(f"k must be a positive int, got {k!r}")
         if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau <= 0:
             raise InvalidInputError(f"tau must be a positive temperature, got {tau!r}")
-        wanted = fingerprint if isinstance(fingerprint, str) else architecture_fingerprint(validate_state_dict(fingerprint))
+        if isinstance(fingerprint, str):
+            wanted = fingerprint
+        elif isinstance(fingerprint, Mapping) and all(isinstance(t, torch.Tensor) for t in fingerprint.values()):
+            wanted = architecture_fingerprint(fingerprint)
+        else:
+            raise InvalidInputError("fingerprint must be a fingerprint string or the requesting policy's state dict")
         chosen: list[tuple[Hit, WeightsReader]] = []
         skipped: list[tuple[int, str]] = []
         try:
@@ -551,7 +594,7 @@ class MemoryStore:
         at hand up to date by id difference (entries are immutable and ids never reused, so equal id
         sets mean equal contents) and write it for the other processes.
         """
-        state = self._db.read(lambda conn: conn.execute(sa.select(_S).where(_S.c.id == 1)).one())
+        state = self._state()
         dim = state.embedding_dim
         if dim is None:
             return None, None

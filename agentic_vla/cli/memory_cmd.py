@@ -151,7 +151,7 @@ def _query(args: argparse.Namespace) -> int:
     from memory_store.store import UNSPECIFIED_ENCODER
 
     with _open(args) as store:
-        recorded = store.stats()["encoder"]
+        recorded = store.encoder
         name = args.encoder or (recorded if recorded not in (None, UNSPECIFIED_ENCODER) else DEFAULT_TEXT_ENCODER)
         encoder = get_text_encoder(name)
         hits = store.retrieve(encoder.encode([args.text])[0], k=args.k)

@@ -41,7 +41,7 @@ def test_bad_insert_is_refused_and_writes_nothing(sqlite_location, case):
     generation = store.stats()["generation"]
     change, message = BAD_INSERTS[case]
     with pytest.raises(InvalidInputError, match=message):
-        store.insert(**{**GOOD, **change})
+        store.insert(**{**GOOD, "state_dict": make_state_dict(1), **change})  # new weights: a file it must not leave
     assert sorted(p.relative_to(store.weights_dir) for p in store.weights_dir.rglob("*")) == before
     assert len(store) == 1 and store.stats()["generation"] == generation and store.verify().ok
     store.close()
@@ -53,6 +53,14 @@ def test_batch_with_one_bad_item_writes_nothing(store):
     with pytest.raises(InvalidInputError, match="item 1: embedding contains NaN"):
         store.insert_many([good, ("bad", np.full(DIM, np.nan), make_state_dict(2), make_metadata())])
     assert len(store) == 0 and not list(store.weights_dir.rglob("*.safetensors"))
+
+
+def test_conflicting_base_model_writes_nothing(store):
+    store.register_base("base", make_state_dict(0))
+    files = sorted(store.weights_dir.rglob("*.safetensors"))
+    with pytest.raises(InvalidInputError, match="different base model is already registered as 'base'"):
+        store.register_base("base", make_state_dict(1))
+    assert sorted(store.weights_dir.rglob("*.safetensors")) == files
 
 
 def test_fingerprint_mismatch_against_the_base_writes_nothing(store):

@@ -1,0 +1,250 @@
+"""Experience Memory timings: retrieval against numpy brute force, inserts, warm start, prune.
+
+    python -m ops.bench.memory_bench [--out results/memory] [--queries 200] [--workdir DIR]
+
+Everything runs single-threaded (torch, FAISS, BLAS) in one process, on stores in a temporary
+folder on the local disk. How entries are made, per part:
+
+* retrieval (100 / 10k / 100k entries): one store grown by ``insert_many`` in batches, with random
+  384-d embeddings and 100 distinct tiny state dicts cycled, so the 100k entries share 100
+  content-addressed weights files (the index and the database hold 100k real rows);
+* inserts: ``insert`` one at a time of a 0.5 MB policy with its own weights, each a full durable
+  write (file fsync, commit, index file);
+* warm start: k=3 entries of each model size, distinct weights, files in the page cache;
+* prune: a fresh 10k-entry store (200 clustered tasks, random success rates) pruned to 100.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before numpy and torch load their thread pools
+
+import argparse
+import hashlib
+import tempfile
+import time
+from importlib import metadata
+from pathlib import Path
+
+import faiss
+import numpy as np
+import torch
+
+from memory_store import EntryMetadata, MemoryStore, fingerprint
+from memory_store.index import normalize
+from ops.bench.common import BenchmarkRecord
+
+DIM = 384
+RETRIEVAL_SIZES = (100, 10_000, 100_000)
+MODEL_MB = (1, 8, 64, 256)
+
+
+def percentiles_us(samples: list[float]) -> dict:
+    a = np.array(samples) * 1e6
+    return {"p50_us": round(float(np.percentile(a, 50)), 1), "p99_us": round(float(np.percentile(a, 99)), 1)}
+
+
+def tiny_state_dict(seed: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {"w": torch.randn(8, 8, generator=g), "b": torch.randn(8, generator=g)}
+
+
+def policy_of_mb(mb: float, seed: int) -> dict[str, torch.Tensor]:
+    """Float32 square layers totalling about ``mb`` megabytes."""
+    g = torch.Generator().manual_seed(seed)
+    side = 512
+    layers = max(1, round(mb * 1e6 / (4 * side * side)))
+    if mb < 4 * side * side * 1e-6:  # smaller than one layer: one smaller layer
+        side = int((mb * 1e6 / 4) ** 0.5)
+        layers = 1
+    return {f"layer{i}.weight": torch.randn(side, side, generator=g) for i in range(layers)}
+
+
+def memcpy_gb_s() -> float:
+    src = np.ones(512 * 2**20 // 8)
+    dst = np.empty_like(src)
+    best = min(_timed(lambda: np.copyto(dst, src)) for _ in range(5))
+    return src.nbytes / best / 1e9
+
+
+def sha256_gb_s() -> float:
+    data = os.urandom(128 * 2**20)
+    return len(data) / min(_timed(lambda: hashlib.sha256(data).digest()) for _ in range(3)) / 1e9
+
+
+def _timed(fn) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def bench_retrieval(root: Path, queries: int, rng: np.random.Generator) -> tuple[dict, MemoryStore]:
+    store = MemoryStore(root / "retrieval")
+    weights = [tiny_state_dict(s) for s in range(100)]
+    meta = EntryMetadata(success_rate=0.5, iterations=1)
+    results, bulk = {}, []
+    all_embeddings = np.zeros((0, DIM), dtype=np.float32)
+    for size in RETRIEVAL_SIZES:
+        while len(all_embeddings) < size:
+            batch = min(10_000, size - len(all_embeddings))
+            embeddings = rng.normal(size=(batch, DIM)).astype(np.float32)
+            start = len(all_embeddings)
+            items = [(f"task {start + i}", embeddings[i], weights[(start + i) % 100], meta) for i in range(batch)]
+            bulk.append((batch, _timed(lambda: store.insert_many(items, encoder="random-384"))))
+            all_embeddings = np.concatenate([all_embeddings, embeddings])
+        unit = normalize(all_embeddings)
+        qs = rng.normal(size=(queries, DIM)).astype(np.float32)
+        store.retrieve(qs[0], k=3)  # loads the index once, as any process's first query does
+        t_store, t_faiss, t_numpy, agree = [], [], [], 0
+        for q in qs:
+            start = time.perf_counter()
+            hits = store.retrieve(q, k=3)
+            t_store.append(time.perf_counter() - start)
+            qn = normalize(q[None])
+            start = time.perf_counter()
+            store._index.search(qn, 3)
+            t_faiss.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            scores = unit @ qn[0]
+            top = np.argpartition(-scores, 3)[:3]
+            top = top[np.argsort(-scores[top])]
+            t_numpy.append(time.perf_counter() - start)
+            agree += [h.id for h in hits] == [int(i) + 1 for i in top]  # ids are 1.. in insertion order
+        results[str(size)] = {
+            "store_retrieve": percentiles_us(t_store), "faiss_search": percentiles_us(t_faiss),
+            "numpy_brute_force": percentiles_us(t_numpy), "top3_agreement": agree / queries,
+        }
+    rows = sum(n for n, _ in bulk)
+    results["bulk_insert_many"] = {"entries": rows, "seconds": round(sum(t for _, t in bulk), 2),
+                                   "entries_per_s": round(rows / sum(t for _, t in bulk), 1), "distinct_weight_files": 100}
+    return results, store
+
+
+def bench_inserts(root: Path, big_store: MemoryStore, rng: np.random.Generator) -> dict:
+    store = MemoryStore(root / "inserts")
+    count = 100
+    policies = [policy_of_mb(0.5, seed) for seed in range(count)]
+    mb = sum(t.numel() * 4 for t in policies[0].values()) / 1e6
+    meta = EntryMetadata(success_rate=0.5, iterations=1)
+    embeddings = rng.normal(size=(count, DIM)).astype(np.float32)
+    elapsed = _timed(lambda: [store.insert(f"task {i}", embeddings[i], policies[i], meta) for i in range(count)])
+    # Into the 100k store every insert rewrites the 150 MB index file: the cost of a persisted flat index.
+    big = [_timed(lambda: big_store.insert("late task", rng.normal(size=DIM), policies[i], meta)) for i in range(5)]
+    return {"fresh_store": {"inserts": count, "model_mb": round(mb, 3), "inserts_per_s": round(count / elapsed, 1),
+                            "mb_per_s": round(count * mb / elapsed, 1), "mean_ms": round(1e3 * elapsed / count, 2)},
+            "into_100k_store_median_ms": round(1e3 * float(np.median(big)), 1)}
+
+
+def bench_warm_start(root: Path, rng: np.random.Generator, sha_gb_s: float) -> dict:
+    results = {}
+    for mb in MODEL_MB:
+        store = MemoryStore(root / f"warm_{mb}")
+        anchor = rng.normal(size=DIM).astype(np.float32)
+        policies = [policy_of_mb(mb, seed) for seed in range(3)]
+        for i, policy in enumerate(policies):
+            store.insert(f"task {i}", anchor + 0.1 * rng.normal(size=DIM), policy, EntryMetadata(success_rate=0.5, iterations=1))
+        size_mb = sum(t.numel() * t.element_size() for t in policies[0].values()) / 1e6
+        wanted = fingerprint(policies[0])
+        del policies
+        store.warm_start(anchor, k=3, fingerprint=wanted)  # page cache warm, as for a store in use
+        times = [_timed(lambda: store.warm_start(anchor, k=3, fingerprint=wanted)) for _ in range(3)]
+        seconds = float(np.median(times))
+        results[f"{mb}MB"] = {"model_mb": round(size_mb, 2), "seconds": round(seconds, 4),
+                              "input_mb_per_s": round(3 * size_mb / seconds, 1),
+                              "hash_check_share": round(min(1.0, 3 * size_mb / 1e3 / sha_gb_s / seconds), 2)}
+        store.close()
+    return results
+
+
+def bench_prune(root: Path, rng: np.random.Generator) -> dict:
+    store = MemoryStore(root / "prune")
+    centres = normalize(rng.normal(size=(200, DIM)))
+    task = rng.integers(0, 200, size=10_000)
+    embeddings = centres[task] + 0.3 / np.sqrt(DIM) * rng.normal(size=(10_000, DIM)).astype(np.float32)
+    weights = [tiny_state_dict(s) for s in range(100)]
+    items = [(f"task {task[i]}", embeddings[i], weights[i % 100],
+              EntryMetadata(success_rate=float(rng.uniform()), iterations=1)) for i in range(10_000)]
+    store.insert_many(items)
+    dry = _timed(lambda: store.prune(capacity=100, dry_run=True))
+    plan = None
+
+    def run():
+        nonlocal plan
+        plan = store.prune(capacity=100)
+
+    real = _timed(run)
+    kept_tasks = len({int(task[i - 1]) for i in plan.kept})
+    return {"entries": 10_000, "capacity": 100, "dry_run_s": round(dry, 2), "prune_s": round(real, 2),
+            "distinct_tasks_kept": kept_tasks, "left": len(store)}
+
+
+def markdown(r: dict) -> str:
+    lines = ["| entries | `retrieve` k=3 p50 / p99 | FAISS search p50 / p99 | numpy brute force p50 / p99 | top-3 agreement |",
+             "|---:|---:|---:|---:|---:|"]
+    for size in RETRIEVAL_SIZES:
+        x = r["retrieval"][str(size)]
+        cell = lambda d: f"{d['p50_us']:.0f} / {d['p99_us']:.0f} µs"
+        lines.append(f"| {size:,} | {cell(x['store_retrieve'])} | {cell(x['faiss_search'])} | {cell(x['numpy_brute_force'])} | {x['top3_agreement']:.0%} |")
+    ins = r["inserts"]["fresh_store"]
+    bulk = r["retrieval"]["bulk_insert_many"]
+    lines += ["", f"Inserts (durable, one at a time, {ins['model_mb']} MB policy): **{ins['inserts_per_s']}/s** "
+              f"({ins['mean_ms']} ms each); into the 100k store {r['inserts']['into_100k_store_median_ms']} ms each "
+              f"(the whole flat index file is rewritten). Bulk `insert_many`: {bulk['entries_per_s']:,.0f} entries/s "
+              f"({bulk['entries']:,} entries sharing {bulk['distinct_weight_files']} weights files).", "",
+              "| model size | `warm_start` k=3 | input read+mixed | share spent on hash checks |", "|---:|---:|---:|---:|"]
+    for key, x in r["warm_start"].items():
+        lines.append(f"| {x['model_mb']} MB | {1e3 * x['seconds']:.1f} ms | {x['input_mb_per_s']:,.0f} MB/s | {x['hash_check_share']:.0%} |")
+    p = r["prune"]
+    lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s; sha256: {r['sha256_gb_s']:.2f} GB/s (same run).", "",
+              f"Prune {p['entries']:,} → {p['capacity']}: {p['dry_run_s']} s scoring (dry run), {p['prune_s']} s with the deletes; "
+              f"the kept entries cover {p['distinct_tasks_kept']} of 200 tasks."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(r: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for key, label in (("store_retrieve", "MemoryStore.retrieve"), ("faiss_search", "FAISS search"), ("numpy_brute_force", "numpy brute force")):
+        ax.plot(RETRIEVAL_SIZES, [r["retrieval"][str(n)][key]["p50_us"] for n in RETRIEVAL_SIZES], marker="o", label=label)
+    ax.set(xscale="log", yscale="log", xlabel="entries", ylabel="p50 latency (µs), k=3, 1 thread")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", default="results/memory")
+    parser.add_argument("--queries", type=int, default=200)
+    parser.add_argument("--workdir", help="folder for the temporary stores (default: the system's temp folder)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    faiss.omp_set_num_threads(1)
+    record = BenchmarkRecord("memory_bench", notes=__doc__.split("\n\n", 2)[2].strip())
+    record.settings = {"dim": DIM, "queries": args.queries, "k": 3, "threads": 1,
+                       "extra_versions": {p: metadata.version(p) for p in ("alembic", "psycopg")}}
+    rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory(dir=args.workdir) as tmp:
+        root = Path(tmp)
+        record.results["memcpy_gb_s"] = round(memcpy_gb_s(), 2)
+        record.results["sha256_gb_s"] = round(sha256_gb_s(), 2)
+        record.results["retrieval"], big_store = bench_retrieval(root, args.queries, rng)
+        record.results["inserts"] = bench_inserts(root, big_store, rng)
+        big_store.close()
+        record.results["warm_start"] = bench_warm_start(root, rng, record.results["sha256_gb_s"])
+        record.results["prune"] = bench_prune(root, rng)
+    out = Path(args.out)
+    record.write(out / "memory_bench.json", markdown=markdown(record.results))
+    plot(record.results, out / "memory_bench_retrieval.png")
+    print(markdown(record.results))
+
+
+if __name__ == "__main__":
+    main()
