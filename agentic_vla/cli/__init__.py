@@ -22,6 +22,7 @@ SUBCOMMAND_MODULES = [
     "demo_cmd",
     "ui_cmd",
     "memory_cmd",
+    "decompose_cmd",
 ]
 
 

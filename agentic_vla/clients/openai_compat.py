@@ -91,9 +91,10 @@ def text_part(text: str) -> dict:
     return {"type": "text", "text": text}
 
 
-def image_part(image: Any, mime: str = "image/png") -> dict:
-    """An image as a base64 data URL: encoded bytes (PNG/JPEG, give ``mime``) or an HxWx3 uint8 array."""
+def image_part(image: Any, mime: str | None = None) -> dict:
+    """An image as a base64 data URL: encoded PNG/JPEG bytes or an HxWx3 uint8 array (sent as PNG)."""
     data = image if isinstance(image, bytes) else encode_png(image)
+    mime = mime or ("image/jpeg" if data.startswith(b"\xff\xd8") else "image/png")
     return {"type": "image_url", "image_url": {"url": f"data:{mime};base64,{base64.b64encode(data).decode()}"}}
 
 
