@@ -314,7 +314,7 @@ class _Planner:
 
     def _mentioned(self, mentions: list[_Mention]) -> None:
         self.mentions += mentions
-        if len(mentions) > 1:
+        if len(mentions) > 1 and mentions not in self.groups:
             self.groups.append(mentions)
 
     def _add(self, text: str, skill: str, obj: _Mention, target: str = "") -> None:
@@ -331,21 +331,21 @@ class _Planner:
 
     def add(self, clause: _Clause) -> None:
         transport = clause.kind in ("grasp", "pick", "lift", "place")
+        # Resolved pronouns count as mentions too: in "put the mug in it and close it" the second
+        # "it" is what the first one named.
         objects = clause.objects
         if isinstance(objects, _Pronoun):
             objects = self._resolve(objects, clause, [], prefer_held=transport)
-        else:
-            self._mentioned(objects)
+        self._mentioned(objects)
         description = ""
         for relation, ref in clause.descriptions:
             mentions = self._resolve(ref, clause, objects, False) if isinstance(ref, _Pronoun) else ref
-            self._mentioned(mentions if isinstance(ref, list) else [])
+            self._mentioned(mentions)
             description += "".join(f" {relation} {m.phrase}" for m in mentions)
-        target = clause.target
+        target = clause.target or []
         if isinstance(target, _Pronoun):
             target = self._resolve(target, clause, objects, prefer_held=False)
-        elif target:
-            self._mentioned(target)
+        self._mentioned(target)
         target = target[0] if target else None
         # "move the bowl to the plate" places it on the plate; a push goes "to" a place.
         relation = "on" if clause.kind == "place" and clause.relation == "to" else clause.relation
