@@ -1,0 +1,162 @@
+"""The progress-critic contract: per-sub-goal progress in [0, 1], scored where the episode runs.
+
+Adaptive Reward Synthesis scores a trajectory per sub-goal: a critic estimates, at a step t, how
+far the episode has got on each sub-goal k of the task, p_k(t) in [0, 1] (0: not started, 1:
+done). The rollout engine calls the critic inside each environment worker every
+``check_interval`` steps (16, paper Table 8), so a critic
+
+* is built *in* the worker from a picklable ``CriticConfig``: a kind and keyword options. A
+  spawned worker inherits none of the parent's runtime state, so a kind is either a built-in
+  name or an import path ``"package.module:Class"``, never an object registered at run time;
+* receives one ``CriticContext`` per call. It always carries the observation, instruction and
+  object names, which is all that a learned critic (observations only) or an HTTP VLAC-style
+  critic (the camera frames in ``obs`` plus the sub-goal texts) needs; ``env`` is the live
+  simulator, present where the call happens next to it, for privileged critics
+  (``requires_env = True``), which the engine must therefore run inside the worker;
+* gets ``begin_episode`` right after every reset, so that it can keep per-episode references
+  (start distances, the first frame a VLAC-style critic compares against);
+* is cheap: one call per 16 environment steps must cost far less than those steps (~0.1 s).
+
+Implementations: ``StateProgressCritic`` (kind ``"state"``, privileged simulator state, the
+embedded stand-in for VLAC). A learned critic reads ``obs["proprio"]``, ``obs["object_poses"]``
+and ``object_names``; an HTTP critic posts ``obs["agentview_image"]`` (camera mode) with each
+``SubGoal.text`` and validates the reply with ``check_progress``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from agentic_vla.errors import ConfigError
+from agentic_vla.subgoals import SubGoal
+
+BUILTIN_CRITICS = {
+    "state": "agentic_vla.critics.state_progress:StateProgressCritic",
+}
+
+
+@dataclass(frozen=True)
+class CriticContext:
+    """What a critic may look at, at one step of one episode."""
+
+    instruction: str
+    object_names: tuple[str, ...]
+    obs: Mapping[str, np.ndarray]  # the environment's observation dict (see agentic_vla.envs.base)
+    step: int = 0  # environment steps taken in this episode
+    env: Any = None  # the live ManipulationEnv, only where the call runs next to the simulator
+
+    @classmethod
+    def from_env(cls, env, obs: Mapping[str, np.ndarray], step: int = 0,
+                 instruction: str | None = None) -> "CriticContext":
+        return cls(instruction or env.task.instruction, tuple(env.object_names), obs, step, env)
+
+
+@runtime_checkable
+class ProgressCritic(Protocol):
+    name: str  # shown in logs and the UI; a stand-in says so
+    requires_env: bool  # True: needs ``CriticContext.env`` (privileged state)
+
+    def begin_episode(self, context: CriticContext, subgoals: Sequence[SubGoal]) -> None:
+        """Called once after each reset, before the first ``progress`` of the episode."""
+
+    def progress(self, context: CriticContext, subgoals: Sequence[SubGoal]) -> np.ndarray:
+        """(K,) float progress of each sub-goal in [0, 1], in the order given."""
+
+
+@dataclass
+class CriticConfig:
+    """A picklable recipe for a critic: ``make_critic(CriticConfig("state", {"lift_height": 0.05}))``."""
+
+    kind: str = "state"
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.kind not in BUILTIN_CRITICS and ":" not in self.kind:
+            raise ConfigError(
+                f"unknown critic kind {self.kind!r}: use one of {sorted(BUILTIN_CRITICS)} or an import "
+                "path 'package.module:Class' (importable in the environment worker processes)"
+            )
+        if not isinstance(self.options, dict):
+            raise ConfigError(f"CriticConfig.options must be a dict of keyword arguments, got {self.options!r}")
+
+
+def make_critic(config: CriticConfig) -> ProgressCritic:
+    """Build the critic a config describes (in whichever process calls this)."""
+    path = BUILTIN_CRITICS.get(config.kind, config.kind)
+    module_name, _, attr = path.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"cannot import critic {path!r}: {exc}") from exc
+    critic = cls(**config.options)
+    if not isinstance(critic, ProgressCritic):
+        raise ConfigError(f"{path} does not implement ProgressCritic (name, requires_env, begin_episode, progress)")
+    return critic
+
+
+def check_progress(values: Any, n_subgoals: int, critic_name: str) -> np.ndarray:
+    """A critic's answer as a (K,) float64 array in [0, 1], or a ValueError saying what is wrong."""
+    try:
+        array = np.asarray(values, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"critic {critic_name!r} returned non-numeric progress {values!r}") from exc
+    if array.shape != (n_subgoals,):
+        raise ValueError(f"critic {critic_name!r} returned {array.size} progress values for {n_subgoals} sub-goals")
+    if not np.all(np.isfinite(array)) or array.min() < 0.0 or array.max() > 1.0:
+        raise ValueError(f"critic {critic_name!r} returned progress outside [0, 1]: {array.tolist()}")
+    return array
+
+
+@dataclass
+class ProgressTrace:
+    """Progress of every sub-goal at the checked steps of one episode: what the reward stage scores."""
+
+    subgoals: tuple[SubGoal, ...]
+    critic: str
+    steps: list[int] = field(default_factory=list)
+    values: list[np.ndarray] = field(default_factory=list)
+
+    def record(self, step: int, values: np.ndarray) -> None:
+        self.steps.append(int(step))
+        self.values.append(check_progress(values, len(self.subgoals), self.critic))
+
+    def array(self) -> np.ndarray:
+        """(T, K) progress at ``steps``."""
+        return np.stack(self.values) if self.values else np.zeros((0, len(self.subgoals)))
+
+
+class ProgressMonitor:
+    """Runs a critic on its schedule over one episode, next to the environment.
+
+    ``start`` after reset, ``after_step`` after every environment step (it checks every
+    ``check_interval`` steps), ``finish`` at the end (which also scores the final state).
+    """
+
+    def __init__(self, critic: ProgressCritic, subgoals: Sequence[SubGoal], check_interval: int = 16) -> None:
+        if check_interval < 1:
+            raise ConfigError(f"check_interval must be a positive number of steps, got {check_interval}")
+        self.critic = critic
+        self.subgoals = tuple(subgoals)
+        self.check_interval = check_interval
+        self.trace = ProgressTrace(self.subgoals, critic.name)
+
+    def start(self, context: CriticContext) -> None:
+        self.trace = ProgressTrace(self.subgoals, self.critic.name)
+        self.critic.begin_episode(context, self.subgoals)
+        self._check(context)
+
+    def after_step(self, context: CriticContext) -> None:
+        if context.step % self.check_interval == 0:
+            self._check(context)
+
+    def finish(self, context: CriticContext) -> ProgressTrace:
+        if not self.trace.steps or self.trace.steps[-1] != context.step:
+            self._check(context)
+        return self.trace
+
+    def _check(self, context: CriticContext) -> None:
+        self.trace.record(context.step, self.critic.progress(context, self.subgoals))
