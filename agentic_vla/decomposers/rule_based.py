@@ -18,7 +18,7 @@ Not a lookup table of the registered tasks: any instruction built from the verbs
    -> (reach, grasp, lift,) place; open/close/turn on/turn off -> reach + that skill; push -> reach +
    push. Pronouns: "it" after put-like verbs is the held object ("pick up the bowl and place it"),
    otherwise the most recently mentioned thing ("put the bowl in the drawer and close it", "turn on the
-   stove and put the pot on it"); a bare "inside"/"in" takes the last mentioned container.
+   stove and put the pot on it"); so does a bare relation ("open the drawer and put the bowl inside").
 
 The place text names the spatial relation ("place the chocolate pudding to the right of the plate");
 ``target`` holds the reference object only ("plate"), which is what a critic can find in the scene.
@@ -110,7 +110,6 @@ class _Pronoun:
 @dataclass
 class _Clause:
     kind: str  # a value of _VERBS, "turn" resolved to turn_on/turn_off
-    verb: str
     text: str  # the clause as written, for error messages
     objects: list[_Mention] | _Pronoun
     descriptions: list[tuple[str, list[_Mention] | _Pronoun]] = field(default_factory=list)
@@ -122,7 +121,7 @@ def tokenize(text: str) -> list[str]:
     return _TOKEN.findall(text.lower())
 
 
-def _match(table: dict, tokens: list[str], i: int, longest: int):
+def _match(table: dict[tuple[str, ...], str], tokens: list[str], i: int, longest: int) -> tuple[str | None, int]:
     """The longest phrase of ``table`` starting at tokens[i]: (value, length) or (None, 0)."""
     for length in range(min(longest, len(tokens) - i), 0, -1):
         value = table.get(tuple(tokens[i:i + length]))
@@ -216,7 +215,7 @@ def _objects(tokens: list[str], i: int) -> tuple[list[_Mention] | _Pronoun | Non
     return mentions, i
 
 
-def _relation_object(tokens: list[str], i: int, relation: str):
+def _relation_object(tokens: list[str], i: int, relation: str) -> tuple[list[_Mention] | _Pronoun, int]:
     """The noun phrase after a relation; "between" takes two ("between the plate and the ramekin")."""
     np, i = _noun_phrase(tokens, i)
     if relation == "between" and isinstance(np, list) and tokens[i:i + 1] == ["and"]:
@@ -248,7 +247,7 @@ def _parse_body(tokens: list[str], i: int, kind: str, verb: str, text: str) -> t
             continue
         np, i = _relation_object(tokens, i + length, relation)
         relations.append((relation, np))
-    clause = _Clause(kind, verb, text, objects)
+    clause = _Clause(kind, text, objects)
     goes_somewhere = [k for k, (relation, _) in enumerate(relations) if relation != _SOURCE]
     if kind in ("place", "push") and goes_somewhere:
         clause.relation, clause.target = relations.pop(goes_somewhere[-1])
@@ -256,13 +255,22 @@ def _parse_body(tokens: list[str], i: int, kind: str, verb: str, text: str) -> t
     return clause, i
 
 
+def _find_verb(tokens: list[str]) -> tuple[int, str | None, int]:
+    """The clause's verb (position, kind, length), skipping what comes before it ("could you ...").
+    A verb must come before the first noun phrase: in "the open drawer", "open" is no verb."""
+    for k, token in enumerate(tokens):
+        kind, length = _verb_at(tokens, k)
+        if kind or token in _DETERMINERS:
+            return k, kind, length
+    return len(tokens), None, 0
+
+
 def parse_clauses(instruction: str) -> list[_Clause]:
     clauses = []
     for tokens in split_clauses(tokenize(instruction)):
-        start = next((k for k, t in enumerate(tokens) if _verb_at(tokens, k)[0] or t in _DETERMINERS), None)
-        if start is None or not _verb_at(tokens, start)[0]:
-            continue  # no verb before the first noun phrase: nothing to do in this clause ("thanks")
-        kind, length = _verb_at(tokens, start)
+        start, kind, length = _find_verb(tokens)
+        if kind is None:
+            continue  # nothing to do in this clause ("thanks")
         verb, text = " ".join(tokens[start:start + length]), " ".join(tokens)
         clause, i = _parse_body(tokens, start + length, kind, verb, text)
         clauses.append(clause)
