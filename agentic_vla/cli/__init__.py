@@ -53,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
         result = args.func(args)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # output piped into `head` and the like: stop quietly
+        sys.stderr.close()
+        return 0
     except AgenticVLAError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
