@@ -2,10 +2,13 @@
 
 Every task's goal is a conjunction of predicates (``env.privileged.goal_predicates()``):
 
-    ['in', obj, region] / ['on', obj, target]  -> pick obj, carry it above the target, lower, release
-    ['open', drawer_region] / ['close', ...]   -> pull / push the drawer's slide joint
-    ['close', 'microwave_1']                   -> swing the door shut
-    ['turnon', stove] / ['turnoff', stove]     -> grasp the knob and twist it about +z
+    ['in', obj, region] / ['on', obj, target]  -> pick obj, carry it above the target, lower until
+                                                  it lands, release
+    ['open', drawer_region] / ['close', ...]   -> grip the handle and pull / push the drawer front
+    ['turnon', stove]                          -> grasp the knob's handle and twist it about +z
+
+A goal with any other predicate (closing the microwave door of libero_10/9) gets no expert:
+``make_expert`` returns None rather than an expert that is bound to fail.
 
 ``plan_for_goal`` turns each predicate into phases of ``agentic_vla.experts.primitives`` and
 sequences them (open before putting something inside, put inside before closing, twist a knob
