@@ -53,6 +53,17 @@ class IndexFile:
         """Held while an index is rebuilt and written, so that two processes do not interleave."""
         return file_lock(self.lock_path)
 
+    def peek_generation(self) -> int | None:
+        """The generation in the file's header (unchecked), or None without a readable header."""
+        try:
+            with open(self.path, "rb") as f:
+                header = f.read(_HEADER.size)
+        except FileNotFoundError:
+            return None
+        if len(header) < _HEADER.size or header[:8] != _MAGIC:
+            return None
+        return _HEADER.unpack(header)[1]
+
     def load(self) -> tuple[faiss.IndexIDMap2, int]:
         """(index, generation) read from the file. Raises ``IndexFileError`` if unusable."""
         try:

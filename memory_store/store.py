@@ -220,16 +220,19 @@ class MemoryStore:
         """
         if encoder is not None and (not isinstance(encoder, str) or not encoder):
             raise InvalidInputError(f"encoder must be a non-empty name, got {encoder!r}")
+        items = list(items)
         rows: list[dict[str, Any]] = []
         files: dict[str, bytes] = {}
         with self._base(base) as (base_row, base_reader):
             for position, item in enumerate(items):
                 try:
+                    if not isinstance(item, (tuple, list)) or len(item) != 4:
+                        raise InvalidInputError("expected an (instruction, embedding, state_dict, metadata) tuple")
                     row, data = self._prepare(*item, base_row=base_row, base_reader=base_reader)
                 except InvalidInputError as exc:
+                    if len(items) == 1:
+                        raise
                     raise type(exc)(f"item {position}: {exc}") from exc
-                except TypeError as exc:
-                    raise InvalidInputError(f"item {position}: expected (instruction, embedding, state_dict, metadata)") from exc
                 rows.append(row)
                 files[row["weights_sha256"]] = data
         if not rows:
@@ -601,15 +604,20 @@ class MemoryStore:
         if self._index_generation == state.generation:
             return dim, state.encoder
         with self._index_file.locked():
-            try:
-                on_disk, disk_generation = self._index_file.load()
-            except IndexFileError:
-                on_disk, disk_generation = None, None
-            if on_disk is not None and on_disk.d != dim:
-                on_disk, disk_generation = None, None
-            if disk_generation == state.generation:
-                self._index, self._index_generation = on_disk, disk_generation
-                return dim, state.encoder
+            # Reading and checking a large file costs more than a catch-up of the index in memory,
+            # so the file is only loaded when it is current or there is nothing in memory.
+            on_disk = None
+            if self._index is None or self._index_file.peek_generation() == state.generation:
+                try:
+                    on_disk, disk_generation = self._index_file.load()
+                except IndexFileError:
+                    pass
+                else:
+                    if on_disk.d != dim:
+                        on_disk = None
+                    elif disk_generation == state.generation:
+                        self._index, self._index_generation = on_disk, disk_generation
+                        return dim, state.encoder
             start = self._index if self._index is not None else on_disk
             self._catch_up(start if start is not None else empty_index(dim), dim)
         return dim, state.encoder
