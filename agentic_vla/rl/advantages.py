@@ -1,0 +1,78 @@
+"""Group-relative advantages (GRPO) and SimpleVLA-RL's filter of groups without signal.
+
+A group is the G rollouts that started from one initial state. Within a group,
+
+    A_i = (R_i - mean_group(R)) / (std_group(R) + eps)
+
+with the unbiased standard deviation (as veRL, which SimpleVLA-RL builds on). Groups whose
+rewards do not differ carry no gradient signal and only add noise to the token mean, so they
+are dropped:
+
+* every group whose reward std is ~0 (below ``min_std``): all equal, dense rewards included;
+* with ``successes`` given (the binary success reward), also every group whose success rate lies
+  outside ``success_bounds`` (SimpleVLA-RL keeps [0.1, 0.9]). Pass successes only for that
+  reward: with ARS's dense rewards a group that failed everywhere still ranks its trajectories
+  by progress, which is the point of the dense reward;
+* singletons (no spread to normalise by).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Hashable, Sequence
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GroupStats:
+    group: Hashable
+    size: int
+    reward_mean: float
+    reward_std: float
+    success_rate: float | None
+    kept: bool
+    reason: str  # "kept", "singleton", "no reward variance", "success rate outside [lo, hi]"
+
+
+@dataclass
+class GroupAdvantages:
+    advantages: np.ndarray  # (N,) float32; 0 for episodes of dropped groups
+    keep: np.ndarray  # (N,) bool
+    groups: list[GroupStats]
+
+    @property
+    def n_kept(self) -> int:
+        return sum(g.kept for g in self.groups)
+
+
+def group_advantages(rewards: Sequence[float], group_ids: Sequence[Hashable], *,
+                     successes: Sequence[bool] | None = None, success_bounds: tuple[float, float] = (0.1, 0.9),
+                     min_std: float = 1e-6, eps: float = 1e-6) -> GroupAdvantages:
+    rewards = np.asarray(rewards, dtype=np.float64)
+    ids = list(group_ids)
+    if rewards.ndim != 1 or len(ids) != len(rewards):
+        raise ValueError(f"{rewards.size} rewards but {len(ids)} group ids: give one of each per episode")
+    if successes is not None and len(successes) != len(rewards):
+        raise ValueError(f"{len(successes)} successes for {len(rewards)} episodes")
+    low, high = success_bounds
+    advantages = np.zeros(len(rewards))
+    keep = np.zeros(len(rewards), dtype=bool)
+    stats = []
+    for group in dict.fromkeys(ids):
+        members = np.array([i for i, g in enumerate(ids) if g == group])
+        r = rewards[members]
+        std = float(r.std(ddof=1)) if len(r) > 1 else 0.0
+        rate = float(np.mean([successes[i] for i in members])) if successes is not None else None
+        if len(r) < 2:
+            reason = "singleton"
+        elif std < min_std:
+            reason = "no reward variance"
+        elif rate is not None and not low <= rate <= high:
+            reason = f"success rate outside [{low}, {high}]"
+        else:
+            reason = "kept"
+            advantages[members] = (r - r.mean()) / (std + eps)
+            keep[members] = True
+        stats.append(GroupStats(group, len(r), float(r.mean()), std, rate, reason == "kept", reason))
+    return GroupAdvantages(advantages.astype(np.float32), keep, stats)

@@ -1,0 +1,207 @@
+"""Stage: one GRPO update of the policy from recorded rollouts.
+
+Input: episodes from ``agentic_vla.rollout`` run with ``EpisodeRequest(record=True)``, one
+reward per episode (``tasks/reward.py``) and one group id per episode (the initial state the
+group shares). Every ``Decision`` holds the observation, the sampled chunk of tokens (H, 7), their
+log-probs under the rollout policy at the rollout temperature, and ``n_executed``: how many of the
+chunk's actions ran before the next decision or the end. Only those affected the environment, so
+only their tokens are credited with the episode's advantage; the rest are masked out.
+
+The update: group-relative advantages with SimpleVLA-RL's filter (``agentic_vla.rl.advantages``),
+then ``epochs`` passes of shuffled minibatches of decisions, each an AdamW step on the clipped
+objective (``agentic_vla.rl.grpo_loss``) with gradient-norm clipping. Log-probs are recomputed with
+``policy.log_prob`` at the same temperature as the rollout and in eval mode (no dropout), so that
+before the first step the ratio is exactly 1; ``update/initial_approx_kl`` checks that.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Hashable, Sequence
+
+import numpy as np
+import torch
+from prefect import task
+from prefect.cache_policies import NO_CACHE
+
+from agentic_vla.errors import ConfigError
+from agentic_vla.policy import PolicyInput, collate
+from agentic_vla.rl import GRPOLoss, GroupStats, group_advantages
+from agentic_vla.rollout import Episode
+from tasks.artifacts import publish_table
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class GRPOConfig:
+    group_size: int = 8  # rollouts per initial state
+    batch_size: int = 32  # rollouts per iteration (batch_size / group_size groups)
+    temperature: float = 1.2  # rollout sampling temperature; the update recomputes log-probs at it
+    # 1e-4 for the ~0.7M-parameter TinyVLA (the CPU calibration run in PLATFORM.md: KL ~0.02 per
+    # iteration); SimpleVLA-RL's 5e-6 is for a 7B model.
+    lr: float = 1e-4
+    weight_decay: float = 0.0
+    epochs: int = 2  # passes over the iteration's decisions
+    minibatch_size: int = 128  # decisions per optimizer step
+    clip_low: float = 0.2
+    clip_high: float = 0.28
+    kl_coef: float = 0.0  # > 0 needs a reference policy
+    max_grad_norm: float = 1.0
+    success_bounds: tuple[float, float] = (0.1, 0.9)  # SimpleVLA-RL's filter, for binary rewards
+    min_group_std: float = 1e-6  # groups whose rewards differ less carry no signal
+    adv_eps: float = 1e-6
+    seed: int = 0  # minibatch shuffling
+
+    def __post_init__(self) -> None:
+        self.success_bounds = tuple(self.success_bounds)
+        for name in ("group_size", "batch_size", "epochs", "minibatch_size"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ConfigError(f"GRPOConfig.{name} must be a positive integer, got {value!r}")
+        if self.group_size < 2:
+            raise ConfigError("GRPOConfig.group_size must be at least 2: advantages are relative within a group")
+        if self.batch_size % self.group_size:
+            raise ConfigError(f"GRPOConfig.batch_size={self.batch_size} must be a multiple of "
+                              f"group_size={self.group_size} (whole groups per iteration)")
+        for name in ("temperature", "lr", "max_grad_norm", "adv_eps"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"GRPOConfig.{name} must be positive, got {getattr(self, name)}")
+        if self.weight_decay < 0 or self.min_group_std < 0:
+            raise ConfigError("GRPOConfig.weight_decay and min_group_std must be >= 0")
+        low, high = self.success_bounds
+        if not 0.0 <= low <= high <= 1.0:
+            raise ConfigError(f"GRPOConfig.success_bounds must satisfy 0 <= low <= high <= 1, got {self.success_bounds}")
+        GRPOLoss(self.clip_low, self.clip_high, self.kl_coef)  # validates the loss coefficients
+
+    @property
+    def n_groups(self) -> int:
+        return self.batch_size // self.group_size
+
+
+@dataclass
+class UpdateBatch:
+    """Every decision of the kept episodes, flattened: M rows."""
+
+    inputs: PolicyInput
+    tokens: torch.Tensor  # (M, H, D) long
+    old_log_probs: torch.Tensor  # (M, H, D)
+    mask: torch.Tensor  # (M, H) bool: the chunk position was executed
+    advantages: torch.Tensor  # (M,) the episode's advantage
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def select(self, index: torch.Tensor) -> "UpdateBatch":
+        return UpdateBatch(self.inputs.select(index), self.tokens[index], self.old_log_probs[index],
+                           self.mask[index], self.advantages[index])
+
+
+def build_update_batch(episodes: Sequence[Episode], advantages: np.ndarray, keep: np.ndarray) -> UpdateBatch:
+    rows = [(episode, decision, float(advantages[i])) for i, episode in enumerate(episodes) if keep[i]
+            for decision in episode.decisions]
+    if not rows:
+        raise ValueError("no decisions to learn from: record the rollouts with EpisodeRequest(record=True)")
+    inputs = collate([d.obs for _, d, _ in rows], [list(e.object_names) for e, _, _ in rows],
+                     [e.instruction for e, _, _ in rows], [d.suggestion for _, d, _ in rows])
+    tokens = torch.from_numpy(np.stack([d.tokens for _, d, _ in rows])).long()
+    executed = torch.tensor([d.n_executed for _, d, _ in rows])
+    mask = torch.arange(tokens.shape[1]).unsqueeze(0) < executed.unsqueeze(1)
+    return UpdateBatch(inputs, tokens, torch.from_numpy(np.stack([d.log_probs for _, d, _ in rows])).float(),
+                       mask, torch.tensor([a for _, _, a in rows], dtype=torch.float32))
+
+
+@dataclass
+class UpdateResult:
+    metrics: dict[str, float]
+    groups: list[GroupStats]
+
+
+def make_optimizer(policy, config: GRPOConfig) -> torch.optim.Optimizer:
+    """AdamW over the trainable weights. Keep one across iterations (and checkpoint its state)."""
+    params = [p for p in policy.parameters() if p.requires_grad]
+    return torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+
+
+def grpo_update(policy, episodes: Sequence[Episode], rewards: Sequence[float], group_ids: Sequence[Hashable],
+                config: GRPOConfig, *, successes: Sequence[bool] | None = None,
+                optimizer: torch.optim.Optimizer | None = None, reference=None,
+                generator: torch.Generator | None = None) -> UpdateResult:
+    """One GRPO iteration's update of ``policy`` in place; returns the logged metrics.
+
+    ``successes``: give the episodes' success flags when ``rewards`` is the binary success reward,
+    to apply SimpleVLA-RL's success-rate filter; leave None for dense rewards (see
+    ``agentic_vla.rl.advantages``). ``reference``: the frozen reference policy for the KL term.
+    """
+    if len(episodes) != len(rewards):
+        raise ValueError(f"{len(episodes)} episodes but {len(rewards)} rewards")
+    if config.kl_coef > 0 and reference is None:
+        raise ConfigError("GRPOConfig.kl_coef > 0 needs a reference policy (pass reference=...)")
+    groups = group_advantages(rewards, group_ids, successes=successes, success_bounds=config.success_bounds,
+                              min_std=config.min_group_std, eps=config.adv_eps)
+    rewards = np.asarray(rewards, dtype=np.float64)
+    metrics = {
+        "rollout/reward_mean": float(rewards.mean()),
+        "rollout/reward_std": float(rewards.std()),
+        "rollout/success_rate": float(np.mean([e.success for e in episodes])),
+        "rollout/episode_length": float(np.mean([e.length for e in episodes])),
+        "groups/kept": float(groups.n_kept),
+        "groups/dropped": float(len(groups.groups) - groups.n_kept),
+        "update/steps": 0.0,
+    }
+    if groups.n_kept == 0:
+        logger.info("GRPO update skipped: no group has reward signal (%s)",
+                    "; ".join(f"{g.group}: {g.reason}" for g in groups.groups))
+        return UpdateResult(metrics, groups.groups)
+
+    policy.eval()  # no dropout: the recomputed log-probs must match the rollout's
+    batch = build_update_batch(episodes, groups.advantages, groups.keep)
+    loss_fn = GRPOLoss(config.clip_low, config.clip_high, config.kl_coef)
+    optimizer = optimizer or make_optimizer(policy, config)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    generator = generator or torch.Generator().manual_seed(config.seed)
+    logged: dict[str, list[float]] = {}
+    for _epoch in range(config.epochs):
+        order = torch.randperm(len(batch), generator=generator)
+        for start in range(0, len(batch), config.minibatch_size):
+            mb = batch.select(order[start:start + config.minibatch_size])
+            log_probs = policy.log_prob(mb.inputs, mb.tokens, config.temperature)
+            with torch.no_grad():
+                entropy = policy.entropy(mb.inputs, config.temperature)
+                ref = None if reference is None else reference.log_prob(mb.inputs, mb.tokens, config.temperature)
+            loss, step_metrics = loss_fn(log_probs, mb.old_log_probs, mb.advantages, mb.mask, ref, entropy)
+            if not torch.isfinite(loss):  # stop before a NaN reaches the weights
+                raise FloatingPointError(f"GRPO loss is {loss.item()} (metrics {step_metrics})")
+            if not logged:
+                metrics["update/initial_approx_kl"] = step_metrics["losses/approx_kl"]
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            step_metrics["update/grad_norm"] = float(torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm))
+            optimizer.step()
+            for key, value in step_metrics.items():
+                logged.setdefault(key, []).append(value)
+
+    if metrics["update/initial_approx_kl"] > 1e-3:
+        logger.warning("GRPO: approx_kl %.3g before the first step: the rollout log-probs disagree with the "
+                       "policy's (a different temperature than %.2f, dropout on, or a policy changed since the "
+                       "rollout)", metrics["update/initial_approx_kl"], config.temperature)
+    metrics.update({key: float(np.mean(values)) for key, values in logged.items()})
+    metrics["update/steps"] = float(len(logged["losses/policy_loss"]))
+    metrics["update/decisions"] = float(len(batch))
+    metrics["update/tokens"] = float(batch.mask.sum() * batch.tokens.shape[-1])
+    return UpdateResult(metrics, groups.groups)
+
+
+@task(name="grpo-update", cache_policy=NO_CACHE)
+def grpo_update_task(policy, episodes: Sequence[Episode], rewards: Sequence[float], group_ids: Sequence[Hashable],
+                     config: GRPOConfig, successes: Sequence[bool] | None = None,
+                     optimizer: torch.optim.Optimizer | None = None, reference=None) -> dict[str, float]:
+    result = grpo_update(policy, episodes, rewards, group_ids, config, successes=successes,
+                         optimizer=optimizer, reference=reference)
+    publish_table([{"group": str(g.group), "size": g.size, "reward_mean": round(g.reward_mean, 4),
+                    "reward_std": round(g.reward_std, 4), "success_rate": g.success_rate, "kept": g.kept,
+                    "reason": g.reason} for g in result.groups], "grpo-groups", "GRPO groups and the filter")
+    publish_table([{"metric": k, "value": round(v, 6)} for k, v in sorted(result.metrics.items())],
+                  "grpo-metrics", "GRPO update metrics")
+    return result.metrics
