@@ -193,11 +193,13 @@ def markdown(r: dict) -> str:
               f"({ins['mean_ms']} ms each); into the 100k store {r['inserts']['into_100k_store_median_ms']} ms each "
               f"(the whole flat index file is rewritten). Bulk `insert_many`: {bulk['entries_per_s']:,.0f} entries/s "
               f"({bulk['entries']:,} entries sharing {bulk['distinct_weight_files']} weights files).", "",
-              "| model size | `warm_start` k=3 | input read+mixed | share spent on hash checks |", "|---:|---:|---:|---:|"]
+              "| model size | `warm_start` k=3 | input read+mixed | est. share spent on sha256 checks |", "|---:|---:|---:|---:|"]
     for key, x in r["warm_start"].items():
         lines.append(f"| {x['model_mb']} MB | {1e3 * x['seconds']:.1f} ms | {x['input_mb_per_s']:,.0f} MB/s | {x['hash_check_share']:.0%} |")
     p = r["prune"]
-    lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s; sha256: {r['sha256_gb_s']:.2f} GB/s (same run).", "",
+    load = r["load_average_1min"]
+    lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s; sha256: {r['sha256_gb_s']:.2f} GB/s (same run; "
+              f"load average {load['start']} → {load['end']} on {os.cpu_count()} shared cores).", "",
               f"Prune {p['entries']:,} → {p['capacity']}: {p['dry_run_s']} s scoring (dry run), {p['prune_s']} s with the deletes; "
               f"the kept entries cover {p['distinct_tasks_kept']} of 200 tasks."]
     return "\n".join(lines) + "\n"
@@ -230,6 +232,8 @@ def main() -> None:
     record = BenchmarkRecord("memory_bench", notes=__doc__.split("\n\n", 2)[2].strip())
     record.settings = {"dim": DIM, "queries": args.queries, "k": 3, "threads": 1,
                        "extra_versions": {p: metadata.version(p) for p in ("alembic", "psycopg")}}
+    # The machine is shared: the load says how much the other processes may have slowed this run.
+    record.results["load_average_1min"] = {"start": round(os.getloadavg()[0], 2)}
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory(dir=args.workdir) as tmp:
         root = Path(tmp)
@@ -240,6 +244,7 @@ def main() -> None:
         big_store.close()
         record.results["warm_start"] = bench_warm_start(root, rng, record.results["sha256_gb_s"])
         record.results["prune"] = bench_prune(root, rng)
+    record.results["load_average_1min"]["end"] = round(os.getloadavg()[0], 2)
     out = Path(args.out)
     record.write(out / "memory_bench.json", markdown=markdown(record.results))
     plot(record.results, out / "memory_bench_retrieval.png")
