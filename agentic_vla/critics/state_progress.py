@@ -266,7 +266,8 @@ class StateProgressCritic:
         if skill in ARTICULATED:
             joints = self._joints(env, entity, skill, subgoal.object)
             if not joints:
-                return Resolution(subgoal, FALLBACK, entity.key, note=f"{note}: it has no joint to {skill.replace('_', ' ')}")
+                verb = skill.replace("_", " ")
+                return Resolution(subgoal, FALLBACK, entity.key, note=f"{note}: it has no joint to {verb}")
             return Resolution(subgoal, skill, entity.key, joints=joints, note=note)
         if skill in ("place", "push"):
             return self._resolve_target(env, scene, subgoal, entity, note)

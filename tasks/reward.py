@@ -1,0 +1,261 @@
+"""Stage: trajectory rewards (Adaptive Reward Synthesis and its baselines) and capability estimates.
+
+Inputs per episode: the environment's success and, for the dense rewards, the ``ProgressTrace``
+its progress critic recorded (p_k at step 0, every ``check_interval`` steps and at the end; see
+``agentic_vla.critics``). Reward kinds, each a run of the same flow:
+
+* ``ars``: sub-goals weighted by how far the policy still is from mastering them (the method);
+* ``uniform``: the ARS pipeline with equal weights 1/K, the control for the capability weighting
+  (under GRPO's per-group normalisation it ranks a group exactly as ``progress`` does; they differ
+  only in scale);
+* ``progress``: summed progress, no sub-goal weights;
+* ``binary``: success only (SimpleVLA-RL).
+
+Algorithm 1's order: rewards use the capabilities of the iteration *before* the update; the
+capability update (``update_capabilities``) runs after the policy update.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from prefect import task
+from prefect.cache_policies import NO_CACHE
+
+from agentic_vla.critics import ProgressTrace
+from agentic_vla.errors import ConfigError
+from agentic_vla.subgoals import SubGoal
+from tasks.artifacts import publish_media, publish_table
+
+REWARD_KINDS = ("ars", "binary", "progress", "uniform")
+
+
+@dataclass
+class RewardConfig:
+    kind: str = "ars"  # "ars" | "binary" | "progress" | "uniform"
+    alpha: float = 0.9  # capability EMA coefficient (paper)
+    success_threshold: float = 0.9  # progress at which a sub-goal counts as achieved
+    check_interval: int = 16  # env steps between progress checks (paper, Table 8)
+    milestone_interval: int = 64  # env steps between milestones: achievement checks (paper, Table 8)
+
+    def __post_init__(self) -> None:
+        if self.kind not in REWARD_KINDS:
+            raise ConfigError(f"RewardConfig.kind must be one of {', '.join(REWARD_KINDS)}, got {self.kind!r}")
+        if not 0.0 <= self.alpha < 1.0:
+            raise ConfigError(f"RewardConfig.alpha must lie in [0, 1), got {self.alpha}")
+        if not 0.0 < self.success_threshold <= 1.0:
+            raise ConfigError(f"RewardConfig.success_threshold must lie in (0, 1], got {self.success_threshold}")
+        for name in ("check_interval", "milestone_interval"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ConfigError(f"RewardConfig.{name} must be a positive number of steps, got {value!r}")
+        if self.milestone_interval % self.check_interval:
+            raise ConfigError(
+                f"RewardConfig.milestone_interval={self.milestone_interval} must be a multiple of "
+                f"check_interval={self.check_interval}: milestones are read from the progress checks"
+            )
+
+    @property
+    def needs_critic(self) -> bool:
+        return self.kind != "binary"
+
+
+# ---------------------------------------------------------------------- from traces to deltas
+def progress_deltas(trace: ProgressTrace) -> np.ndarray:
+    """Delta_k, the progress gain on sub-goal k over the trajectory, (K,) in [0, 1]:
+
+        Delta_k = max_t p_k(t) - p_k(0),   t over the trace's checks (0, 16, 32, ..., T)
+
+    with p_k(t) the progress critic's estimate on sub-goal k at step t. The maximum, not the last
+    value, because sub-goals are sequential: reaching the first of two objects is progress that
+    moving on to the second must not take back.
+    """
+    values = trace.array()
+    if not len(values):
+        raise ValueError("an empty progress trace: the critic never ran for this episode")
+    return values.max(axis=0) - values[0]
+
+
+def subgoal_achieved(trace: ProgressTrace, config: RewardConfig) -> np.ndarray:
+    """(K,) bool: sub-goal k reached ``success_threshold`` at a milestone (every
+    ``milestone_interval`` steps after the start) or at the episode's end."""
+    values = trace.array()
+    steps = np.asarray(trace.steps)
+    at_milestone = ((steps > 0) & (steps % config.milestone_interval == 0)) | (steps == steps.max())
+    return (values[at_milestone] >= config.success_threshold).any(axis=0)
+
+
+# ---------------------------------------------------------------------- rewards
+def ars_reward(deltas: np.ndarray, weights: np.ndarray) -> float:
+    """R = sum_k w_k * Delta_k  (Adaptive Reward Synthesis)."""
+    deltas, weights = np.asarray(deltas, dtype=np.float64), np.asarray(weights, dtype=np.float64)
+    if deltas.shape != weights.shape:
+        raise ValueError(f"{deltas.size} deltas but {weights.size} weights: one per sub-goal")
+    return float(weights @ deltas)
+
+
+def progress_reward(deltas: np.ndarray) -> float:
+    """R = sum_k Delta_k: progress without sub-goal weights (baseline)."""
+    return float(np.sum(deltas))
+
+
+def binary_reward(success: bool) -> float:
+    """R = 1 on success, else 0 (SimpleVLA-RL)."""
+    return float(bool(success))
+
+
+def uniform_weights(n_subgoals: int) -> np.ndarray:
+    """w_k = 1 / K for every sub-goal (control for ARS's capability weighting)."""
+    return np.full(n_subgoals, 1.0 / n_subgoals)
+
+
+class CapabilityTracker:
+    """Per-sub-goal capability estimates c_k and the ARS weights w_k = 1 - c_k.
+
+    After each iteration, with s_k the fraction of that iteration's trajectories that achieved
+    sub-goal k:
+
+        c_k <- alpha * c_k + (1 - alpha) * s_k
+
+    c_k starts at 0 (every sub-goal weighted fully). One update per iteration, not per
+    trajectory: per trajectory, a batch of 32 would leave alpha^32 = 3% of the old estimate and c
+    would only echo the last batch.
+    """
+
+    def __init__(self, subgoals: Sequence[SubGoal], alpha: float = 0.9, initial: float = 0.0) -> None:
+        if not subgoals:
+            raise ValueError("a capability tracker needs at least one sub-goal")
+        if not 0.0 <= alpha < 1.0:
+            raise ConfigError(f"alpha must lie in [0, 1), got {alpha}")
+        self.subgoals = tuple(subgoals)
+        self.alpha = alpha
+        self.capabilities = np.full(len(subgoals), float(initial))
+        self.history: list[dict] = []  # one row per update: the paper's Figure 3 curves
+
+    @property
+    def weights(self) -> np.ndarray:
+        return 1.0 - self.capabilities
+
+    def update(self, achieved: np.ndarray) -> np.ndarray:
+        """``achieved``: (N, K) bool per trajectory (or (K,) success rates); returns the new c."""
+        achieved = np.asarray(achieved, dtype=np.float64)
+        rates = achieved.mean(axis=0) if achieved.ndim == 2 else achieved
+        if rates.shape != self.capabilities.shape:
+            raise ValueError(f"achievement for {rates.size} sub-goals, tracker has {self.capabilities.size}")
+        self.capabilities = self.alpha * self.capabilities + (1.0 - self.alpha) * rates
+        self.history.append({"iteration": len(self.history) + 1, "success_rate": rates.tolist(),
+                             "capability": self.capabilities.tolist(), "weight": self.weights.tolist()})
+        return self.capabilities
+
+    def state_dict(self) -> dict:
+        return {"subgoals": [s.to_dict() for s in self.subgoals], "alpha": self.alpha,
+                "capabilities": self.capabilities.tolist(), "history": list(self.history)}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> "CapabilityTracker":
+        tracker = cls([SubGoal.from_dict(s) for s in state["subgoals"]], state["alpha"])
+        tracker.capabilities = np.asarray(state["capabilities"], dtype=np.float64)
+        tracker.history = list(state["history"])
+        return tracker
+
+
+def reward_weights(config: RewardConfig, tracker: CapabilityTracker | None, n_subgoals: int) -> np.ndarray | None:
+    """The sub-goal weights a reward kind uses (None for the binary reward)."""
+    if config.kind == "ars":
+        if tracker is None:
+            raise ValueError("the ARS reward needs a CapabilityTracker")
+        return tracker.weights
+    if config.kind == "uniform":
+        return uniform_weights(n_subgoals)
+    if config.kind == "progress":
+        return np.ones(n_subgoals)  # implicit in progress_reward; reported for the UI
+    return None
+
+
+@dataclass
+class RewardBatch:
+    rewards: np.ndarray  # (N,)
+    successes: np.ndarray  # (N,) bool, the environment's own check
+    deltas: np.ndarray | None = None  # (N, K), dense kinds only
+    achieved: np.ndarray | None = None  # (N, K) bool, dense kinds only
+    weights: np.ndarray | None = None  # (K,) used for this batch
+    subgoals: tuple[SubGoal, ...] = field(default_factory=tuple)
+
+    def rows(self) -> list[dict]:
+        """Per sub-goal: mean gain, achievement rate and weight (for the UI)."""
+        if self.deltas is None:
+            return []
+        return [{"subgoal": s.text, "mean_delta": round(float(self.deltas[:, k].mean()), 4),
+                 "achieved": round(float(self.achieved[:, k].mean()), 4),
+                 "weight": round(float(self.weights[k]), 4)} for k, s in enumerate(self.subgoals)]
+
+
+def compute_rewards(successes: Sequence[bool], traces: Sequence[ProgressTrace] | None, config: RewardConfig,
+                    tracker: CapabilityTracker | None = None) -> RewardBatch:
+    """One reward per episode, by ``config.kind``."""
+    successes = np.asarray(successes, dtype=bool)
+    if not config.needs_critic:
+        return RewardBatch(np.array([binary_reward(s) for s in successes]), successes)
+    if traces is None or len(traces) != len(successes):
+        raise ValueError(f"the {config.kind!r} reward needs one progress trace per episode "
+                         f"({len(successes)} episodes, {0 if traces is None else len(traces)} traces)")
+    subgoals = traces[0].subgoals
+    if any(t.subgoals != subgoals for t in traces):
+        raise ValueError("progress traces of one batch must score the same sub-goals")
+    deltas = np.stack([progress_deltas(t) for t in traces])
+    achieved = np.stack([subgoal_achieved(t, config) for t in traces])
+    weights = reward_weights(config, tracker, len(subgoals))
+    if config.kind == "progress":
+        rewards = np.array([progress_reward(d) for d in deltas])
+    else:
+        rewards = np.array([ars_reward(d, weights) for d in deltas])
+    return RewardBatch(rewards, successes, deltas, achieved, weights, subgoals)
+
+
+def update_capabilities(tracker: CapabilityTracker, batch: RewardBatch) -> np.ndarray:
+    if batch.achieved is None:
+        raise ValueError("capabilities are estimated from sub-goal achievement: use a dense reward kind")
+    return tracker.update(batch.achieved)
+
+
+def plot_capability_curves(tracker: CapabilityTracker, path: str | Path) -> Path:
+    """Capability c_k and weight w_k per sub-goal over iterations (the paper's Figure 3)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    iterations = [h["iteration"] for h in tracker.history]
+    fig, (ax_c, ax_w) = plt.subplots(1, 2, figsize=(9, 3.2), sharex=True)
+    for k, subgoal in enumerate(tracker.subgoals):
+        ax_c.plot(iterations, [h["capability"][k] for h in tracker.history], label=subgoal.text)
+        ax_w.plot(iterations, [h["weight"][k] for h in tracker.history])
+    ax_c.set(xlabel="iteration", ylabel="capability c_k", ylim=(0, 1))
+    ax_w.set(xlabel="iteration", ylabel="weight w_k = 1 - c_k", ylim=(0, 1))
+    ax_c.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+@task(name="compute-rewards", cache_policy=NO_CACHE, task_run_name="rewards ({config.kind})")
+def compute_rewards_task(successes: Sequence[bool], traces: Sequence[ProgressTrace] | None, config: RewardConfig,
+                         tracker: CapabilityTracker | None = None) -> RewardBatch:
+    batch = compute_rewards(successes, traces, config, tracker)
+    publish_table(batch.rows(), f"rewards-{config.kind}", "per sub-goal: mean progress gain, achievement, weight")
+    return batch
+
+
+@task(name="update-capabilities", cache_policy=NO_CACHE)
+def update_capabilities_task(tracker: CapabilityTracker, batch: RewardBatch, plot_path: str | None = None) -> list[float]:
+    capabilities = update_capabilities(tracker, batch)
+    publish_table([{"subgoal": s.text, "capability": round(float(c), 4), "weight": round(1.0 - float(c), 4)}
+                   for s, c in zip(tracker.subgoals, capabilities)], "capabilities", "c_k and w_k after this iteration")
+    if plot_path is not None:
+        publish_media(plot_capability_curves(tracker, plot_path), "capability-curves", "Capabilities and weights")
+    return capabilities.tolist()
