@@ -19,41 +19,52 @@ import numpy as np
 from agentic_vla.envs.base import TaskSpec
 from agentic_vla.experts.primitives import (
     Context, Phase, SetHeading, WaypointExpert, centre_grasp, fingers_along, object_box, on_object, pick,
-    place, yaw_of,
+    place, scene_boxes, yaw_of,
 )
 
 SUITES = ("libero_object", "libero_spatial")
 HAND_OPENING = 0.08  # distance between the open finger pads
 RIM_DEPTH = 0.015  # how far below a rim the finger tips close
+HAND_ABOVE_TIPS = 0.05  # the hand's underside is this far above the finger tips
+HAND_HALF_LENGTH = 0.10  # the hand reaches this far either way along the finger axis
 TRANSIT_CLEARANCE = 0.04  # gap kept between a carried object and the top of what it passes over
 
 
 def _rim_grasp(ctx: Context, obj: str) -> tuple[Callable[[Context], np.ndarray], np.ndarray]:
     """Grasp point on the rim of a wide open object (bowl), and the finger axis to use there.
 
-    The fingers keep their current heading (no wrist turn); of the two rim points on that
-    axis, the one farther from every other object is taken, so the outer finger has room.
+    A bowl may stand in a drawer or next to a cabinet, and the hand is ~20 cm long along its
+    finger axis: of the rim points reachable with at most a quarter turn of the wrist, the one
+    whose fingers and hand stay farthest from every obstacle at their height is taken.
     """
     box = object_box(ctx, obj)
-    rot = ctx.target_rot
-    axis = np.array([rot[0, 0], rot[1, 0], 0.0])
-    axis /= np.linalg.norm(axis)
+    grasp_z = box.top - RIM_DEPTH
     radius = float(box.half[:2].max())
-    others = [ctx.priv.object_pos(n)[:2] for n in ctx.env.object_names if n != obj and not _is_fixture(ctx, n)]
+    obstacles = scene_boxes(ctx, exclude=[obj])
+    finger_level = [b for b in obstacles if b.top > grasp_z + 0.005]
+    hand_level = [b for b in obstacles if b.top > grasp_z + HAND_ABOVE_TIPS]
+    yaw0 = yaw_of(ctx.target_rot)
+    best = None
+    for turn in np.deg2rad([0.0, 45.0, -45.0, 90.0]):
+        axis = np.array([np.cos(yaw0 + turn), np.sin(yaw0 + turn)])
+        for side in (1.0, -1.0):
+            # The fingers close on the wall: the gripper centre sits a little inside the outer edge.
+            point = box.center[:2] + side * (radius - 0.008) * axis
+            fingers = [point + 0.5 * HAND_OPENING * axis * s for s in (1.0, -1.0)]
+            hand = [point + t * axis for t in np.linspace(-HAND_HALF_LENGTH, HAND_HALF_LENGTH, 9)]
+            score = min([_distance(p, b) for p in fingers for b in finger_level]
+                        + [_distance(p, b) for p in hand for b in hand_level], default=np.inf)
+            if best is None or score > best[0] + 0.01:  # prefer less wrist turn unless clearly better
+                best = (score, point, axis)
+    _, point, axis = best
+    offset = np.r_[point, grasp_z] - ctx.priv.object_pos(obj)
+    return on_object(obj, offset), axis
 
-    def clearance(point: np.ndarray) -> float:
-        return min((np.linalg.norm(point[:2] - o) for o in others), default=np.inf)
 
-    # The fingers close on the wall: put the gripper centre a little inside the outer edge.
-    candidates = [box.center + s * (radius - 0.008) * axis for s in (1.0, -1.0)]
-    point = max(candidates, key=clearance)
-    point[2] = box.top - RIM_DEPTH
-    return on_object(obj, point - ctx.priv.object_pos(obj)), axis[:2]
-
-
-def _is_fixture(ctx: Context, name: str) -> bool:
-    raw_name = next(o.raw_name for o in ctx.env.objects if name in (o.name, o.raw_name))
-    return raw_name in ctx.env.raw.fixtures_dict
+def _distance(point: np.ndarray, box) -> float:
+    """xy distance from a point to a box's footprint (0 inside)."""
+    local = box.rot[:2, :2].T @ (point - box.center[:2])
+    return float(np.linalg.norm(np.maximum(np.abs(local) - box.half[:2], 0.0)))
 
 
 def _goal_point(ctx: Context, obj: str, predicate: list[str]) -> tuple[np.ndarray, float]:

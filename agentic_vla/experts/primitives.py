@@ -108,9 +108,11 @@ def orientation_action(current: np.ndarray, target: np.ndarray, gain: float = RO
 
 
 def position_action(eef: np.ndarray, target: np.ndarray, gain: float = POS_GAIN,
-                    speed: float = 1.0) -> np.ndarray:
+                    speed: float = 1.0, bias: np.ndarray | None = None) -> np.ndarray:
     """P-control toward ``target``, scaled (not clipped per axis) so the path stays straight."""
     a = gain * (np.asarray(target, dtype=np.float64) - eef)
+    if bias is not None:
+        a = a + bias
     peak = np.max(np.abs(a))
     return a * (speed / peak) if peak > speed else a
 
@@ -135,10 +137,12 @@ class Context:
         return quat_to_mat(self.priv.eef_quat())
 
     def action(self, target_pos: np.ndarray, gripper: float, gain: float = POS_GAIN,
-               speed: float = 1.0) -> np.ndarray:
-        """The 7-dim action that moves toward ``target_pos`` holding ``target_rot``."""
+               speed: float = 1.0, bias: np.ndarray | None = None) -> np.ndarray:
+        """The 7-dim action that moves toward ``target_pos`` holding ``target_rot``.
+
+        ``bias`` is added to the position command before the speed limit (an integral term)."""
         a = np.zeros(7)
-        a[:3] = position_action(self.eef(), target_pos, gain, speed)
+        a[:3] = position_action(self.eef(), target_pos, gain, speed, bias)
         a[3:6] = orientation_action(self.eef_rot(), self.target_rot)
         a[6] = gripper
         return a
@@ -222,6 +226,27 @@ def centre_grasp(ctx: Context, obj: str, max_depth: float = MAX_GRASP_DEPTH) -> 
     return on_object(obj, point - ctx.priv.object_pos(obj))
 
 
+def scene_boxes(ctx: Context, exclude: Sequence[str] = ()) -> list[ObjectBox]:
+    """Every collision geom of the scene as a box (world pose), except the robot's and those of
+    the objects named in ``exclude``: the obstacles a hand must keep clear of."""
+    sim = ctx.env.raw.sim
+    model, data = sim.model, sim.data
+    skip = {model.body_name2id(ctx.priv.object_model(n).root_body) for n in exclude}
+    boxes = []
+    for g in range(model.ngeom):
+        if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0:
+            continue
+        body = int(model.geom_bodyid[g])
+        name = model.body_id2name(body) or ""
+        if body == 0 or name.startswith(("robot0", "gripper0", "mount0")) or body in skip \
+                or any(_descends_from(model, body, root) for root in skip):
+            continue
+        rot = np.array(data.geom_xmat[g]).reshape(3, 3)
+        c, h = model.geom_aabb[g][:3], model.geom_aabb[g][3:]
+        boxes.append(ObjectBox(np.array(data.geom_xpos[g]) + rot @ c, np.array(h), rot))
+    return boxes
+
+
 def _descends_from(model, body: int, root: int) -> bool:
     while body > 0:
         body = model.body_parentid[body]
@@ -288,7 +313,14 @@ class MoveTo(Phase):
 
     Done when within ``tol`` metres of the target, or when ``until(ctx)`` is true (e.g. a joint
     reached its goal). ``speed`` caps the largest action component (1.0 ~ 12.5 mm/step).
+
+    An integral term removes the last centimetres of error: OSC_POSE does not compensate a held
+    object's weight or friction, and the P-command alone stalled ~2 cm short with a bowl in hand.
     """
+
+    KI = 1.5  # action per metre of error accumulated per step
+    I_MAX = 0.5  # cap on the integral's share of the action (anti wind-up)
+    I_ZONE = 0.06  # metres: the integral runs only this close to the goal
 
     def __init__(self, name: str, target: Target | relative, gripper: float = OPEN, tol: float = 0.01,
                  max_steps: int = 60, speed: float = 1.0, gain: float = POS_GAIN,
@@ -297,9 +329,11 @@ class MoveTo(Phase):
         self.target, self.gripper, self.tol = target, gripper, tol
         self.speed, self.gain, self.until = speed, gain, until
         self._fixed: np.ndarray | None = None
+        self._integral = np.zeros(3)
 
     def start(self, ctx: Context) -> None:
         super().start(ctx)
+        self._integral = np.zeros(3)
         if isinstance(self.target, relative):
             self._fixed = ctx.eef() + np.asarray(self.target.offset, dtype=np.float64)
 
@@ -312,7 +346,11 @@ class MoveTo(Phase):
         return float(np.linalg.norm(self.goal(ctx) - ctx.eef())) < self.tol
 
     def action(self, ctx: Context) -> np.ndarray:
-        return ctx.action(self.goal(ctx), self.gripper, self.gain, self.speed)
+        goal = self.goal(ctx)
+        error = goal - ctx.eef()
+        if np.linalg.norm(error) < self.I_ZONE:  # integrate only near the goal: no overshoot from afar
+            self._integral = np.clip(self._integral + self.KI * error, -self.I_MAX, self.I_MAX)
+        return ctx.action(goal, self.gripper, self.gain, self.speed, bias=self._integral)
 
 
 def push(name: str, direction: Sequence[float], distance: float, gripper: float = CLOSE,
@@ -503,11 +541,13 @@ def pick(obj: str, grasp: Target, hover: float = 0.10, lift: float = 0.12, close
 
 
 def place(obj: str, goal: Target, hover: float = 0.10, release_above: float = 0.0, release_steps: int = 10,
-          retreat: float = 0.08, carry_tol: float = 0.01, lower_tol: float = 0.008) -> list[Phase]:
+          retreat: float = 0.08, carry_tol: float = 0.02, lower_tol: float = 0.01) -> list[Phase]:
     """Carry a held ``obj`` to ``hover`` above ``goal``, lower it, release, retreat.
 
     ``goal`` is where the object's body origin should be when placed; it is let go
     ``release_above`` metres above that (0 for a snug placement, a few cm to drop into a bin).
+    The hover point is only a via point, hence the looser ``carry_tol``: a held object's weight
+    leaves OSC_POSE a centimetre or two short until the integral term catches up.
     """
     hover_goal = lambda ctx: resolve(goal, ctx) + np.array([0.0, 0.0, hover])  # noqa: E731
     release_goal = lambda ctx: resolve(goal, ctx) + np.array([0.0, 0.0, release_above])  # noqa: E731
