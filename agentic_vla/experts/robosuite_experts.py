@@ -14,9 +14,10 @@ import numpy as np
 
 from agentic_vla.envs.base import TaskSpec
 from agentic_vla.experts.primitives import (
-    CLOSE, OPEN, Context, Hold, MoveTo, Phase, RotateZ, SetHeading, TurnAbout, TurnTo, WaypointExpert, fingers_along,
-    mat_to_rotvec, object_box, pick, place, relative, yaw_of,
+    CLOSE, OPEN, Context, Hold, MoveTo, Phase, RotateZ, SetHeading, TurnAbout, TurnTo, WaypointExpert, centre_grasp,
+    fingers_along, mat_to_rotvec, object_box, on_object, pick, place, yaw_of,
 )
+
 
 def _pick_and_place(obj: str, goal: Callable[[Context], np.ndarray] | None, release_above: float = 0.0,
                     lift: float = 0.12, hover: float = 0.08, align: Callable[[Context], float] | None = None,
