@@ -52,7 +52,6 @@ CLOSE = 1.0
 POS_GAIN = 10.0  # action per metre of position error (saturates at 10 cm)
 ROT_GAIN = 3.0  # action per radian of orientation error (a unit action is ~0.5 rad commanded)
 
-Vec = np.ndarray
 Target = Union[Sequence[float], np.ndarray, Callable[["Context"], np.ndarray]]
 
 

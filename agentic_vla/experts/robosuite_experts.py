@@ -3,7 +3,8 @@
 Every pick-and-place task is one plan, ``_pick_and_place``, parameterised by what to grasp,
 where the grasped object must go and how high above that spot it is let go; geometry (grasp
 height, which way the fingers close) comes from the object's collision boxes, not per-task numbers.
-The door is its own plan: grasp the lever, press it down to free the latch, pull the door open.
+The door is its own plan: grasp the lever from the front, swing it down about its axis to free
+the latch, then swing the door open about its hinge.
 """
 
 from __future__ import annotations
