@@ -8,7 +8,15 @@ so the engine keeps every core stepping physics:
 * the learner process holds the only copy of the policy and batches the observations of whichever
   workers are ready into one ``policy.act`` call; a worker that is busy resetting never stalls the
   others (dispatch is asynchronous, not lock-step);
-* a worker runs a whole action chunk (``n_action_steps`` actions) per round trip.
+* a worker runs a whole action chunk (``n_action_steps`` actions) per round trip;
+* critics run where the simulator is: a progress critic (``critic=CriticConfig``) and an
+  exploration critic (``explorer=ExplorationConfig``) are built once per worker from their
+  picklable configs. The progress critic is checked every ``check_interval`` steps and its
+  ``ProgressTrace`` comes back in ``Episode.progress``; the exploration critic is queried at
+  steps 0, ``interval``, 2 ``interval``... (a chunk is cut short at a query step), each query acted
+  on with probability p (``agentic_vla.critics.exploration.suggestion_probability``), and the
+  suggestion travels back with the observation to condition the policy until the next query.
+  Evaluation (``evaluation=True``) refuses every source of suggestions.
 
 ``workers=0`` runs the same loop in-process, which tests and debugging use.
 No Ray: ``multiprocessing`` pipes are all this needs on one machine; for several machines the
@@ -28,7 +36,16 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from agentic_vla.critics.exploration import (
+    ExplorationConfig,
+    Suggestion,
+    SuggestionSchedule,
+    make_explorer,
+)
+from agentic_vla.critics.protocol import CriticConfig, CriticContext, ProgressMonitor, ProgressTrace, make_critic
 from agentic_vla.envs.base import EnvConfig
+from agentic_vla.errors import ConfigError
+from agentic_vla.subgoals import SubGoal
 
 
 @dataclass
@@ -42,6 +59,8 @@ class EpisodeRequest:
     record: bool = False  # keep per-decision observations, tokens and log-probs (GRPO needs them)
     record_frames: bool = False  # keep agentview frames (camera mode) for a video
     tag: Any = None  # caller's bookkeeping (e.g. group id), returned untouched
+    # What the critics score and advise on; needed when the engine has a critic or an explorer.
+    subgoals: list[SubGoal] | None = None
 
 
 @dataclass
@@ -65,43 +84,115 @@ class Episode:
     decisions: list[Decision] = field(default_factory=list)
     frames: list[np.ndarray] = field(default_factory=list)
     step_infos: list[dict] = field(default_factory=list)
+    progress: ProgressTrace | None = None  # the progress critic's checks; None without a critic
+    suggestions: list[tuple[int, Suggestion]] = field(default_factory=list)  # (step, one acted on)
 
 
 # Called before every decision with (episode so far, current obs); returns a suggestion or None.
 SuggestionFn = Callable[[Episode, dict], "str | None"]
 
 
-class _EnvRunner:
-    """Executes episode commands on cached environments; lives in a worker process or in-process."""
+@dataclass
+class _WorkerSetup:
+    """What a worker builds once, from picklable recipes (a spawned process inherits no objects)."""
 
-    def __init__(self, env_config: EnvConfig) -> None:
-        self.env_config = env_config
+    env_config: EnvConfig
+    critic: CriticConfig | None = None
+    explorer: ExplorationConfig | None = None
+    check_interval: int = 16
+
+
+class _EnvRunner:
+    """Executes episode commands on cached environments; lives in a worker process or in-process.
+
+    ``reset`` returns (obs, object names, task instruction, frames, info, suggestion) and
+    ``step_chunk`` (obs, done, infos, frames, suggestion, summary): the suggestion text the next
+    decision acts on (None: the instruction alone) and, once done, the episode's
+    (progress trace, suggestions acted on).
+    """
+
+    def __init__(self, setup: _WorkerSetup) -> None:
+        self.env_config = setup.env_config
+        self.setup = setup
         self.envs: dict[str, Any] = {}
         self.env = None
         self.record_frames = False
+        self.critic = make_critic(setup.critic) if setup.critic is not None else None
+        self.explorer = make_explorer(setup.explorer) if setup.explorer is not None else None
+        self.monitor: ProgressMonitor | None = None
+        self.schedule: SuggestionSchedule | None = None
+        self.instruction = ""
+        self.subgoals: tuple[SubGoal, ...] = ()
+        self.steps = 0
+        self.active: Suggestion | None = None
+        self.suggestions: list[tuple[int, Suggestion]] = []
 
-    def reset(self, task_name: str, init_state_index, init_state, record_frames: bool):
+    def reset(self, request: EpisodeRequest, suggestion_p: float, seed: int):
         from agentic_vla.envs import make_env
 
-        if task_name not in self.envs:
-            self.envs[task_name] = make_env(task_name, self.env_config)
-        self.env = self.envs[task_name]
-        self.record_frames = record_frames and self.env_config.use_camera
-        obs, info = self.env.reset(init_state_index=init_state_index, init_state=init_state)
+        if request.task_name not in self.envs:
+            self.envs[request.task_name] = make_env(request.task_name, self.env_config)
+        self.env = self.envs[request.task_name]
+        self.record_frames = request.record_frames and self.env_config.use_camera
+        obs, info = self.env.reset(init_state_index=request.init_state_index, init_state=request.init_state)
         frames = [obs["agentview_image"]] if self.record_frames else []
-        return obs, self.env.object_names, self.env.task.instruction, frames, info
+        self.instruction = request.instruction or self.env.task.instruction
+        self.subgoals = tuple(request.subgoals or ())
+        self.steps, self.active, self.suggestions = 0, None, []
+        context = self._context(obs)
+        self.monitor = None
+        if self.critic is not None:
+            self.monitor = ProgressMonitor(self.critic, self.subgoals, self.setup.check_interval)
+            self.monitor.start(context)
+        self.schedule = None
+        if self.explorer is not None:
+            self.explorer.begin_episode(context, self.subgoals)
+            self.schedule = SuggestionSchedule(suggestion_p, self.setup.explorer.interval, np.random.default_rng(seed))
+        return obs, self.env.object_names, self.env.task.instruction, frames, info, self._suggestion(context)
 
     def step_chunk(self, actions: np.ndarray):
         obs, done, infos, frames = None, False, [], []
         for action in actions:
             obs, _reward, terminated, truncated, info = self.env.step(action)
+            self.steps += 1
             infos.append(info)
             if self.record_frames:
                 frames.append(obs["agentview_image"])
+            if self.monitor is not None:
+                self.monitor.after_step(self._context(obs))
             if terminated or truncated:
                 done = True
                 break
-        return obs, done, infos, frames
+            if self.schedule is not None and self.schedule.due(self.steps):
+                break  # the next decision is the first to see what is suggested at this step
+        if done:
+            trace = self.monitor.finish(self._context(obs)) if self.monitor is not None else None
+            return obs, done, infos, frames, None, (trace, self.suggestions)
+        return obs, done, infos, frames, self._suggestion(self._context(obs)), None
+
+    def _context(self, obs: dict) -> CriticContext:
+        return CriticContext(self.instruction, tuple(self.env.object_names), obs, self.steps, self.env)
+
+    def _suggestion(self, context: CriticContext) -> str | None:
+        """The suggestion the next decision acts on: a fresh one at a query step (if the draw says
+        so), else the one in force since the last query."""
+        if self.schedule is None or not self.schedule.due(self.steps):
+            return None if self.active is None else self.active.text
+        self.active = None
+        if self.schedule.draw():
+            self.active = self.explorer.suggest(context, self.subgoals, self._current_subgoal())
+            if self.active is not None:
+                self.suggestions.append((self.steps, self.active))
+        return None if self.active is None else self.active.text
+
+    def _current_subgoal(self) -> int | None:
+        """The first sub-goal the progress critic has not yet seen achieved (at any check so far);
+        None without a progress critic (the exploration critic then judges by itself)."""
+        if self.monitor is None:
+            return None
+        achieved = (self.monitor.trace.array() >= self.setup.explorer.achieved_threshold).any(axis=0)
+        pending = np.flatnonzero(~achieved)
+        return int(pending[0]) if len(pending) else len(self.subgoals)
 
     def close(self) -> None:
         for env in self.envs.values():
@@ -109,9 +200,9 @@ class _EnvRunner:
         self.envs.clear()
 
 
-def _worker_main(conn, env_config: EnvConfig) -> None:
+def _worker_main(conn, setup: _WorkerSetup) -> None:
     torch.set_num_threads(1)
-    runner = _EnvRunner(env_config)
+    runner = _EnvRunner(setup)
     try:
         while True:
             command, *args = conn.recv()
@@ -129,10 +220,10 @@ def _worker_main(conn, env_config: EnvConfig) -> None:
 
 
 class _ProcessWorker:
-    def __init__(self, env_config: EnvConfig) -> None:
+    def __init__(self, setup: _WorkerSetup) -> None:
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_worker_main, args=(child, env_config), daemon=True)
+        self.process = ctx.Process(target=_worker_main, args=(child, setup), daemon=True)
         self.process.start()
         child.close()
         self._result = None
@@ -164,8 +255,8 @@ class _ProcessWorker:
 class _LocalWorker:
     """Same interface, no process: the command runs at ``send`` and its result waits for ``receive``."""
 
-    def __init__(self, env_config: EnvConfig) -> None:
-        self.runner = _EnvRunner(env_config)
+    def __init__(self, setup: _WorkerSetup) -> None:
+        self.runner = _EnvRunner(setup)
         self._result = None
 
     def send(self, command: str, *args) -> None:
@@ -189,19 +280,40 @@ class RolloutEngine:
 
     The engine keeps its workers (and their cached environments) between ``run`` calls; close it,
     or use it as a context manager, to stop them.
+
+    ``critic`` and ``explorer`` are built inside every worker (see the module docstring);
+    requests then need ``subgoals``. ``evaluation=True`` marks a success-rate run, which must
+    measure the policy on the instruction alone: it refuses an explorer and a ``suggestion_fn``.
     """
 
     def __init__(self, policy, env_config: EnvConfig | None = None, *, workers: int = 0,
                  temperature: float = 1.0, greedy: bool = False, seed: int = 0,
-                 suggestion_fn: SuggestionFn | None = None) -> None:
+                 suggestion_fn: SuggestionFn | None = None, critic: CriticConfig | None = None,
+                 explorer: ExplorationConfig | None = None, check_interval: int = 16,
+                 evaluation: bool = False) -> None:
+        if explorer is not None and explorer.kind == "none":
+            explorer = None
+        if evaluation and (explorer is not None or suggestion_fn is not None):
+            raise ConfigError("evaluation never explores: success rates are measured on the instruction alone, "
+                              "so an evaluation engine takes no explorer and no suggestion_fn")
+        if explorer is not None and suggestion_fn is not None:
+            raise ConfigError("give the engine an explorer or a suggestion_fn, not both: one source of suggestions")
+        if check_interval < 1:
+            raise ConfigError(f"check_interval must be a positive number of steps, got {check_interval}")
         self.policy = policy
         self.env_config = env_config or EnvConfig()
         self.temperature = temperature
         self.greedy = greedy
+        self.seed = seed
         self.generator = torch.Generator().manual_seed(seed)
         self.suggestion_fn = suggestion_fn
+        self.critic = critic
+        self.explorer = explorer
+        self.evaluation = evaluation
+        self._runs = 0  # run calls so far: each run's exploration draws differ, and are reproducible
+        setup = _WorkerSetup(self.env_config, critic, explorer, check_interval)
         n = max(1, workers)
-        self.workers = [(_ProcessWorker if workers > 0 else _LocalWorker)(self.env_config) for _ in range(n)]
+        self.workers = [(_ProcessWorker if workers > 0 else _LocalWorker)(setup) for _ in range(n)]
 
     def __enter__(self) -> "RolloutEngine":
         return self
@@ -214,24 +326,36 @@ class RolloutEngine:
             worker.close()
         self.workers = []
 
-    def run(self, requests: list[EpisodeRequest], progress: Callable[[Episode], None] | None = None) -> list[Episode]:
-        """Run every request; episodes come back in request order."""
+    def run(self, requests: list[EpisodeRequest], progress: Callable[[Episode], None] | None = None,
+            recent_reward: float | None = None) -> list[Episode]:
+        """Run every request; episodes come back in request order.
+
+        ``recent_reward`` is R_bar, the mean reward of the previous iteration (None before the
+        first): with an explorer, it sets how often suggestions are acted on.
+        """
         from agentic_vla.policy import collate
 
+        if self.critic is not None or self.explorer is not None:
+            missing = [r.task_name for r in requests if r.subgoals is None]
+            if missing:
+                raise ConfigError(f"this engine runs a critic or an explorer, which score and advise per sub-goal, "
+                                  f"but {len(missing)} request(s) ({missing[0]}, ...) have no subgoals")
+        p = self.explorer.probability(recent_reward) if self.explorer is not None else 0.0
+        run_id, self._runs = self._runs, self._runs + 1
         pending = deque(enumerate(requests))
         results: list[Episode | None] = [None] * len(requests)
-        # worker -> (request index, episode, last obs) while it runs an episode
-        active: dict[int, tuple[int, Episode, dict | None]] = {}
+        # worker -> (request index, episode, last obs, suggestion in force) while it runs an episode
+        active: dict[int, tuple[int, Episode, dict | None, str | None]] = {}
         awaiting: dict[int, str] = {}  # worker -> "reset" | "chunk": a reply it still owes
 
         def start_next(w: int) -> None:
             if not pending:
                 return
             index, request = pending.popleft()
-            worker = self.workers[w]
-            worker.send("reset", request.task_name, request.init_state_index, request.init_state,
-                        request.record_frames)
-            active[w] = (index, None, None)
+            # One seed per (engine seed, run, request): draws do not depend on which worker runs it.
+            seed = int(np.random.SeedSequence([self.seed, run_id, index]).generate_state(1)[0])
+            self.workers[w].send("reset", request, p, seed)
+            active[w] = (index, None, None, None)
             awaiting[w] = "reset"
 
         for w in range(len(self.workers)):
@@ -243,16 +367,16 @@ class RolloutEngine:
             for w in ready:
                 kind = awaiting.pop(w)
                 payload = self.workers[w].receive()
-                index, episode, _ = active[w]
+                index, episode, *_ = active[w]
                 request = requests[index]
                 if kind == "reset":
-                    obs, object_names, task_instruction, frames, _info = payload
+                    obs, object_names, task_instruction, frames, _info, suggestion = payload
                     episode = Episode(request, request.instruction or task_instruction, tuple(object_names))
                     episode.frames.extend(frames)
-                    active[w] = (index, episode, obs)
+                    active[w] = (index, episode, obs, suggestion)
                     needs_action.append(w)
                 else:
-                    obs, done, infos, frames = payload
+                    obs, done, infos, frames, suggestion, summary = payload
                     episode.length += len(infos)
                     episode.step_infos.extend(infos)
                     episode.frames.extend(frames)
@@ -260,13 +384,14 @@ class RolloutEngine:
                         episode.decisions[-1].n_executed = len(infos)
                     if done:
                         episode.success = bool(infos[-1]["success"])
+                        episode.progress, episode.suggestions = summary
                         results[index] = episode
                         del active[w]
                         if progress is not None:
                             progress(episode)
                         start_next(w)
                     else:
-                        active[w] = (index, episode, obs)
+                        active[w] = (index, episode, obs, suggestion)
                         needs_action.append(w)
             if needs_action:
                 self._act(needs_action, active, awaiting, collate)
@@ -284,7 +409,9 @@ class RolloutEngine:
         episodes = [active[w][1] for w in worker_ids]
         observations = [active[w][2] for w in worker_ids]
         suggestions = None
-        if self.suggestion_fn is not None:
+        if self.explorer is not None:  # computed in the worker, next to the scene
+            suggestions = [active[w][3] for w in worker_ids]
+        elif self.suggestion_fn is not None:
             suggestions = [self.suggestion_fn(ep, obs) for ep, obs in zip(episodes, observations)]
         batch = collate(observations, [list(ep.object_names) for ep in episodes],
                         [ep.instruction for ep in episodes], suggestions)

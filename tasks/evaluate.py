@@ -70,7 +70,8 @@ def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_con
                     workers: int = 0, greedy: bool = True, temperature: float = 1.0, seed: int = 0,
                     video_dir: str | Path | None = None, checkpoint: str = "", progress: bool = True) -> Evaluation:
     """Run ``n_episodes`` per task and report success per episode (greedy decoding by default,
-    as OpenVLA's LIBERO evaluation does)."""
+    as OpenVLA's LIBERO evaluation does). Never with language-guided exploration: the engine is an
+    evaluation engine, which refuses explorers and suggestions, and this function takes none."""
     torch.set_num_threads(1)
     env_config = env_config or EnvConfig()
     record_video = video_dir is not None and env_config.use_camera
@@ -81,7 +82,8 @@ def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_con
     start = time.perf_counter()
     bar = tqdm(total=len(requests), desc="evaluate", disable=not progress, leave=False)
     policy.eval()
-    with RolloutEngine(policy, env_config, workers=workers, temperature=temperature, greedy=greedy, seed=seed) as engine:
+    with RolloutEngine(policy, env_config, workers=workers, temperature=temperature, greedy=greedy, seed=seed,
+                       evaluation=True) as engine:
         episodes = engine.run(requests, progress=lambda ep: bar.update(1))
     bar.close()
     result = Evaluation(checkpoint=checkpoint, wall_time_s=time.perf_counter() - start,
