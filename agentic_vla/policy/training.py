@@ -3,6 +3,10 @@
 Every step t of every demo is one sample: the observation at t and, as target, the action chunk
 a[t : t + H] tokenised. Chunks that run past the end of the demo are masked there rather than
 padded with copies of the last action: after the final step the expert did nothing we could copy.
+
+With ``suggestion_fraction > 0`` that share of samples also carries a hindsight suggestion, the
+expert's own next motion in words (``agentic_vla.policy.relabel``), so that the policy learns to
+act on the suggestions Language-Guided Exploration gives it.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from tqdm.auto import tqdm
 
 from agentic_vla.data.demo import Demo
 from agentic_vla.policy.batch import PolicyInput, collate
+from agentic_vla.policy.relabel import attach_suggestions, hindsight_suggestions
 from agentic_vla.policy.tokenizer import ActionTokenizer
 
 
@@ -34,10 +39,14 @@ class TrainConfig:
     position_noise: float = 0.003
     seed: int = 0
     log_every: int = 50
+    # Share of samples given a hindsight suggestion; 0 trains on instructions alone (as before).
+    suggestion_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.log_every < 1:
             raise ValueError("TrainConfig: steps, batch_size and log_every must be positive")
+        if not 0.0 <= self.suggestion_fraction <= 1.0:
+            raise ValueError(f"TrainConfig: suggestion_fraction is a share, in [0, 1]; got {self.suggestion_fraction}")
         if self.lr <= 0 or self.position_noise < 0:
             raise ValueError("TrainConfig: lr must be positive and position_noise non-negative")
 
@@ -113,6 +122,7 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
     """
     image_keys = policy.config.image_keys if getattr(policy.config, "use_images", False) else ()
     data = build_chunk_dataset(demos, policy.config.chunk_size, policy.tokenizer, image_keys)
+    hindsight = hindsight_suggestions(demos, policy.config.chunk_size) if config.suggestion_fraction > 0 else None
     torch.manual_seed(config.seed)  # dropout draws from the global generator
     generator = torch.Generator().manual_seed(config.seed)
 
@@ -132,6 +142,9 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
     for step in bar:
         index = torch.randint(len(data), (config.batch_size,), generator=generator)
         batch = augment(data.inputs.select(index), config.position_noise, generator)
+        if hindsight is not None:
+            batch = attach_suggestions(batch, [hindsight[i] for i in index.tolist()], config.suggestion_fraction,
+                                       generator)
         loss, metrics = bc_loss(policy, batch, data.targets[index], data.valid[index])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
