@@ -25,38 +25,14 @@ from typing import Callable
 import numpy as np
 
 from agentic_vla.envs.base import TaskSpec
+from agentic_vla.experts.articulated import close_drawer, joint_body, open_drawer, part_corners
 from agentic_vla.experts.primitives import (
-    CLOSE, OPEN, CarryTo, Context, Hold, MoveTo, Phase, RotateZ, SetHeading, WaypointExpert, _descends_from,
-    fingers_along, object_box, pick, relative, yaw_of,
+    CLOSE, OPEN, CarryTo, Context, Hold, MoveTo, Phase, RetryIf, RotateZ, SetHeading, WaypointExpert,
+    _descends_from, fingers_along, object_box, relative, resolve, rot_z, yaw_of,
 )
 
 
 # ---------------------------------------------------------------------- geometry from the simulator
-def part_corners(ctx: Context, body: int) -> np.ndarray:
-    """World corners (8 per geom, shape (n, 8, 3)) of the collision-geom boxes of one body's subtree.
-
-    For fixture parts (a drawer, a knob) that are not registered objects, so ``object_box`` does
-    not apply to them.
-    """
-    model, data = ctx.env.raw.sim.model, ctx.env.raw.sim.data
-    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-    boxes = []
-    for g in range(model.ngeom):
-        b = int(model.geom_bodyid[g])
-        if not (model.geom_contype[g] or model.geom_conaffinity[g]):
-            continue
-        if b != body and not _descends_from(model, b, body):
-            continue
-        rot = data.geom_xmat[g].reshape(3, 3)
-        boxes.append(data.geom_xpos[g] + (model.geom_aabb[g][:3] + signs * model.geom_aabb[g][3:]) @ rot.T)
-    return np.stack(boxes)
-
-
-def joint_body(ctx: Context, joint: str) -> int:
-    model = ctx.env.raw.sim.model
-    return int(model.jnt_bodyid[model.joint_name2id(joint)])
-
-
 def entity_top(ctx: Context, name: str) -> float | None:
     """Highest point of a scene object or fixture; None for the table, which LIBERO does not register."""
     raw = ctx.env.raw
@@ -91,6 +67,7 @@ class Grasp:
     depth: float = 0.02
     local_xy: tuple[float, float] = (0.0, 0.0)
     squeeze: str | None = None
+    round: bool = False  # round about its z axis: the rim grasp may be taken anywhere around it
 
 
 GRASPS = {
@@ -102,7 +79,7 @@ GRASPS = {
     "butter": Grasp(depth=0.012, squeeze="narrow"),
     "chocolate_pudding": Grasp(depth=0.015, squeeze="narrow"),
     # The bowl (10.7 cm) is wider than the open gripper: one finger inside the rim.
-    "akita_black_bowl": Grasp(depth=0.008, local_xy=(0.0, 0.047), squeeze="y"),
+    "akita_black_bowl": Grasp(depth=0.008, local_xy=(0.0, 0.047), squeeze="y", round=True),
     # Mugs: the rim on the side away from the handle (the handle is along body +x), cup centre
     # 1.8 cm behind the body origin.
     "porcelain_mug": Grasp(depth=0.015, local_xy=(-0.058, 0.0), squeeze="x"),
@@ -114,7 +91,7 @@ GRASPS = {
     "black_book": Grasp(depth=0.03, squeeze="narrow"),
     # Wine bottle: the neck, from above.
     "wine_bottle": Grasp(depth=0.03),
-    "plate": Grasp(depth=0.01, local_xy=(0.0, 0.06), squeeze="y"),
+    "plate": Grasp(depth=0.01, local_xy=(0.0, 0.06), squeeze="y", round=True),
 }
 
 
@@ -174,18 +151,61 @@ def grasp_point(ctx: Context, name: str) -> np.ndarray:
     if g.squeeze == "narrow":
         point = box.center + np.array([*box.horizontal_axes()[2], 0.0]) * clear_slide(ctx, name)
     else:
-        point = ctx.priv.object_pos(name) + box.rot[:, :2] @ np.asarray(g.local_xy)
+        point = ctx.priv.object_pos(name) + rot_z(ctx.memory.get(f"rim/{name}", 0.0)) @ box.rot[:, :2] @ np.asarray(g.local_xy)
     point[2] = box.top - g.depth
     return point
 
 
 def squeeze_axis(ctx: Context, name: str) -> np.ndarray | None:
-    """World xy direction the fingers should squeeze along for ``name``, or None to keep the heading."""
-    axis = grasp_for(name).squeeze
-    if axis is None:
+    """World xy direction the fingers should squeeze along for ``name``, or None to keep the heading.
+
+    For a round object, first picks where around the rim to hold it (``rim_turn``)."""
+    g = grasp_for(name)
+    if g.squeeze is None:
         return None
     box = object_box(ctx, name)
-    return box.horizontal_axes()[0] if axis == "narrow" else box.rot[:2, "xyz".index(axis)]
+    if g.squeeze == "narrow":
+        return box.horizontal_axes()[0]
+    turn = ctx.memory[f"rim/{name}"] = rim_turn(ctx, name) if g.round else 0.0
+    return (rot_z(turn) @ box.rot[:, "xyz".index(g.squeeze)])[:2]
+
+
+# The hand pointing down, above the gripper site (m): its collision box starts 2.6 cm above the
+# site and ends 12.4 cm above it.
+HAND_BOTTOM, HAND_TOP = 0.026, 0.124
+
+
+def hand_blocked(ctx: Context, centre: np.ndarray, along: np.ndarray, z: float, skip_roots: list[int]) -> int:
+    """How many of 55 points spread over the hand's footprint (fingers along ``along``, site at
+    ``centre`` and height ``z``) lie inside a geom that reaches into the hand's height band."""
+    obstacles = [(lo[:2] - 0.01, hi[:2] + 0.01) for lo, hi in world_boxes(ctx, skip_roots)
+                 if hi[2] > z + HAND_BOTTOM and lo[2] < z + HAND_TOP]
+    across = np.array([-along[1], along[0]])
+    grid = np.array([centre + a * along + b * across for a in np.linspace(-HAND_HALF_ALONG, HAND_HALF_ALONG, 11)
+                     for b in np.linspace(-HAND_HALF_ACROSS, HAND_HALF_ACROSS, 5)])
+    inside = np.zeros(len(grid), dtype=bool)
+    for lo, hi in obstacles:
+        inside |= np.all((grid > lo) & (grid < hi), axis=1)
+    return int(inside.sum())
+
+
+def rim_turn(ctx: Context, name: str) -> float:
+    """Where around a round object's rim to hold it: the turn (rad, about z) of the default rim
+    point that keeps the hand's footprint out of geoms at the hand's height (an open drawer over
+    a bowl), the smallest such turn; 0 when the default point is clear."""
+    g = grasp_for(name)
+    box = object_box(ctx, name)
+    base = box.rot[:, :2] @ np.asarray(g.local_xy)
+    z = box.top - g.depth
+    root = ctx.env.raw.sim.model.body_name2id(ctx.priv.object_model(name).root_body)
+    here = ctx.priv.object_pos(name)[:2]
+
+    def blocked(turn: float) -> int:
+        offset = (rot_z(turn) @ base)[:2]
+        return hand_blocked(ctx, here + offset, offset / np.linalg.norm(offset), z, [root])
+
+    turns = sorted((k * np.pi / 6 for k in range(-5, 7)), key=abs)
+    return float(min(turns, key=lambda t: (blocked(t), abs(t))))
 
 
 def turn_fingers(name: str, axis: Callable[[Context], np.ndarray | None]) -> SetHeading:
@@ -198,6 +218,25 @@ def turn_fingers(name: str, axis: Callable[[Context], np.ndarray | None]) -> Set
 
 
 # ---------------------------------------------------------------------- pick and place
+class Transit(MoveTo):
+    """Travel to above a target at no less than the height the hand starts from (taken at the
+    phase's start): an empty hand leaving a fixture (an open drawer, a basket) goes over it
+    rather than through it, then the next phase comes straight down."""
+
+    def __init__(self, name: str, target: Callable[[Context], np.ndarray]) -> None:
+        super().__init__(name, target, OPEN, tol=0.02, max_steps=80)
+        self._z = 0.0
+
+    def start(self, ctx: Context) -> None:
+        super().start(ctx)
+        self._z = float(ctx.eef()[2])
+
+    def goal(self, ctx: Context) -> np.ndarray:
+        target = resolve(self.target, ctx)
+        target[2] = max(target[2], self._z)
+        return target
+
+
 def neighbours(ctx: Context, name: str, radius: float) -> list[str]:
     """Registered objects (not fixtures) whose centre lies within ``radius`` of ``name`` in xy."""
     here = ctx.priv.object_pos(name)[:2]
@@ -212,8 +251,84 @@ def pick_object(ctx: Context, name: str) -> list[Phase]:
     grasp_z = object_box(ctx, name).top - grasp_for(name).depth
     tops = [object_box(ctx, n).top for n in neighbours(ctx, name, 0.15)]
     hover = max([0.12] + [t - grasp_z + 0.04 for t in tops])
-    return [turn_fingers(f"heading/{name}", lambda c: squeeze_axis(c, name)),
-            *pick(name, lambda c: grasp_point(c, name), hover=hover, lift=max(0.15, hover), retries=2)]
+    grasp = lambda c: grasp_point(c, name)  # noqa: E731
+    hover_at = lambda c: grasp(c) + np.array([0.0, 0.0, hover])  # noqa: E731
+    lift = max(0.15, hover)
+    return [
+        turn_fingers(f"heading/{name}", lambda c: squeeze_axis(c, name)),
+        Transit(f"transit/{name}", hover_at),
+        MoveTo(f"hover/{name}", hover_at, OPEN, tol=0.012, max_steps=80),
+        MoveTo(f"descend/{name}", grasp, OPEN, tol=0.006, max_steps=50),
+        Hold(f"close/{name}", 12, CLOSE),
+        ClearOverhead(f"clear/{name}", name),
+        MoveTo(f"lift/{name}", relative((0.0, 0.0, lift)), CLOSE, tol=0.02, max_steps=40),
+        RetryIf(f"check/{name}", lambda c: not c.priv.is_grasped(name), back_to=f"hover/{name}", max_retries=2),
+    ]
+
+
+def world_boxes(ctx: Context, skip_roots: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """World-axis bounds (lo, hi) of every collision geom outside the robot and the given subtrees."""
+    model, data = ctx.env.raw.sim.model, ctx.env.raw.sim.data
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+    boxes = []
+    for g in range(model.ngeom):
+        if not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        body = int(model.geom_bodyid[g])
+        if body == 0 or (model.body_id2name(body) or "").startswith(("robot0", "gripper0", "mount0")):
+            continue
+        if any(body == r or _descends_from(model, body, r) for r in skip_roots):
+            continue
+        corners = data.geom_xpos[g] + (model.geom_aabb[g][:3] + signs * model.geom_aabb[g][3:]) @ data.geom_xmat[g].reshape(3, 3).T
+        boxes.append((corners.min(axis=0), corners.max(axis=0)))
+    return boxes
+
+
+def overhead_shift(ctx: Context, name: str, margin: float = 0.02, limit: float = 0.12) -> np.ndarray:
+    """Smallest horizontal move that takes a just-grasped object and the hand out from under
+    anything hanging over the object (an open drawer above a bowl), or zeros if nothing does."""
+    model = ctx.env.raw.sim.model
+    root = model.body_name2id(ctx.priv.object_model(name).root_body)
+    hand = model.body_name2id(ctx.env.raw.robots[0].gripper.root_body)
+    moving = np.concatenate([part_corners(ctx, root).reshape(-1, 3), part_corners(ctx, hand).reshape(-1, 3)])
+    lo, hi = moving[:, :2].min(axis=0), moving[:, :2].max(axis=0)
+    top = object_box(ctx, name).top
+    over = [(b_lo[:2], b_hi[:2]) for b_lo, b_hi in world_boxes(ctx, [root])
+            if b_lo[2] > top and np.all(b_lo[:2] < hi) and np.all(b_hi[:2] > lo)]
+    if not over:
+        return np.zeros(2)
+
+    def clear(shift: np.ndarray) -> bool:
+        return not any(np.all(o_lo < hi + shift) and np.all(o_hi > lo + shift) for o_lo, o_hi in over)
+
+    candidates = []
+    for o_lo, o_hi in over:
+        for axis in (0, 1):
+            for amount in (o_hi[axis] - lo[axis] + margin, o_lo[axis] - hi[axis] - margin):
+                shift = np.zeros(2)
+                shift[axis] = amount
+                candidates.append(shift)
+    candidates = [c for c in candidates if clear(c) and np.linalg.norm(c) <= limit]
+    return min(candidates, key=np.linalg.norm) if candidates else np.zeros(2)
+
+
+class ClearOverhead(MoveTo):
+    """After closing on an object, slide it (2 cm up and sideways) out from under an overhang
+    before lifting; finishes at once when nothing hangs over it."""
+
+    def __init__(self, name: str, obj: str) -> None:
+        super().__init__(name, np.zeros(3), CLOSE, tol=0.004, max_steps=30)
+        self.obj = obj
+        self._idle = True
+
+    def start(self, ctx: Context) -> None:
+        super().start(ctx)
+        shift = overhead_shift(ctx, self.obj)
+        self._idle = not shift.any()
+        self._fixed = ctx.eef() + np.array([shift[0], shift[1], 0.02])
+
+    def finished(self, ctx: Context) -> bool:
+        return self._idle or super().finished(ctx)
 
 
 def support_of(ctx: Context, target: str) -> tuple[str, np.ndarray, float]:
@@ -228,6 +343,24 @@ def support_of(ctx: Context, target: str) -> tuple[str, np.ndarray, float]:
         site = ctx.priv.site_pos(target)
         return sites[target].parent_name, site[:2], float(site[2] - abs(sites[target].size[2]))
     return target, ctx.priv.object_pos(target)[:2], object_box(ctx, target).top
+
+
+class Raise(CarryTo):
+    """Lift a held object straight up to height ``z`` before any sideways carry, so that it does
+    not sweep diagonally through what stands between (an open drawer's front, a cabinet's side).
+    Finishes at once when the object is already within 2 cm of that height."""
+
+    def __init__(self, name: str, obj: str, z: float) -> None:
+        super().__init__(name, obj, lambda c: self._goal_point, tol=0.02, max_steps=40)
+        self.z = z
+        self._goal_point = np.zeros(3)
+
+    def start(self, ctx: Context) -> None:
+        super().start(ctx)
+        self._goal_point = np.array([*ctx.priv.object_pos(self.obj)[:2], self.z])
+
+    def finished(self, ctx: Context) -> bool:
+        return bool(ctx.priv.object_pos(self.obj)[2] > self.z - 0.02)
 
 
 def place_object(ctx: Context, name: str, target: str, dxy: np.ndarray) -> list[Phase]:
@@ -251,6 +384,7 @@ def place_object(ctx: Context, name: str, target: str, dxy: np.ndarray) -> list[
         return np.array([*(xy + dxy), floor - 0.02])
 
     return [
+        Raise(f"raise/{name}", name, lift_to),
         CarryTo(f"carry/{name}", name, above_target(0.0), tol=0.015, max_steps=120, keep_height=True),
         CarryTo(f"lower/{name}", name, floor_target, tol=0.005, max_steps=60, speed=0.5,
                 until=lambda c: landed(c, name, support)),
@@ -260,75 +394,6 @@ def place_object(ctx: Context, name: str, target: str, dxy: np.ndarray) -> list[
 
 
 # ---------------------------------------------------------------------- articulated fixtures
-@dataclass(frozen=True)
-class Drawer:
-    """A cabinet drawer behind a region name like 'wooden_cabinet_1_top_region'."""
-
-    joint: str
-    body: int
-
-    @staticmethod
-    def of(ctx: Context, region: str) -> "Drawer":
-        joint = ctx.env.raw.object_sites_dict[region].joints[0]
-        model = ctx.env.raw.sim.model
-        return Drawer(joint, int(model.jnt_bodyid[model.joint_name2id(joint)]))
-
-    def out(self, ctx: Context) -> np.ndarray:
-        """World direction the drawer slides to open: LIBERO's cabinets open toward negative qpos."""
-        model, data = ctx.env.raw.sim.model, ctx.env.raw.sim.data
-        axis = np.array(data.body_xmat[self.body]).reshape(3, 3) @ model.jnt_axis[model.joint_name2id(self.joint)]
-        return -axis
-
-    def handle(self, ctx: Context) -> np.ndarray:
-        """Centre of the drawer's handle bar: its geom that sticks out furthest along ``out``."""
-        centres = part_corners(ctx, self.body).mean(axis=1)
-        return centres[int(np.argmax(centres @ self.out(ctx)))]
-
-    def qpos(self, ctx: Context) -> float:
-        return ctx.priv.joint_qpos(self.joint)
-
-
-DRAWER_OPEN, DRAWER_SHUT = -0.15, 0.002  # LIBERO: open below -0.14, closed above 0.0
-
-
-def open_drawer(region: str) -> list[Phase]:
-    """Grasp the handle bar (one finger slides into the gap behind it) and pull the drawer out."""
-    def at_handle(dz: float, behind: float = 0.0):
-        def target(ctx: Context) -> np.ndarray:
-            drawer = Drawer.of(ctx, region)
-            return drawer.handle(ctx) + drawer.out(ctx) * behind + np.array([0.0, 0.0, dz])
-        return target
-
-    pulled = lambda ctx: Drawer.of(ctx, region).qpos(ctx) < DRAWER_OPEN  # noqa: E731
-    return [
-        MoveTo(f"hover/{region}", at_handle(0.10), OPEN, tol=0.01, max_steps=80),
-        MoveTo(f"descend/{region}", at_handle(-0.005), OPEN, tol=0.006, max_steps=50),
-        Hold(f"grip/{region}", 12, CLOSE),
-        MoveTo(f"pull/{region}", lambda ctx: ctx.eef() + Drawer.of(ctx, region).out(ctx) * 0.05, CLOSE,
-               max_steps=60, speed=0.5, until=pulled),
-        Hold(f"let-go/{region}", 10, OPEN),
-        MoveTo(f"retreat/{region}", relative((0.0, 0.0, 0.10)), OPEN, tol=0.02, max_steps=30),
-    ]
-
-
-def close_drawer(region: str) -> list[Phase]:
-    """Push the drawer front (its handle) with closed fingers until the slide is shut."""
-    def in_front(dz: float, ahead: float):
-        def target(ctx: Context) -> np.ndarray:
-            drawer = Drawer.of(ctx, region)
-            return drawer.handle(ctx) + drawer.out(ctx) * ahead + np.array([0.0, 0.0, dz])
-        return target
-
-    shut = lambda ctx: Drawer.of(ctx, region).qpos(ctx) > DRAWER_SHUT  # noqa: E731
-    return [
-        MoveTo(f"approach/{region}", in_front(0.10, 0.05), CLOSE, tol=0.01, max_steps=80),
-        MoveTo(f"lower/{region}", in_front(0.0, 0.05), CLOSE, tol=0.008, max_steps=50),
-        MoveTo(f"push/{region}", lambda ctx: ctx.eef() - Drawer.of(ctx, region).out(ctx) * 0.05, CLOSE,
-               max_steps=80, speed=0.6, until=shut),
-        MoveTo(f"back-off/{region}", in_front(0.08, 0.08), CLOSE, tol=0.02, max_steps=30),
-    ]
-
-
 KNOB_ON = 0.6  # LIBERO: a stove is on at knob qpos >= 0.5
 
 
