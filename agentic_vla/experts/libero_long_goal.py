@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from agentic_vla.envs.base import TaskSpec
-from agentic_vla.experts.articulated import close_drawer, joint_body, open_drawer, part_corners
+from agentic_vla.experts.articulated import Drawer, close_drawer, joint_body, open_drawer, part_corners
 from agentic_vla.experts.primitives import (
     CLOSE, OPEN, CarryTo, Context, Hold, MoveTo, Phase, RetryIf, RotateZ, SetHeading, WaypointExpert,
     _descends_from, fingers_along, object_box, relative, resolve, rot_z, yaw_of,
@@ -345,6 +345,20 @@ def support_of(ctx: Context, target: str) -> tuple[str, np.ndarray, float]:
     return target, ctx.priv.object_pos(target)[:2], object_box(ctx, target).top
 
 
+def drawer_aim(ctx: Context, name: str, region: str) -> np.ndarray:
+    """Where in an open drawer to put ``name`` (xy): as far toward the drawer's front as the
+    region allows, since the back of the region is still under the cabinet (or the drawer
+    above) and a bowl aimed at the region's centre caught on that edge."""
+    drawer = Drawer.of(ctx, region)
+    out = drawer.out(ctx)
+    site = ctx.env.raw.object_sites_dict[region]
+    mat = np.array(ctx.env.raw.sim.data.site_xmat[ctx.env.raw.sim.model.site_name2id(region)]).reshape(3, 3)
+    half_region = float(np.abs(mat @ np.asarray(site.size)) @ np.abs(out))
+    box = object_box(ctx, name)
+    half_obj = float(np.abs(box.rot.T @ out) @ box.half)
+    return ctx.priv.site_pos(region)[:2] + out[:2] * max(0.0, half_region - half_obj - 0.008)
+
+
 class Raise(CarryTo):
     """Lift a held object straight up to height ``z`` before any sideways carry, so that it does
     not sweep diagonally through what stands between (an open drawer's front, a cabinet's side).
@@ -373,15 +387,19 @@ def place_object(ctx: Context, name: str, target: str, dxy: np.ndarray) -> list[
     top = entity_top(ctx, support)
     lift_to = (floor if top is None else top) + (ctx.priv.object_pos(name)[2] - object_box(ctx, name).bottom) + 0.05
 
+    def aim(c: Context) -> tuple[np.ndarray, float]:
+        _, xy, floor = support_of(c, target)
+        return (drawer_aim(c, name, target) if _is_drawer_region(c, target) else xy + dxy), floor
+
     def above_target(dz: float):
         def goal(c: Context) -> np.ndarray:
-            _, xy, floor = support_of(c, target)
-            return np.array([*(xy + dxy), max(lift_to, floor) + dz])
+            xy, floor = aim(c)
+            return np.array([*xy, max(lift_to, floor) + dz])
         return goal
 
     def floor_target(c: Context) -> np.ndarray:
-        _, xy, floor = support_of(c, target)
-        return np.array([*(xy + dxy), floor - 0.02])
+        xy, floor = aim(c)
+        return np.array([*xy, floor - 0.02])
 
     return [
         Raise(f"raise/{name}", name, lift_to),
