@@ -38,7 +38,7 @@ from __future__ import annotations
 import logging
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, Sequence, runtime_checkable
 
 import numpy as np
@@ -52,13 +52,14 @@ from agentic_vla.clients import (
     user_message,
 )
 from agentic_vla.critics.protocol import CriticContext
-from agentic_vla.critics.state_progress import FALLBACK, StateProgressCritic
+from agentic_vla.critics.state_progress import ARTICULATED, FALLBACK, StateProgressCritic
 from agentic_vla.errors import ConfigError
 from agentic_vla.subgoals import SubGoal
 
 logger = logging.getLogger("agentic_vla.critics")
 
 EXPLORER_KINDS = ("scene", "vlm", "none")
+_GERUNDS = {"grasp": "grasping", "lift": "lifting", "place": "placing", "push": "pushing"}
 GRIP_CLOSE, GRIP_OPEN = 1.0, -1.0
 
 
@@ -101,6 +102,8 @@ def translation_words(delta: np.ndarray, secondary: float = 0.5) -> tuple[str, n
     as large ("forward and left"), so that the text and the direction vector say the same thing.
     """
     delta = np.asarray(delta, dtype=np.float64)
+    if not np.any(delta):
+        raise ValueError("a zero translation has no direction to put in words")
     order = np.argsort(-np.abs(delta))
     named = [int(order[0])] + [int(a) for a in order[1:2] if abs(delta[a]) >= secondary * abs(delta[order[0]]) > 0]
     named.sort()  # a fixed word order: forward/back, then left/right, then up/down
@@ -220,7 +223,11 @@ class ExplorationConfig:
             raise ConfigError("ExplorationConfig(kind='vlm') needs client=ChatClientConfig(base_url=..., model=...)")
         if not isinstance(self.options, dict):
             raise ConfigError(f"ExplorationConfig.options must be a dict of keyword arguments, got {self.options!r}")
-        SceneCriticConfig(**self.options)  # unknown or invalid options fail here, not in a worker
+        unknown = sorted(set(self.options) - {f.name for f in fields(SceneCriticConfig)})
+        if unknown:
+            raise ConfigError(f"unknown scene-critic option(s) {unknown}; known: "
+                              f"{sorted(f.name for f in fields(SceneCriticConfig))}")
+        SceneCriticConfig(**self.options)  # invalid values fail here, not later in a worker
 
     def probability(self, recent_reward: float | None) -> float:
         return suggestion_probability(recent_reward, self.p_max, self.lam)
@@ -277,6 +284,7 @@ class SceneCritic:
     gripper with the object (or the held object with its target) in the world frame, and says the
     one thing that matters most now, in this order: get over it horizontally, open the fingers
     before descending, descend, close on it; once held: lift, carry over the target, lower, release.
+    A gripper that heads for a later sub-goal's object first is told the order instead.
     """
 
     name = "scene (privileged simulator state; stand-in for a VLM)"
@@ -302,7 +310,7 @@ class SceneCritic:
         r = resolutions[current_index]
         if r.scorer == FALLBACK:
             return None  # not grounded in this scene: nothing concrete to say
-        answer = self._advise(env, r, resolutions[current_index + 1:])
+        answer = self._order(env, resolutions, current_index) or self._advise(env, r)
         if answer is None:
             return None
         return Suggestion(answer[0], answer[1], current_index, "scene")
@@ -312,13 +320,38 @@ class SceneCritic:
         pending = np.flatnonzero(self.state.progress(context, subgoals) < self.achieved_threshold)
         return int(pending[0]) if len(pending) else len(subgoals)
 
-    def _advise(self, env, r, later) -> tuple[str, np.ndarray] | None:
+    def _order(self, env, resolutions, index: int) -> tuple[str, np.ndarray] | None:
+        """While the current sub-goal is about a thing the gripper only goes to (reach it, open
+        it...), a gripper nearer to what a later sub-goal handles is working out of order: say so,
+        naming the purpose of the current thing ("open the drawer before grasping the bowl")."""
+        current = resolutions[index]
+        if current.scorer not in ("reach", *ARTICULATED):
+            return None
+        same = [r for r in resolutions[index:] if r.object == current.object]
+        purpose = next((r for r in same if r.scorer != "reach"), current)
+        later = next((r for r in resolutions[index:] if r.object != current.object and r.scorer in _GERUNDS), None)
+        if later is None:
+            return None
+        eef = env.privileged.eef_pos()
+        to_current = self._where(env, current.object) - eef
+        if np.linalg.norm(self._where(env, later.object) - eef) >= np.linalg.norm(to_current):
+            return None
+        _, unit = translation_words(to_current)
+        verb = purpose.subgoal.skill.replace("_", " ")
+        return (f"{verb} the {purpose.subgoal.object} before {_GERUNDS[later.scorer]} the {later.subgoal.object}",
+                action_hint(unit))
+
+    def _advise(self, env, r) -> tuple[str, np.ndarray] | None:
         priv = env.privileged
         subgoal = r.subgoal
-        if r.scorer in ("open", "close", "turn_on", "turn_off"):
-            return self._articulate(env, r, later)
+        if r.scorer in ARTICULATED:
+            # Go to the fixture; how to work its handle is beyond a one-line correction.
+            to_fixture = self._where(env, r.object) - priv.eef_pos()
+            if np.linalg.norm(to_fixture) <= self.config.align_tolerance:
+                return None
+            return motion_phrase(to_fixture, subgoal.object)
         if r.scorer == "reach":
-            return self._approach(priv, r.object, subgoal.object, grasp=False)
+            return self._approach(env, r.object, subgoal.object, grasp=False)
         if r.scorer == "push":
             if r.target is None:
                 return None
@@ -327,14 +360,21 @@ class SceneCritic:
             words, unit = translation_words(delta)
             return f"push the {subgoal.object} {words} toward the {subgoal.target}", action_hint(unit)
         if not priv.is_grasped(r.object):
-            return self._approach(priv, r.object, subgoal.object, grasp=True)
-        if r.scorer == "lift" or r.scorer == "grasp":
+            return self._approach(env, r.object, subgoal.object, grasp=True)
+        if r.scorer == "grasp":
+            return None  # held: done (the progress check that would say so has not run yet)
+        if r.scorer == "lift":
             return motion_phrase(np.array([0.0, 0.0, 1.0]), subgoal.object, holding=True)
         return self._carry(env, priv, r)
 
-    def _approach(self, priv, key: str, thing: str, grasp: bool) -> tuple[str, np.ndarray] | None:
+    def _where(self, env, key: str) -> np.ndarray:
+        """World position of a grounded entity: an object's body or a LIBERO region's site."""
+        return self.state._position(env.privileged, key, self.state._scene(env).entities[key].is_region)
+
+    def _approach(self, env, key: str, thing: str, grasp: bool) -> tuple[str, np.ndarray] | None:
         c = self.config
-        delta = priv.object_pos(key) - priv.eef_pos()
+        priv = env.privileged
+        delta = self._where(env, key) - priv.eef_pos()
         if np.linalg.norm(delta[:2]) > c.align_tolerance:
             return motion_phrase(np.array([delta[0], delta[1], 0.0]), thing)
         fingers = priv.gripper_qpos()
@@ -363,27 +403,6 @@ class SceneCritic:
         if -delta[2] > c.release_height:
             return motion_phrase(np.array([0.0, 0.0, -1.0]), thing, target, holding=True)
         return grip_phrase(False, thing)
-
-    def _articulate(self, env, r, later) -> tuple[str, np.ndarray] | None:
-        """Go to the fixture; if the gripper is busy with what a later sub-goal is about, say the
-        order ("open the drawer before grasping the bowl")."""
-        priv = env.privileged
-        fixture, verb = r.subgoal.object, r.subgoal.skill.replace("_", " ")
-        key = r.object
-        is_region = self.state._scene(env).entities[key].is_region
-        to_fixture = self.state._position(priv, key, is_region) - priv.eef_pos()
-        for nxt in later:
-            if nxt.scorer in ("grasp", "lift", "place", "push", "reach") and nxt.object not in (None, key):
-                to_next = priv.object_pos(nxt.object) - priv.eef_pos()
-                if np.linalg.norm(to_next) < np.linalg.norm(to_fixture):
-                    gerund = {"reach": "reaching", "grasp": "grasping", "lift": "lifting", "place": "placing",
-                              "push": "pushing"}[nxt.scorer]
-                    words, unit = translation_words(to_fixture)
-                    return f"{verb} the {fixture} before {gerund} the {nxt.subgoal.object}", action_hint(unit)
-                break
-        if np.linalg.norm(to_fixture) <= self.config.align_tolerance:
-            return None
-        return motion_phrase(to_fixture, fixture)
 
 
 # ---------------------------------------------------------------------- VLM backend

@@ -10,6 +10,7 @@ from agentic_vla.envs import EnvConfig
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import TinyVLAConfig, TinyVLAPolicy
 from agentic_vla.rollout import EpisodeRequest, RolloutEngine
+from tasks.explore import explore_rollouts
 from tests.exploration.scenes import PICK
 
 ENV = EnvConfig(max_steps=20)
@@ -42,8 +43,8 @@ def _assert_trace(episode):
 
 def test_in_process_engine_returns_traces_and_acts_on_suggestions_at_query_steps(policy):
     with RolloutEngine(policy, ENV, workers=0, seed=0, critic=CRITIC, explorer=explorer()) as engine:
-        guided = engine.run(_requests(), recent_reward=None)  # p = p_max = 1: every query acted on
-        unguided = engine.run(_requests(1), recent_reward=1e3)  # p ~ 0: none
+        guided = explore_rollouts(engine, _requests(), previous_rewards=None)  # p = p_max = 1: every query
+        unguided = explore_rollouts(engine, _requests(1), previous_rewards=[1e3, 1e3])  # p ~ 0: none
         with pytest.raises(ConfigError, match="no subgoals"):
             engine.run([EpisodeRequest("robosuite/lift", 0)])
     for episode in guided:

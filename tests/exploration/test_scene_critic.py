@@ -84,3 +84,21 @@ def test_given_index_wins_and_ungrounded_subgoals_get_nothing(lift, critic):
     assert _suggest(critic, lift, obs, [SubGoal("grasp the banana", "grasp", "banana")]) is None
     assert critic.suggest(context(lift, obs), [], None) is None
     assert _suggest(critic, lift, obs, [REACH, LIFT]).text.startswith("move the gripper")
+
+
+def test_a_gripper_nearer_a_later_subgoals_object_is_told_the_order(critic):
+    """libero_goal/3, "open the top drawer and put the bowl inside": the gripper starts nearer the
+    bowl than the drawer, so the first correction is the order, pointing at the drawer."""
+    from agentic_vla.decomposers.rule_based import parse_instruction
+    from agentic_vla.envs import make_env
+
+    env = make_env("libero_goal/3")
+    try:
+        obs, _ = env.reset(init_state_index=0)
+        subgoals = parse_instruction(env.task.instruction)
+        suggestion = _suggest(critic, env, obs, subgoals)
+        assert suggestion.text == "open the top drawer before grasping the bowl" and suggestion.subgoal_index == 0
+        to_drawer = env.privileged.site_pos("wooden_cabinet_1_top_region") - env.privileged.eef_pos()
+        assert suggestion.direction[:3] @ to_drawer > 0
+    finally:
+        env.close()

@@ -17,7 +17,7 @@ from agentic_vla.critics.exploration import (
 from agentic_vla.errors import ConfigError
 from agentic_vla.rollout import Episode, EpisodeRequest, RolloutEngine
 from tasks import evaluate
-from tasks.explore import recent_reward, suggestion_rows
+from tasks.explore import explore_rollouts, recent_reward, suggestion_rows
 
 
 def test_probability_follows_the_papers_equation():
@@ -55,7 +55,7 @@ def test_schedule_queries_every_interval_and_draws_at_rate_p_reproducibly():
     ({"options": {"align_tolerence": 0.02}}, "align_tolerence"), ({"options": {"open_width": 0.0}}, "open_width"),
 ])
 def test_config_is_validated_on_construction(kwargs, match):
-    with pytest.raises((ConfigError, TypeError), match=match):
+    with pytest.raises(ConfigError, match=match):
         ExplorationConfig(**kwargs)
 
 
@@ -78,7 +78,10 @@ def test_an_evaluation_engine_refuses_every_source_of_suggestions():
         RolloutEngine(_Policy(), evaluation=True, suggestion_fn=lambda episode, obs: "move left")
     with pytest.raises(ConfigError, match="not both"):
         RolloutEngine(_Policy(), explorer=ExplorationConfig("scene"), suggestion_fn=lambda episode, obs: None)
-    RolloutEngine(_Policy(), evaluation=True, explorer=ExplorationConfig("none")).close()  # "none" is no explorer
+    engine = RolloutEngine(_Policy(), evaluation=True, explorer=ExplorationConfig("none"))  # "none": no explorer
+    with pytest.raises(ValueError, match="needs an engine built with explorer"):
+        explore_rollouts(engine, [])
+    engine.close()
 
 
 def test_evaluate_policy_cannot_be_given_an_explorer_and_builds_an_evaluation_engine(monkeypatch):
