@@ -29,7 +29,7 @@ import multiprocessing as mp
 import os
 import traceback
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing.connection import wait
 from typing import Any, Callable
 
@@ -309,7 +309,6 @@ class RolloutEngine:
         self.suggestion_fn = suggestion_fn
         self.critic = critic
         self.explorer = explorer
-        self.evaluation = evaluation
         self._runs = 0  # run calls so far: each run's exploration draws differ, and are reproducible
         setup = _WorkerSetup(self.env_config, critic, explorer, check_interval)
         n = max(1, workers)
@@ -354,7 +353,8 @@ class RolloutEngine:
             index, request = pending.popleft()
             # One seed per (engine seed, run, request): draws do not depend on which worker runs it.
             seed = int(np.random.SeedSequence([self.seed, run_id, index]).generate_state(1)[0])
-            self.workers[w].send("reset", request, p, seed)
+            # The tag stays here: it is the caller's, and need not be picklable.
+            self.workers[w].send("reset", replace(request, tag=None), p, seed)
             active[w] = (index, None, None, None)
             awaiting[w] = "reset"
 

@@ -391,9 +391,10 @@ class SceneCritic:
 
     def _carry(self, env, priv, r) -> tuple[str, np.ndarray] | None:
         c = self.config
-        thing, target = r.subgoal.object, r.subgoal.target or "target"
         if r.target is None:
             return None
+        # A target the task's goal supplied (the sub-goal named none) is called by its scene label.
+        thing, target = r.subgoal.object, r.subgoal.target or self.state._scene(env).entities[r.target].label
         obj, goal = priv.object_pos(r.object), self.state._target_position(env, priv, r)
         delta = goal - obj
         if np.linalg.norm(delta[:2]) > c.align_tolerance:
