@@ -30,7 +30,7 @@ from typing import Callable
 
 from agentic_vla.experts.primitives import (
     CLOSE, OPEN, Context, Hold, MoveTo, Phase, SetHeading, Target, _descends_from, axis_rotation, mat_to_rotvec,
-    orientation_action, position_action, resolve,
+    orientation_action, position_action, relative, resolve,
 )
 
 
@@ -252,4 +252,97 @@ def close_drawer(region: str) -> list[Phase]:
         MoveTo(f"push/{region}", _slide(region, -1.0, up), CLOSE, max_steps=80, speed=0.6, until=shut),
         MoveTo(f"back-off/{region}", _near_handle(region, 0.08, up + 0.04), CLOSE, tol=0.02, max_steps=30),
         _rise_and_turn_back(region, key, CLOSE),
+    ]
+
+
+# ---------------------------------------------------------------------- hinged doors (microwave)
+@dataclass(frozen=True)
+class Door:
+    """A door on a vertical hinge (LIBERO's microwave: joint range [-2.094, 0], closed at 0)."""
+
+    joint: str
+    body: int
+
+    @staticmethod
+    def of(ctx: Context, fixture: str) -> "Door":
+        model = ctx.env.raw.sim.model
+        for j in range(model.njnt):
+            name = model.joint_id2name(j) or ""
+            if name.startswith(fixture) and model.jnt_type[j] == 3:  # a hinge of this fixture
+                return Door(name, int(model.jnt_bodyid[j]))
+        raise KeyError(f"{fixture} has no hinge joint")
+
+    def hinge(self, ctx: Context) -> tuple[np.ndarray, np.ndarray]:
+        """(anchor point, unit axis oriented so that turning about it closes the door)."""
+        model, data = ctx.env.raw.sim.model, ctx.env.raw.sim.data
+        j = model.joint_name2id(self.joint)
+        lo, hi = model.jnt_range[j]
+        axis = np.array(data.xaxis[j])
+        # The door is shut at the end of its range nearer 0 (LIBERO: closed above -0.005).
+        return np.array(data.xanchor[j]), axis if abs(hi) < abs(lo) else -axis
+
+    def qpos(self, ctx: Context) -> float:
+        return ctx.priv.joint_qpos(self.joint)
+
+    def corners(self, ctx: Context) -> np.ndarray:
+        return part_corners(ctx, self.body).reshape(-1, 3)
+
+
+DOOR_SHUT = -0.003  # LIBERO's microwave: closed above -0.005
+DOOR_RADIUS = 0.15  # where along the door the fingertips push (clear of the handle at its free end)
+DOOR_LEAD = 0.3  # rad: the hand aims this far ahead of the door along the closing arc
+
+
+def _door_frame(ctx: Context, fixture: str, lead: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """(contact point, closing direction there, hinge axis, outer-face offset, door top) with
+    the door turned ``lead`` radians further shut than it is now."""
+    door = Door.of(ctx, fixture)
+    anchor, axis = door.hinge(ctx)
+    pts = door.corners(ctx)
+    rel = pts - anchor
+    rel[:, 2] = 0.0
+    # The door's direction from its hinge: toward its far edge, horizontally.
+    u = rel[int(np.argmax(np.linalg.norm(rel, axis=1)))]
+    u = u / np.linalg.norm(u)
+    t = np.cross(axis, u)  # the way the door moves when it shuts
+    near = np.abs(rel @ u - DOOR_RADIUS) < 0.03  # the panel around the contact, not the handle at the edge
+    face = float(np.max(rel[near] @ -t)) if near.any() else 0.02
+    turn = axis_rotation(axis, lead)
+    return anchor + turn @ (u * DOOR_RADIUS), turn @ t, axis, face, float(pts[:, 2].max())
+
+
+def _door_push_point(fixture: str, standoff: float, lead: float, dz: float = 0.0):
+    """Where the gripper site goes: ``standoff`` outside the door's outer face at the contact
+    radius (turned ``lead`` ahead), just below the door's top edge so the hand passes over it."""
+    def target(ctx: Context) -> np.ndarray:
+        point, t, _, face, top = _door_frame(ctx, fixture, lead)
+        p = point - t * (face + FINGER_HALF + standoff)
+        p[2] = top - 0.015 + dz
+        return p
+    return target
+
+
+FINGER_HALF = 0.011  # half thickness of the closed fingers across the hand
+
+
+def close_door(fixture: str) -> list[Phase]:
+    """Swing a hinged door shut: closed fingertips against the door's outer face just below its
+    top edge (the hand, 2.6 cm above the fingertips' base, clears the door and the cabinet top),
+    then follow the door's arc, always aiming a little ahead of where the door is."""
+    door_shut = lambda ctx: Door.of(ctx, fixture).qpos(ctx) > DOOR_SHUT  # noqa: E731
+
+    def heading(ctx: Context) -> np.ndarray:  # fingers along the door panel: the hand's thin side pushes
+        _, t, _, _, _ = _door_frame(ctx, fixture)
+        u = np.cross(t, np.array([0.0, 0.0, 1.0]))
+        return nearest([facing(np.array([0.0, 0.0, -1.0]), s * u / np.linalg.norm(u)) for s in (1.0, -1.0)],
+                       ctx.target_rot)
+
+    return [
+        Hold(f"fist/{fixture}", 10, CLOSE),
+        MoveTurn(f"above/{fixture}", _door_push_point(fixture, 0.02, 0.0, 0.12), heading, CLOSE, tol=0.02,
+                 max_steps=80),
+        MoveTo(f"down/{fixture}", _door_push_point(fixture, 0.02, 0.0), CLOSE, tol=0.01, max_steps=40),
+        MoveTo(f"swing/{fixture}", _door_push_point(fixture, 0.0, DOOR_LEAD), CLOSE, max_steps=100, speed=0.6,
+               until=door_shut),
+        MoveTo(f"leave/{fixture}", relative((0.0, 0.0, 0.08)), CLOSE, tol=0.02, max_steps=20),
     ]

@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from agentic_vla.envs.base import TaskSpec
-from agentic_vla.experts.articulated import Drawer, close_drawer, joint_body, open_drawer, part_corners
+from agentic_vla.experts.articulated import Drawer, close_door, close_drawer, joint_body, open_drawer, part_corners
 from agentic_vla.experts.primitives import (
     CLOSE, OPEN, CarryTo, Context, Hold, MoveTo, Phase, RetryIf, RotateZ, SetHeading, WaypointExpert,
     _descends_from, fingers_along, object_box, relative, resolve, rot_z, yaw_of,
@@ -101,7 +101,18 @@ def category(name: str) -> str:
     return head if tail.isdigit() else name
 
 
-def grasp_for(name: str) -> Grasp:
+# Held by the handle instead when going into an enclosed container (a microwave): the hand then
+# stays outside, in front of the opening. The white-and-yellow mug's handle is a loop at body
+# +x (0.015..0.068), 1.8 cm wide along body y, from 0.017 to 0.086 up; its cup's top is 0.103 up.
+# Closing 2.5 cm below the top keeps the hand (2.6 cm above the site) over the cup's rim.
+HANDLE_GRASPS = {
+    "white_yellow_mug": Grasp(depth=0.025, local_xy=(0.058, 0.0), squeeze="y"),
+}
+
+
+def grasp_for(name: str, ctx: Context | None = None) -> Grasp:
+    if ctx is not None and ctx.memory.get(f"by-handle/{name}") and category(name) in HANDLE_GRASPS:
+        return HANDLE_GRASPS[category(name)]
     return GRASPS.get(category(name), Grasp())
 
 
@@ -119,7 +130,7 @@ def clear_slide(ctx: Context, name: str) -> float:
     if key not in ctx.memory:
         box = object_box(ctx, name)
         thin, _, long_, w_long = box.horizontal_axes()
-        grasp_z = box.top - grasp_for(name).depth
+        grasp_z = box.top - grasp_for(name, ctx).depth
         obstacles = []
         for other in ctx.env.object_names:
             raw_other = ctx.priv._ref(other).raw_name
@@ -146,7 +157,7 @@ def clear_slide(ctx: Context, name: str) -> float:
 
 def grasp_point(ctx: Context, name: str) -> np.ndarray:
     """Where the gripper site closes on ``name`` now (tracked: objects settle after reset)."""
-    g = grasp_for(name)
+    g = grasp_for(name, ctx)
     box = object_box(ctx, name)
     if g.squeeze == "narrow":
         point = box.center + np.array([*box.horizontal_axes()[2], 0.0]) * clear_slide(ctx, name)
@@ -160,7 +171,7 @@ def squeeze_axis(ctx: Context, name: str) -> np.ndarray | None:
     """World xy direction the fingers should squeeze along for ``name``, or None to keep the heading.
 
     For a round object, first picks where around the rim to hold it (``rim_turn``)."""
-    g = grasp_for(name)
+    g = grasp_for(name, ctx)
     if g.squeeze is None:
         return None
     box = object_box(ctx, name)
@@ -193,7 +204,7 @@ def rim_turn(ctx: Context, name: str) -> float:
     """Where around a round object's rim to hold it: the turn (rad, about z) of the default rim
     point that keeps the hand's footprint out of geoms at the hand's height (an open drawer over
     a bowl), the smallest such turn; 0 when the default point is clear."""
-    g = grasp_for(name)
+    g = grasp_for(name, ctx)
     box = object_box(ctx, name)
     base = box.rot[:, :2] @ np.asarray(g.local_xy)
     z = box.top - g.depth
@@ -248,7 +259,7 @@ def neighbours(ctx: Context, name: str, radius: float) -> list[str]:
 def pick_object(ctx: Context, name: str) -> list[Phase]:
     """Turn the fingers, hover high enough to clear tall neighbours (a milk carton next to a
     cream cheese box), descend, close, lift."""
-    grasp_z = object_box(ctx, name).top - grasp_for(name).depth
+    grasp_z = object_box(ctx, name).top - grasp_for(name, ctx).depth
     tops = [object_box(ctx, n).top for n in neighbours(ctx, name, 0.15)]
     hover = max([0.12] + [t - grasp_z + 0.04 for t in tops])
     grasp = lambda c: grasp_point(c, name)  # noqa: E731
@@ -411,8 +422,105 @@ def place_object(ctx: Context, name: str, target: str, dxy: np.ndarray) -> list[
     ]
 
 
+# ---------------------------------------------------------------------- into an enclosed container
+def enclosure_opening(ctx: Context, target: str) -> np.ndarray | None:
+    """For a region inside a fixture with a ceiling (a microwave's heating region): the
+    horizontal direction out of its opening; None for open containers, drawers and objects.
+
+    The opening is the side along which a ray from the region's centre leaves the fixture
+    without passing through one of its walls.
+    """
+    sites = ctx.env.raw.object_sites_dict
+    if target not in sites or _is_drawer_region(ctx, target) or sites[target].parent_name is None:
+        return None
+    parent = ctx.env.raw.get_object(sites[target].parent_name)
+    if parent is None:
+        return None
+    model = ctx.env.raw.sim.model
+    root = model.body_name2id(parent.root_body)
+    centre = ctx.priv.site_pos(target)
+    walls = []
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+    data = ctx.env.raw.sim.data
+    for g in range(model.ngeom):
+        b = int(model.geom_bodyid[g])
+        if b != root or not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue  # the fixture's own body only: not its door, which swings
+        c = data.geom_xpos[g] + (model.geom_aabb[g][:3] + signs * model.geom_aabb[g][3:]) @ data.geom_xmat[g].reshape(3, 3).T
+        walls.append((c.min(axis=0), c.max(axis=0)))
+
+    def hits(point: np.ndarray) -> bool:
+        return any(np.all(point > lo) and np.all(point < hi) for lo, hi in walls)
+
+    if not hits(centre + np.array([0.0, 0.0, 0.3])) and not any(hits(centre + np.array([0.0, 0.0, dz]))
+                                                                for dz in np.linspace(0.01, 0.3, 30)):
+        return None  # no ceiling
+    for d in (np.array(v, dtype=np.float64) for v in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0))):
+        if not any(hits(centre + d * r) for r in np.linspace(0.01, 0.4, 40)):
+            return d
+    return None
+
+
+def place_inside(ctx: Context, name: str, target: str, opening: np.ndarray) -> list[Phase]:
+    """Slide a held object in through a container's opening at floor height, set it down, back out.
+
+    The aim is just inside the region's boundary on the opening's side, so that the hand holding
+    the object's far end (a mug by its handle) stays out in front of the opening, under nothing.
+    """
+    support = ctx.env.raw.object_sites_dict[target].parent_name
+    sites = ctx.env.raw.object_sites_dict
+    mat = np.array(ctx.env.raw.sim.data.site_xmat[ctx.env.raw.sim.model.site_name2id(target)]).reshape(3, 3)
+    half = np.abs(mat @ np.asarray(sites[target].size))
+    box = object_box(ctx, name)
+    origin_above_bottom = float(ctx.priv.object_pos(name)[2] - box.bottom)
+    floor = floor_under(ctx, support, ctx.priv.site_pos(target))
+
+    def aim(c: Context) -> np.ndarray:
+        centre = c.priv.site_pos(target)
+        # Depth: 8 mm inside the region's face on the opening's side.
+        point = centre + opening * (float(half @ np.abs(opening)) - 0.008)
+        point[2] = floor + origin_above_bottom + 0.012
+        return point
+
+    def outside(c: Context) -> np.ndarray:
+        return aim(c) + opening * 0.15
+
+    return [
+        Raise(f"raise/{name}", name, float(aim(ctx)[2]) + 0.03),
+        CarryTo(f"carry/{name}", name, outside, tol=0.015, max_steps=120),
+        CarryTo(f"insert/{name}", name, aim, tol=0.008, max_steps=60, speed=0.5),
+        CarryTo(f"lower/{name}", name, lambda c: aim(c) - np.array([0.0, 0.0, 0.03]), tol=0.005, max_steps=30,
+                speed=0.3, until=lambda c: landed(c, name, support)),
+        Hold(f"release/{name}", 10, OPEN),
+        MoveTo(f"back-out/{name}", relative(tuple(opening * 0.10)), OPEN, tol=0.02, max_steps=30),
+    ]
+
+
+def floor_under(ctx: Context, fixture: str, point: np.ndarray) -> float:
+    """Top of the fixture's highest geom under ``point`` below it (a microwave's floor)."""
+    model, data = ctx.env.raw.sim.model, ctx.env.raw.sim.data
+    root = model.body_name2id(ctx.env.raw.get_object(fixture).root_body)
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+    best = -np.inf
+    for g in range(model.ngeom):
+        if int(model.geom_bodyid[g]) != root or not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        c = data.geom_xpos[g] + (model.geom_aabb[g][:3] + signs * model.geom_aabb[g][3:]) @ data.geom_xmat[g].reshape(3, 3).T
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        if np.all(point[:2] > lo[:2]) and np.all(point[:2] < hi[:2]) and hi[2] < point[2]:
+            best = max(best, float(hi[2]))
+    return best if np.isfinite(best) else float(point[2])
+
+
 # ---------------------------------------------------------------------- articulated fixtures
 KNOB_ON = 0.6  # LIBERO: a stove is on at knob qpos >= 0.5
+
+
+class Approach(MoveTo):
+    """``MoveTo`` without the integral term: an empty hand needs none, and near the knob it wound
+    up (descend timed out, hand 2 cm off the handle) so that the twist never caught the handle."""
+
+    KI = 0.0
 
 
 def turn_on_stove(stove: str) -> list[Phase]:
@@ -432,8 +540,8 @@ def turn_on_stove(stove: str) -> list[Phase]:
     on = lambda ctx: ctx.priv.joint_qpos(joint) > KNOB_ON  # noqa: E731
     return [
         turn_fingers(f"heading/{stove}", across_handle),
-        MoveTo(f"hover/{stove}", handle(0.08), OPEN, tol=0.01, max_steps=80),
-        MoveTo(f"descend/{stove}", handle(0.0), OPEN, tol=0.006, max_steps=50),
+        Approach(f"hover/{stove}", handle(0.08), OPEN, tol=0.01, max_steps=80),
+        Approach(f"descend/{stove}", handle(0.0), OPEN, tol=0.006, max_steps=50),
         Hold(f"grip/{stove}", 12, CLOSE),
         RotateZ(f"twist/{stove}", 1.2, CLOSE, max_steps=60, until=on),
         Hold(f"let-go/{stove}", 10, OPEN),
@@ -472,11 +580,18 @@ def plan_for_goal(ctx: Context) -> list[Phase]:
                 phases += open_drawer(target)
             group = placements[target]
             dx = 0.0 if len(group) == 1 else 0.06 * (group.index(name) - (len(group) - 1) / 2)
-            phases += pick_object(ctx, name) + place_object(ctx, name, target, np.array([dx, 0.0]))
+            opening = enclosure_opening(ctx, target)
+            if opening is not None:
+                ctx.memory[f"by-handle/{name}"] = category(name) in HANDLE_GRASPS
+                phases += pick_object(ctx, name) + place_inside(ctx, name, target, opening)
+            else:
+                phases += pick_object(ctx, name) + place_object(ctx, name, target, np.array([dx, 0.0]))
         elif op == "open":
             phases += open_drawer(args[0])
         elif op == "close" and _is_drawer_region(ctx, args[0]):
             phases += close_drawer(args[0])
+        elif op == "close":
+            phases += close_door(args[0])
         elif op == "turnon":
             phases += turn_on_stove(args[0])
         else:
@@ -489,7 +604,8 @@ def make_expert(task_spec: TaskSpec) -> WaypointExpert | None:
     goal = task_spec.metadata.get("goal", [])
     if not goal or any(p[0] not in _ORDER for p in goal):
         return None
-    # Drawers are named by their region; a door ('close microwave_1') has no skill yet.
-    if any(p[0] in ("open", "close") and not p[1].endswith("_region") for p in goal):
+    # Drawers are named by their region; a door is closed by its fixture's name ('close microwave_1');
+    # opening a door has no skill.
+    if any(p[0] == "open" and not p[1].endswith("_region") for p in goal):
         return None
     return WaypointExpert(plan_for_goal, name=f"libero_long_goal:{task_spec.name}")

@@ -2,8 +2,11 @@
 
 One episode per task, from a fixed initial state; success is the environment's own check.
 The tasks cover the skills the planner composes: two objects into one basket, twisting a stove
-knob then placing a moka pot on the stove, a mug onto a plate plus a box onto a table region.
+knob then placing a moka pot on the stove, pulling a drawer open, putting a bowl into an open
+drawer and pushing it shut, and sliding a mug into a microwave and swinging its door shut.
 """
+
+import dataclasses
 
 import pytest
 
@@ -15,7 +18,9 @@ from agentic_vla.experts.libero_long_goal import make_expert
 @pytest.mark.parametrize("task, init_state", [
     ("libero_10/0", 0),   # put both the alphabet soup and the tomato sauce in the basket
     ("libero_10/2", 0),   # turn on the stove and put the moka pot on it
-    ("libero_goal/7", 0),  # turn on the stove
+    ("libero_goal/0", 0),  # open the middle drawer of the cabinet
+    ("libero_10/3", 0),   # put the black bowl in the bottom drawer of the cabinet and close it
+    ("libero_10/9", 0),   # put the yellow and white mug in the microwave and close it
 ])
 def test_expert_solves_task(task, init_state):
     env = make_env(task)
@@ -30,5 +35,7 @@ def test_expert_solves_task(task, init_state):
 
 
 def test_no_expert_for_a_goal_without_a_skill():
-    # Closing the microwave door has no skill: the planner says so instead of failing mid-episode.
-    assert make_expert(get_task("libero_10/9")) is None
+    # Opening a hinged door has no skill: the planner says so instead of failing mid-episode.
+    spec = get_task("libero_10/9")
+    spec = dataclasses.replace(spec, metadata={**spec.metadata, "goal": [["open", "microwave_1"]]})
+    assert make_expert(spec) is None
