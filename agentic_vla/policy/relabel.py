@@ -10,10 +10,11 @@ then, by construction, a true description of the action the policy must output:
 
 * the gripper command flips within the chunk (open -> close or close -> open): "close the gripper
   on the cube" / "open the gripper to release the cube";
-* otherwise the summed translation, if the expert moved at all (mean |dx dy dz| per step of at
-  least ``min_motion``): "move the gripper left toward the cube", "lower the gripper toward the
-  cube", or, while the gripper is closed (holding), "lift the cube up", "move the bowl forward
-  toward the plate";
+* otherwise, if the expert moved at all (mean |dx| + |dy| + |dz| per step of at least
+  ``min_motion``), the summed translation, across or up/down, never both, as the scene critic
+  advises: across ("move the gripper left toward the cube", or while the gripper is closed,
+  holding, "move the bowl forward toward the plate") when it is at least half the vertical
+  motion, else vertical ("lower the gripper toward the cube", "lift the cube up");
 * a step where the expert barely moves gets no suggestion.
 """
 
@@ -64,7 +65,11 @@ def hindsight_suggestion(chunk: np.ndarray, previous_grip: float, thing: str, ta
     translation = chunk[:, :3].sum(axis=0)
     if np.abs(chunk[:, :3]).sum(axis=1).mean() < min_motion or not np.any(translation):
         return None
-    return motion_phrase(translation, thing, target, holding=bool(closed[0]))[0]
+    # Horizontal or vertical, never both, as the scene critic advises: across when the chunk
+    # moves across at least half as much as it rises or descends.
+    across = np.linalg.norm(translation[:2]) >= 0.5 * abs(translation[2])
+    moved = translation * ([1, 1, 0] if across else [0, 0, 1])
+    return motion_phrase(moved, thing, target, holding=bool(closed[0]))[0]
 
 
 def hindsight_suggestions(demos: list[Demo], horizon: int, min_motion: float = 0.1) -> list[str | None]:

@@ -30,7 +30,8 @@ def chunk(translation, grip=OPEN, steps: int = 8) -> np.ndarray:
     ([0.0, 0.5, 0.0], OPEN, OPEN, "move the gripper left toward the cube"),  # +y: the robot's left
     ([0.0, -0.5, 0.0], OPEN, OPEN, "move the gripper right toward the cube"),
     ([0.6, 0.4, 0.0], OPEN, OPEN, "move the gripper forward and left toward the cube"),
-    ([0.1, 0.0, -0.7], OPEN, OPEN, "lower the gripper toward the cube"),
+    ([0.1, 0.0, -0.7], OPEN, OPEN, "lower the gripper toward the cube"),  # across < half of down
+    ([0.4, 0.0, -0.7], OPEN, OPEN, "move the gripper forward toward the cube"),  # across first
     ([0.0, 0.0, 0.6], CLOSE, CLOSE, "lift the cube up"),  # the gripper is closed: holding
     ([0.0, 0.0, 0.0], CLOSE, OPEN, "close the gripper on the cube"),  # a grip change wins
     ([0.0, 0.0, -0.2], OPEN, CLOSE, "open the gripper to release the cube"),
@@ -46,6 +47,7 @@ def test_holding_and_carrying_toward_the_target_names_both():
 
 
 def test_relabelled_direction_agrees_with_the_demonstrated_motion_on_every_named_axis():
+    """Random chunks: every axis the text names moved that way, and it is one of the large ones."""
     rng = np.random.default_rng(0)
     for _ in range(200):
         translation = rng.uniform(-1, 1, 3)
@@ -53,9 +55,11 @@ def test_relabelled_direction_agrees_with_the_demonstrated_motion_on_every_named
         hint = direction_from_text(text)
         named = np.flatnonzero(hint[:3])
         assert len(named) and np.all(np.sign(hint[named]) == np.sign(translation[named])), (translation, text)
-        assert abs(translation[named]).min() >= 0.5 * abs(translation).max() - 1e-9  # the large axes only
+        plane = [0, 1] if named[0] < 2 else [2]  # across or up/down, never both
+        assert set(named) <= set(plane) and abs(translation[named]).min() >= 0.5 * abs(translation[plane]).max()
         assert hint[:3] @ translation > 0
-        _, direction = motion_phrase(translation, "cube")
+        phrase, direction = motion_phrase(translation * np.isin(np.arange(3), plane), "cube")
+        assert phrase == text
         np.testing.assert_allclose(direction, hint)  # text and vector say the same thing
 
 
