@@ -3,8 +3,8 @@
 An expert is a list of phases run in order; each phase emits actions until it is done (or runs
 out of steps, then the next phase starts anyway), and a ``WaypointExpert`` plays the list:
 
-    from agentic_vla.experts.primitives import (WaypointExpert, MoveTo, Hold, CarryTo, above,
-                                                CLOSE, OPEN)
+    from agentic_vla.experts.primitives import (CLOSE, OPEN, CarryTo, Hold, MoveTo, WaypointExpert,
+                                                above, relative)
 
     def plan(ctx):                          # called at every reset, may read ctx.priv
         can = "alphabet soup"
@@ -18,12 +18,21 @@ out of steps, then the next phase starts anyway), and a ``WaypointExpert`` plays
         ]
     expert = WaypointExpert(plan)
 
+The macros ``pick(obj, grasp)`` and ``place(obj, goal)`` return those phase lists (with a retry
+when the object is not in the hand after the lift, and a level transit at the lift height);
+``centre_grasp`` and ``object_box`` derive grasp points and finger headings from an object's
+collision geometry, ``scene_boxes`` lists the obstacles.
+
 Conventions (PLATFORM.md, measured on robosuite 1.4.0 OSC_POSE):
 - Position and rotation deltas are in the world frame. A unit position action settles at
   ~12.5 mm/step, and the response is linear, so ``a = gain * (target - eef)`` with gain 10 is a
-  well-damped P controller (10 cm away -> full speed, 1 cm -> 1.2 mm/step).
+  well-damped P controller (10 cm away -> full speed, 1 cm -> 1.2 mm/step); ``MoveTo`` adds an
+  integral term near the goal because a held object's weight leaves the arm short.
 - Sideways motion sags z and lets the orientation drift, so every phase holds the orientation
-  ``ctx.target_quat`` with a rotation-vector feedback and tracks a full 3-D target.
+  ``ctx.target_rot`` (3x3, world) with a rotation-vector feedback and tracks a full 3-D target.
+  It starts straight down at the reset heading; ``SetHeading``/``fingers_along`` change the
+  heading, ``TurnTo`` makes large reorientations (e.g. pointing the hand at a door).
+- The Panda's fingers open along the gripper's x axis; ``yaw_of`` is that axis' heading.
 - Gripper: +1 (``CLOSE``) closes, -1 (``OPEN``) opens; it takes ~10 steps either way.
 
 Targets are either fixed 3-vectors or callables ``ctx -> (3,)`` evaluated every step, so a hover
@@ -31,10 +40,10 @@ point follows an object that is still settling. ``relative(offset)`` is a target
 phase's start relative to the gripper (lift, push, pull).
 
 For articulated objects: ``MoveTo(..., until=lambda ctx: ctx.priv.joint_qpos(j) < -0.14)`` pulls
-until a drawer is open; ``RotateZ`` turns the gripper about world z with its position held (knobs); ``TurnAbout``
-swings it about any axis through a pivot (a lever, a hinged door: follow the joint's circle);
-``push(direction, distance)`` moves along a direction; ``RetryIf`` jumps back to a named phase when
-a check fails (e.g. the object is not in the hand after lifting).
+until a drawer is open; ``RotateZ`` turns the gripper about world z with its position held
+(knobs); ``TurnAbout`` swings it about any axis through a pivot (a grasped lever or a hinged
+door: follow the joint's circle instead of fighting it); ``push(direction, distance)`` moves
+along a direction; ``RetryIf`` jumps back to a named phase when a check fails.
 """
 
 from __future__ import annotations
@@ -122,7 +131,7 @@ class Context:
     """What every phase reads: the env, its privileged state, and the orientation to hold."""
 
     env: Any
-    target_rot: np.ndarray  # 3x3 world orientation the gripper holds; RotateZ changes it
+    target_rot: np.ndarray  # 3x3 world orientation the gripper holds; turns and headings change it
     memory: dict = field(default_factory=dict)  # scratch space phases may share (offsets, counts)
 
     @property
@@ -261,8 +270,7 @@ def resolve(target: Target, ctx: Context) -> np.ndarray:
 # ---------------------------------------------------------------------- target builders
 def above(obj: str, dz: float, dxy: Sequence[float] = (0.0, 0.0)) -> Callable[[Context], np.ndarray]:
     """A point ``dz`` above an object's origin (its body frame origin, not its top), shifted by dxy."""
-    offset = np.array([dxy[0], dxy[1], dz])
-    return lambda ctx: ctx.priv.object_pos(obj) + offset
+    return on_object(obj, np.array([dxy[0], dxy[1], dz]))
 
 
 def at_site(site: str, offset: Sequence[float] = (0.0, 0.0, 0.0)) -> Callable[[Context], np.ndarray]:
