@@ -28,9 +28,8 @@ def policy():
     return TinyVLAPolicy(TinyVLAConfig()).eval()
 
 
-def _requests(n: int = 2, **kwargs):
-    return [EpisodeRequest("robosuite/lift", init_state_index=i, record=True, subgoals=PICK, **kwargs)
-            for i in range(n)]
+def _requests(n: int):
+    return [EpisodeRequest("robosuite/lift", init_state_index=i, record=True, subgoals=PICK) for i in range(n)]
 
 
 def _assert_trace(episode):
@@ -43,7 +42,7 @@ def _assert_trace(episode):
 
 def test_in_process_engine_returns_traces_and_acts_on_suggestions_at_query_steps(policy):
     with RolloutEngine(policy, ENV, workers=0, seed=0, critic=CRITIC, explorer=explorer()) as engine:
-        guided = explore_rollouts(engine, _requests(), previous_rewards=None)  # p = p_max = 1: every query
+        guided = explore_rollouts(engine, _requests(1), previous_rewards=None)  # p = p_max = 1: every query
         unguided = explore_rollouts(engine, _requests(1), previous_rewards=[1e3, 1e3])  # p ~ 0: none
         with pytest.raises(ConfigError, match="no subgoals"):
             engine.run([EpisodeRequest("robosuite/lift", 0)])
@@ -70,7 +69,7 @@ def test_an_explorer_without_a_progress_critic_judges_the_subgoal_itself(policy)
 
 def test_worker_processes_build_the_critic_and_send_the_trace_back(policy):
     with RolloutEngine(policy, ENV, workers=1, seed=0, critic=CRITIC) as engine:
-        episodes = engine.run(_requests())
+        episodes = engine.run(_requests(1))
     for episode in episodes:
         _assert_trace(episode)
         assert episode.suggestions == [] and all(d.suggestion is None for d in episode.decisions)
