@@ -102,15 +102,17 @@ def _plan(predicate: list[str]) -> Callable[[Context], list[Phase]]:
         height = ctx.priv.object_pos(obj)[2] - box.bottom  # origin above the object's bottom
         if relation == "in":
             # Let go once the object's bottom is inside the container, a little above its floor.
-            release_above = 0.03
+            release_above, lower_tol = 0.03, 0.01
             hover = max(0.06, goal_top + TRANSIT_CLEARANCE - (goal[2] - height))
         else:
-            release_above = 0.01
+            # 'on' allows 3 cm off centre: set the object down before opening. Dropped from 2 cm,
+            # a rim-held bowl slid 2 cm on landing while the fingers opened.
+            release_above, lower_tol = 0.003, 0.006
             hover = 0.08
         return [
             SetHeading("orient", lambda c: fingers_along(finger_axis, yaw_of(c.target_rot))),
             *pick(obj, grasp, lift=lift),
-            *place(obj, goal, hover=hover, release_above=release_above),
+            *place(obj, goal, hover=hover, release_above=release_above, lower_tol=lower_tol),
         ]
 
     return plan
