@@ -11,8 +11,11 @@ from pathlib import Path
 
 # (results file without suffix, heading, one line on what it measures)
 SECTIONS = [
-    ("results/experts/expert_success", "Scripted experts (embedded, privileged state)",
-     "Success rate of each task's scripted expert from successive initial states; the environment's own check."),
+    ("results/experts/expert_success", "Scripted experts: robosuite, libero_object, libero_spatial",
+     "Success rate of each task's scripted expert (embedded, privileged state) from initial states 0..N-1; "
+     "the environment's own check."),
+    ("results/experts/expert_success_long_goal", "Scripted experts: libero_goal, libero_10",
+     "The same measurement for the suites with articulated objects and multi-step goals."),
     ("results/sft/sft_bench", "SFT base policy, 50 demos vs 1 demo (embedded TinyVLA)",
      "Behaviour cloning on expert demos of the evaluation tasks; greedy decoding; mean and std over seeds."),
     ("results/env_throughput/env_throughput", "Environment throughput",
