@@ -1,0 +1,278 @@
+"""Flow ``adapt``: Algorithm 1 of the paper on one task, every stage a Prefect task.
+
+    decompose -> warm start from the memory -> N x (rollouts -> rewards -> GRPO update ->
+    capability update) -> evaluate -> insert into the memory
+
+Checkpoints (``run_dir/iterations/NNNN``, the state after NNNN iterations; ``0000`` is the
+starting policy, after the warm start):
+
+* ``policy/``: ``policy.save``;
+* ``optimizer.safetensors``: the AdamW state tensors, flattened to ``"<param index>.<name>"``
+  (no pickle); the hyper-parameters are not saved, they come from the run's ``GRPOConfig``;
+* ``state.json``: iterations done, capability tracker, the rewards of the last iteration (R_bar
+  for LGE), the metrics so far (one row per iteration, with the seed it ran on), and what happened
+  before the loop (sub-goals, retrieval, success before).
+
+A checkpoint is written to a temporary folder and renamed, so the newest complete one is the
+state to resume from: a run killed at iteration k, started again with the same ``run_dir``,
+carries on with iteration k. Each iteration draws its initial states, sampling noise and minibatch
+order from a seed derived from (``seed``, iteration), so a resumed iteration starts the groups
+where an uninterrupted one would; the exploration draws also count the engine's runs, which
+restart with the process.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from prefect import flow, task
+from prefect.cache_policies import NO_CACHE
+from safetensors.torch import load_file, save_file
+
+from agentic_vla.critics import CriticConfig
+from agentic_vla.envs import get_task
+from agentic_vla.policy import load_policy
+from agentic_vla.rollout import Episode, EpisodeRequest, RolloutEngine
+from flows.adapt_config import AdaptRunConfig
+from tasks.artifacts import publish_media, publish_progress, publish_table
+from tasks.decompose import decompose_task, subgoal_rows
+from tasks.evaluate import ROBOSUITE_EVAL_SEED_OFFSET, evaluate_policy_task
+from tasks.explore import explore_rollouts_task, suggestion_rows
+from tasks.memorize import memorize_policy_task
+from tasks.retrieve import retrieve_warm_start_task
+from tasks.reward import CapabilityTracker, compute_rewards_task, plot_capability_curves, update_capabilities_task
+from tasks.update import grpo_update_task, make_optimizer
+
+METRICS_SHOWN = ("rollout/reward_mean", "rollout/success_rate", "losses/clipfrac", "losses/approx_kl",
+                 "losses/entropy", "groups/kept")
+
+
+@flow(name="adapt", log_prints=True)
+def adapt_flow(config: AdaptRunConfig) -> dict:
+    run_dir = Path(config.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "adapt_config.json").write_text(json.dumps(config.to_dict(), indent=2))
+
+    policy, state = resume_task(run_dir)
+    if state is None:
+        # ARS, step 1: instruction -> sub-goals (tasks/decompose.py).
+        subgoals = decompose_task(config.instruction, config.decomposer)
+        # Experience Memory: theta_init = sum_j softmax_j(cos(e, e_j) / tau) theta_j (tasks/retrieve.py).
+        policy = load_policy(config.base_checkpoint)
+        retrieval = (retrieve_warm_start_task(policy, config.instruction, config.memory, config.k, config.tau,
+                                              config.retrieval, config.seed) if config.use_memory else None)
+        state = LoopState(0, CapabilityTracker(subgoals, config.reward.alpha), [], None,
+                          {"retrieval": retrieval.to_dict() if retrieval else "disabled (--no-em)"})
+        checkpoint_task(run_dir, policy, None, state)
+        if config.eval_before:
+            state.start["success_before"] = _success(evaluate_checkpoint(config, run_dir, 0, "before"))
+            checkpoint_task(run_dir, policy, None, state)
+    tracker = state.tracker
+    optimizer = load_optimizer(make_optimizer(policy, config.grpo), run_dir, state.iteration)
+    reference = load_policy(checkpoint_dir(run_dir, 0) / "policy") if config.grpo.kl_coef > 0 else None
+    progress = publish_progress(100.0 * state.iteration / config.iterations, "adapt-iterations",
+                                f"GRPO iterations on {config.task}")
+    episodes: list[Episode] = []
+    with make_engine(policy, config) as engine:
+        for i in range(state.iteration, config.iterations):
+            seed = iteration_seed(config.seed, i)
+            engine.generator.manual_seed(seed)
+            requests = group_requests(config, tracker, i, seed)
+            # LGE: suggestions with p = p_max exp(-lambda R_bar) (agentic_vla/critics/exploration.py).
+            episodes = rollouts(engine, requests, state.rewards, i)
+            # ARS: R = sum_k w_k Delta_k, w_k = 1 - c_k (tasks/reward.py).
+            batch = compute_rewards_task([e.success for e in episodes],
+                                         [e.progress for e in episodes] if config.reward.needs_critic else None,
+                                         config.reward, tracker)
+            # GRPO: group-relative advantages, clipped objective (tasks/update.py, agentic_vla/rl).
+            metrics = grpo_update_task(policy, episodes, batch.rewards.tolist(), [r.tag for r in requests],
+                                       replace(config.grpo, seed=seed),
+                                       successes=None if config.reward.needs_critic else batch.successes.tolist(),
+                                       optimizer=optimizer, reference=reference)
+            # Capabilities: c_k <- alpha c_k + (1 - alpha) s_k, after the update (tasks/reward.py).
+            if config.reward.needs_critic:
+                update_capabilities_task(tracker, batch)
+            state.iteration, state.rewards = i + 1, batch.rewards.tolist()
+            state.metrics.append({"iteration": i, "seed": seed, **metrics})
+            checkpoint_task(run_dir, policy, optimizer, state)
+            progress(100.0 * (i + 1) / config.iterations)
+
+    success_after = _success(evaluate_checkpoint(config, run_dir, config.iterations, "after"))
+    insertion = (memorize_policy_task(policy, config.instruction, config.memory, success_after, config.iterations,
+                                      len(tracker.subgoals), memory_tags(config), config.insert_threshold)
+                 if config.use_memory else None)
+    report_task(run_dir, tracker, state.metrics, episodes)
+    result = {"task": config.task, "instruction": config.instruction, "run_dir": str(run_dir),
+              "iterations": config.iterations, "subgoals": [s.to_dict() for s in tracker.subgoals],
+              **state.start, "success_after": success_after,
+              "memory_entry": insertion.entry_id if insertion else None,
+              "memory": insertion.reason if insertion else "disabled (--no-em)",
+              "capabilities": tracker.capabilities.tolist()}
+    (run_dir / "adapt_result.json").write_text(json.dumps(result, indent=2))
+    print(f"adapt {config.task}: success {result.get('success_before', 'not evaluated')} -> {success_after:.2f}; "
+          f"memory: {result['memory']}")
+    return result
+
+
+# ---------------------------------------------------------------------- the loop's pieces
+@dataclass
+class LoopState:
+    iteration: int  # iterations done
+    tracker: CapabilityTracker
+    metrics: list[dict]  # one row per iteration
+    rewards: list[float] | None  # the last iteration's rewards: R_bar for the next one's LGE
+    start: dict  # what happened before the loop: retrieval, success_before
+
+    def to_dict(self) -> dict:
+        return {"iteration": self.iteration, "tracker": self.tracker.state_dict(), "metrics": self.metrics,
+                "rewards": self.rewards, "start": self.start}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "LoopState":
+        return cls(data["iteration"], CapabilityTracker.from_state_dict(data["tracker"]), data["metrics"],
+                   data["rewards"], data["start"])
+
+
+def iteration_seed(seed: int, iteration: int) -> int:
+    return int(np.random.SeedSequence([seed, iteration]).generate_state(1)[0])
+
+
+def make_engine(policy, config: AdaptRunConfig) -> RolloutEngine:
+    """One engine for the whole loop: its workers keep their environments between iterations."""
+    return RolloutEngine(policy, config.env_config(), workers=config.workers, temperature=config.grpo.temperature,
+                         seed=config.seed, critic=CriticConfig("state") if config.reward.needs_critic else None,
+                         explorer=config.explorer, check_interval=config.reward.check_interval)
+
+
+def group_requests(config: AdaptRunConfig, tracker: CapabilityTracker, iteration: int, seed: int) -> list[EpisodeRequest]:
+    """``batch_size / group_size`` groups, each ``group_size`` episodes from one initial state (its
+    group id). Robosuite placements are drawn below the evaluation seeds, LIBERO's among its 50."""
+    n_states = get_task(config.task).n_init_states or ROBOSUITE_EVAL_SEED_OFFSET
+    n_groups = config.grpo.n_groups
+    states = np.random.default_rng(seed).choice(n_states, size=n_groups, replace=n_groups > n_states)
+    return [EpisodeRequest(config.task, int(s), record=True, tag=int(s), subgoals=list(tracker.subgoals))
+            for s in states for _ in range(config.grpo.group_size)]
+
+
+def rollouts(engine: RolloutEngine, requests: list[EpisodeRequest], previous_rewards: list[float] | None,
+             iteration: int) -> list[Episode]:
+    if engine.explorer is not None:
+        return explore_rollouts_task(engine, requests, previous_rewards, iteration)
+    return rollouts_task(engine, requests, iteration)
+
+
+def evaluate_checkpoint(config: AdaptRunConfig, run_dir: Path, iteration: int, when: str) -> dict:
+    return evaluate_policy_task(str(checkpoint_dir(run_dir, iteration) / "policy"), [config.task],
+                                config.eval_episodes, config.env_config(), config.workers,
+                                str(run_dir / f"eval_{when}.json"), seed=config.seed)
+
+
+def _success(evaluation: dict) -> float:
+    return evaluation["tasks"][0]["success_rate"]
+
+
+def memory_tags(config: AdaptRunConfig) -> dict:
+    return {"task": config.task, "reward": config.reward.kind, "base_checkpoint": config.base_checkpoint,
+            "lge": config.explorer is not None, "retrieval": config.retrieval,
+            "run_dir": str(Path(config.run_dir).resolve())}
+
+
+# ---------------------------------------------------------------------- checkpoints
+def checkpoint_dir(run_dir: Path, iteration: int) -> Path:
+    return run_dir / "iterations" / f"{iteration:04d}"
+
+
+def save_checkpoint(run_dir: Path, policy, optimizer: torch.optim.Optimizer | None, state: LoopState) -> Path:
+    final = checkpoint_dir(run_dir, state.iteration)
+    partial = final.with_name(final.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    policy.save(partial / "policy")
+    if optimizer is not None:
+        save_file({f"{index}.{name}": value.detach().contiguous()
+                   for index, values in optimizer.state_dict()["state"].items() for name, value in values.items()},
+                  partial / "optimizer.safetensors")
+    (partial / "state.json").write_text(json.dumps(state.to_dict(), indent=2))
+    shutil.rmtree(final, ignore_errors=True)
+    partial.rename(final)
+    return final
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    done = sorted(p for p in (run_dir / "iterations").glob("[0-9][0-9][0-9][0-9]") if (p / "state.json").is_file())
+    return done[-1] if done else None
+
+
+def load_optimizer(optimizer: torch.optim.Optimizer, run_dir: Path, iteration: int) -> torch.optim.Optimizer:
+    """``optimizer`` with the AdamW state saved after ``iteration`` iterations, where there is one."""
+    path = checkpoint_dir(run_dir, iteration) / "optimizer.safetensors"
+    if path.is_file():
+        state: dict[int, dict[str, torch.Tensor]] = {}
+        for key, value in load_file(path).items():
+            index, name = key.split(".", 1)
+            state.setdefault(int(index), {})[name] = value
+        optimizer.load_state_dict({"state": state, "param_groups": optimizer.state_dict()["param_groups"]})
+    return optimizer
+
+
+def plot_training_curves(metrics: Sequence[dict], path: Path) -> Path:
+    """Mean reward and success rate of the training rollouts per iteration."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    iterations = [m["iteration"] for m in metrics]
+    fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(9, 3.2), sharex=True)
+    ax_r.plot(iterations, [m["rollout/reward_mean"] for m in metrics], marker="o")
+    ax_s.plot(iterations, [m["rollout/success_rate"] for m in metrics], marker="o")
+    ax_r.set(xlabel="iteration", ylabel="mean reward")
+    ax_s.set(xlabel="iteration", ylabel="rollout success rate", ylim=(0, 1))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------- thin Prefect tasks
+@task(name="resume", cache_policy=NO_CACHE)
+def resume_task(run_dir: Path) -> tuple[object | None, LoopState | None]:
+    """(policy, loop state) of the newest checkpoint in ``run_dir``, or (None, None) for a new run."""
+    latest = latest_checkpoint(run_dir)
+    if latest is None:
+        return None, None
+    state = LoopState.from_dict(json.loads((latest / "state.json").read_text()))
+    print(f"resuming {run_dir} after {state.iteration} iteration(s)")
+    return load_policy(latest / "policy"), state
+
+
+@task(name="rollouts", cache_policy=NO_CACHE, task_run_name="rollouts ({iteration})")
+def rollouts_task(engine: RolloutEngine, requests: list[EpisodeRequest], iteration: int = 0) -> list[Episode]:
+    return engine.run(requests)
+
+
+@task(name="checkpoint", cache_policy=NO_CACHE, task_run_name="checkpoint {state.iteration}")
+def checkpoint_task(run_dir: Path, policy, optimizer: torch.optim.Optimizer | None, state: LoopState) -> str:
+    path = save_checkpoint(run_dir, policy, optimizer, state)
+    (run_dir / "metrics.json").write_text(json.dumps(state.metrics, indent=2))
+    publish_table([{"iteration": m["iteration"], **{k: round(m[k], 4) if k in m else None for k in METRICS_SHOWN}}
+                   for m in state.metrics], "adapt-metrics", "per iteration: reward, success, GRPO losses, entropy")
+    return str(path)
+
+
+@task(name="report", cache_policy=NO_CACHE)
+def report_task(run_dir: Path, tracker: CapabilityTracker, metrics: list[dict], episodes: list[Episode]) -> None:
+    """The run's figures and tables for the UI: sub-goals, Figure 3's curves, training curves, and
+    the suggestions of the last iteration run."""
+    publish_table(subgoal_rows(list(tracker.subgoals)), "adapt-subgoals", "sub-goals the rewards score")
+    if tracker.history:
+        publish_media(plot_capability_curves(tracker, run_dir / "capability_curves.png"), "capability-curves",
+                      "Capabilities c_k and weights w_k per sub-goal")
+    if metrics:
+        publish_media(plot_training_curves(metrics, run_dir / "training_curves.png"), "training-curves",
+                      "Reward and success of the training rollouts")
+    publish_table(suggestion_rows(episodes), "suggestions-sample", "a sample of the suggestions acted on")
