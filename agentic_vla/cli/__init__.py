@@ -23,6 +23,7 @@ SUBCOMMAND_MODULES = [
     "ui_cmd",
     "memory_cmd",
     "decompose_cmd",
+    "adapt_cmd",
 ]
 
 

@@ -1,0 +1,64 @@
+"""``agentic-vla adapt``: online adaptation to one task (Prefect flow ``adapt``, Algorithm 1)."""
+
+from __future__ import annotations
+
+
+def register(subparsers) -> None:
+    from agentic_vla.cli._common import add_server_options
+
+    p = subparsers.add_parser("adapt", help="adapt a base policy to a task with ARS, LGE, GRPO and the memory "
+                                            "(flow `adapt`)",
+                              description="Decompose the instruction, warm-start from the Experience Memory, run "
+                                          "GRPO iterations, evaluate, and store the adapted policy in the memory. "
+                                          "Started again with the same --run-dir, a run resumes where it stopped.")
+    p.add_argument("--task", required=True, help="task name (see `agentic-vla tasks`)")
+    p.add_argument("--base", required=True, help="base policy folder, e.g. written by `agentic-vla sft`")
+    p.add_argument("--iterations", type=int, default=10, help="GRPO iterations")
+    p.add_argument("--reward", choices=["ars", "binary", "progress", "uniform"], default="ars",
+                   help="ars: the method; binary: SimpleVLA-RL; progress: no sub-goal weights; "
+                        "uniform: equal sub-goal weights (control)")
+    p.add_argument("--no-lge", action="store_true", help="no language-guided exploration (ablation)")
+    p.add_argument("--no-em", action="store_true", help="no experience memory: no warm start, no insertion (ablation)")
+    p.add_argument("--retrieval", choices=["similarity", "random"], default="similarity",
+                   help="random: k random entries mixed uniformly (control)")
+    p.add_argument("--memory", default="runs/memory", help="Experience Memory store folder")
+    p.add_argument("--group-size", type=int, default=8, help="rollouts per initial state (GRPO group)")
+    p.add_argument("--batch-size", type=int, default=32, help="rollouts per iteration")
+    p.add_argument("--eval-episodes", type=int, default=50, help="evaluation episodes before and after")
+    p.add_argument("--no-eval-before", action="store_true", help="skip evaluating the starting policy")
+    p.add_argument("--insert-threshold", type=float, default=0.1,
+                   help="store the adapted policy only if its success rate is at least this")
+    p.add_argument("--workers", type=int, default=None, help="environment worker processes (default: one per core)")
+    p.add_argument("--max-steps", type=int, default=None, help="override the task's episode length")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--run-dir", default=None, help="output folder (default runs/adapt-<time>); reuse it to resume")
+    add_server_options(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from agentic_vla.cli._common import connect_prefect, prepare_process
+    from agentic_vla.rollout import default_workers
+    from flows.adapt_config import AdaptRunConfig
+    from tasks.reward import RewardConfig
+    from tasks.update import GRPOConfig
+
+    prepare_process()
+    kwargs = {"run_dir": args.run_dir} if args.run_dir else {}
+    if args.no_lge:
+        kwargs["explorer"] = None
+    config = AdaptRunConfig(task=args.task, base_checkpoint=args.base, memory=args.memory, iterations=args.iterations,
+                            grpo=GRPOConfig(group_size=args.group_size, batch_size=args.batch_size),
+                            reward=RewardConfig(kind=args.reward), use_memory=not args.no_em,
+                            retrieval=args.retrieval, eval_episodes=args.eval_episodes,
+                            eval_before=not args.no_eval_before, insert_threshold=args.insert_threshold,
+                            workers=default_workers() if args.workers is None else args.workers,
+                            max_steps=args.max_steps, seed=args.seed, **kwargs)
+    connect_prefect(args)
+    from flows.adapt import adapt_flow
+
+    result = adapt_flow(config)
+    before = result.get("success_before")
+    print(f"success {'-' if before is None else f'{before:.2f}'} -> {result['success_after']:.2f}; "
+          f"memory: {result['memory']}; details in {result['run_dir']}/adapt_result.json")
+    return 0
