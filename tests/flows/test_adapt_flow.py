@@ -1,0 +1,119 @@
+"""The `adapt` flow end to end on robosuite/lift under Prefect's harness, at tiny scale: two
+iterations that write one memory entry, a resumed run, and a warm start from that entry."""
+
+import asyncio
+import json
+from pathlib import Path
+
+import pytest
+
+from agentic_vla.errors import ConfigError
+from flows.adapt_config import AdaptRunConfig
+from tasks.reward import RewardConfig
+from tasks.update import GRPOConfig
+
+TASK = "robosuite/lift"
+
+
+@pytest.fixture(scope="module")
+def base_checkpoint(tmp_path_factory):
+    """A freshly initialised TinyVLA: the flow needs a checkpoint, not a trained one."""
+    import torch
+
+    from agentic_vla.policy import TinyVLAConfig, make_policy
+
+    torch.manual_seed(0)
+    directory = tmp_path_factory.mktemp("base") / "policy"
+    make_policy(TinyVLAConfig()).save(directory)
+    return str(directory)
+
+
+@pytest.fixture(scope="module")
+def adapt_server(prefect_harness):
+    """The session's Prefect server, with this module's flow runs removed afterwards: the sft and
+    evaluate test checks that the server holds exactly its own flow runs."""
+    from prefect import get_client
+
+    async def flow_run_ids():
+        async with get_client() as client:
+            return {r.id for r in await client.read_flow_runs()}
+
+    async def delete(ids):
+        async with get_client() as client:
+            for run_id in ids:
+                await client.delete_flow_run(run_id)
+
+    before = asyncio.run(flow_run_ids())
+    yield
+    asyncio.run(delete(asyncio.run(flow_run_ids()) - before))
+
+
+def tiny_config(base: str, run_dir: Path, memory: Path, iterations: int = 2, **overrides) -> AdaptRunConfig:
+    settings = dict(task=TASK, base_checkpoint=base, run_dir=str(run_dir), memory=str(memory), iterations=iterations,
+                    grpo=GRPOConfig(group_size=2, batch_size=4, epochs=1), reward=RewardConfig(kind="ars"),
+                    eval_episodes=2, eval_before=False, insert_threshold=0.0, workers=0, max_steps=16)
+    return AdaptRunConfig(**{**settings, **overrides})
+
+
+def test_config_validates_itself(base_checkpoint, tmp_path):
+    with pytest.raises(ConfigError, match="not a policy checkpoint"):
+        AdaptRunConfig(task=TASK, base_checkpoint=str(tmp_path))
+    with pytest.raises(ConfigError, match="retrieval"):
+        AdaptRunConfig(task=TASK, base_checkpoint=base_checkpoint, retrieval="nearest")
+    with pytest.raises(ConfigError, match="insert_threshold"):
+        AdaptRunConfig(task=TASK, base_checkpoint=base_checkpoint, insert_threshold=1.5)
+
+
+def test_adapt_writes_a_memory_entry_then_warm_starts_from_it(adapt_server, base_checkpoint, tmp_path):
+    from prefect import get_client
+
+    from flows.adapt import adapt_flow
+    from memory_store import MemoryStore
+
+    memory = tmp_path / "memory"
+    first = adapt_flow(tiny_config(base_checkpoint, tmp_path / "first", memory, eval_before=True))
+    assert first["retrieval"]["cold_start_reason"].startswith("the memory at")
+    assert 0.0 <= first["success_before"] <= 1.0 and 0.0 <= first["success_after"] <= 1.0
+    for k in range(3):  # the start and both iterations
+        checkpoint = tmp_path / "first" / "iterations" / f"{k:04d}"
+        assert (checkpoint / "policy" / "config.json").is_file() and (checkpoint / "state.json").is_file()
+    assert (tmp_path / "first" / "iterations" / "0002" / "optimizer.safetensors").is_file()
+    metrics = json.loads((tmp_path / "first" / "metrics.json").read_text())
+    assert [m["iteration"] for m in metrics] == [0, 1]
+    assert json.loads((tmp_path / "first" / "adapt_result.json").read_text())["memory_entry"] == first["memory_entry"]
+
+    with MemoryStore(memory) as store:
+        entry, = store.query()
+    assert entry.id == first["memory_entry"] and entry.instruction == first["instruction"]
+    assert entry.metadata.iterations == 2 and entry.metadata.complexity == len(first["subgoals"])
+    assert entry.metadata.success_rate == first["success_after"]
+    assert {"task": TASK, "reward": "ars", "base_checkpoint": base_checkpoint}.items() <= entry.metadata.tags.items()
+
+    # The same task again: the first run's entry is its only neighbour, with all the weight.
+    second = adapt_flow(tiny_config(base_checkpoint, tmp_path / "second", memory, iterations=1, explorer=None))
+    neighbour, = second["retrieval"]["neighbours"]
+    assert neighbour["id"] == entry.id and neighbour["weight"] == pytest.approx(1.0)
+    assert neighbour["cosine"] == pytest.approx(1.0, abs=1e-5)
+
+    async def records():
+        async with get_client() as client:
+            return await client.read_task_runs(), await client.read_artifacts()
+
+    task_runs, artifacts = asyncio.run(records())
+    names = {t.name for t in task_runs}
+    assert {"decompose " + first["instruction"], "warm start (similarity)", "rollouts with LGE (0)", "rollouts (0)",
+            "checkpoint 2", "memorize " + first["instruction"]} <= names
+    assert {"adapt-metrics", "adapt-iterations", "retrieved-neighbours", "capability-curves", "training-curves",
+            "adapt-subgoals", "memory-insertion", "grpo-metrics"} <= {a.key for a in artifacts}
+
+
+def test_a_run_started_again_resumes_from_its_last_iteration(adapt_server, base_checkpoint, tmp_path):
+    from flows.adapt import adapt_flow
+
+    run_dir, memory = tmp_path / "run", tmp_path / "memory"
+    adapt_flow(tiny_config(base_checkpoint, run_dir, memory, iterations=1, explorer=None, use_memory=False))
+    first = json.loads((run_dir / "metrics.json").read_text())
+    adapt_flow(tiny_config(base_checkpoint, run_dir, memory, iterations=2, explorer=None, use_memory=False))
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert [m["iteration"] for m in metrics] == [0, 1] and metrics[0] == first[0]
+    assert not memory.exists()  # --no-em: the memory plays no part
