@@ -560,6 +560,16 @@ def _is_drawer_region(ctx: Context, name: str) -> bool:
     return site is not None and bool(getattr(site, "joints", None))
 
 
+def side_by_side(ctx: Context, group: list[str]) -> list[float]:
+    """x offsets from a shared target's centre for several objects put on it: 6 cm apart, or
+    further if their footprints along x need it (two moka pots, 8.2 cm wide, collided at 6 cm)."""
+    widths = [float(np.abs(object_box(ctx, n).rot[0]) @ object_box(ctx, n).half) for n in group]
+    xs = [0.0]
+    for a, b in zip(widths, widths[1:]):
+        xs.append(xs[-1] + max(0.06, a + b + 0.008))
+    return [x - (xs[0] + xs[-1]) / 2 for x in xs]
+
+
 def plan_for_goal(ctx: Context) -> list[Phase]:
     """Phases that make every goal predicate true, skipping those already true at reset."""
     goal = sorted(ctx.priv.goal_predicates(), key=lambda p: _ORDER[p[0]])
@@ -579,7 +589,7 @@ def plan_for_goal(ctx: Context) -> list[Phase]:
             if _is_drawer_region(ctx, target) and not ctx.priv.eval_predicate(["open", target]):
                 phases += open_drawer(target)
             group = placements[target]
-            dx = 0.0 if len(group) == 1 else 0.06 * (group.index(name) - (len(group) - 1) / 2)
+            dx = 0.0 if len(group) == 1 else side_by_side(ctx, group)[group.index(name)]
             opening = enclosure_opening(ctx, target)
             if opening is not None:
                 ctx.memory[f"by-handle/{name}"] = category(name) in HANDLE_GRASPS
