@@ -229,6 +229,14 @@ def turn_fingers(name: str, axis: Callable[[Context], np.ndarray | None]) -> Set
 
 
 # ---------------------------------------------------------------------- pick and place
+class Approach(MoveTo):
+    """``MoveTo`` without the integral term: an empty hand needs none, and near a knob or an object
+    it wound up against contact (a knob's descend timed out 2 cm off its handle, a mug's grasp
+    missed twice)."""
+
+    KI = 0.0
+
+
 class Transit(MoveTo):
     """Travel to above a target at no less than the height the hand starts from (taken at the
     phase's start): an empty hand leaving a fixture (an open drawer, a basket) goes over it
@@ -268,8 +276,8 @@ def pick_object(ctx: Context, name: str) -> list[Phase]:
     return [
         turn_fingers(f"heading/{name}", lambda c: squeeze_axis(c, name)),
         Transit(f"transit/{name}", hover_at),
-        MoveTo(f"hover/{name}", hover_at, OPEN, tol=0.012, max_steps=80),
-        MoveTo(f"descend/{name}", grasp, OPEN, tol=0.006, max_steps=50),
+        Approach(f"hover/{name}", hover_at, OPEN, tol=0.012, max_steps=80),
+        Approach(f"descend/{name}", grasp, OPEN, tol=0.006, max_steps=50),
         Hold(f"close/{name}", 12, CLOSE),
         ClearOverhead(f"clear/{name}", name),
         MoveTo(f"lift/{name}", relative((0.0, 0.0, lift)), CLOSE, tol=0.02, max_steps=40),
@@ -516,11 +524,6 @@ def floor_under(ctx: Context, fixture: str, point: np.ndarray) -> float:
 KNOB_ON = 0.6  # LIBERO: a stove is on at knob qpos >= 0.5
 
 
-class Approach(MoveTo):
-    """``MoveTo`` without the integral term: an empty hand needs none, and near the knob it wound
-    up (descend timed out, hand 2 cm off the handle) so that the twist never caught the handle."""
-
-    KI = 0.0
 
 
 def turn_on_stove(stove: str) -> list[Phase]:
