@@ -284,8 +284,10 @@ class Door:
     def qpos(self, ctx: Context) -> float:
         return ctx.priv.joint_qpos(self.joint)
 
-    def corners(self, ctx: Context) -> np.ndarray:
-        return part_corners(ctx, self.body).reshape(-1, 3)
+    def panel(self, ctx: Context) -> np.ndarray:
+        """Corners (8, 3) of the door's largest collision geom, its panel (not the handle)."""
+        corners = part_corners(ctx, self.body)
+        return corners[int(np.argmax([np.prod(np.ptp(c, axis=0)) for c in corners]))]
 
 
 DOOR_SHUT = -0.003  # LIBERO's microwave: closed above -0.005
@@ -298,15 +300,15 @@ def _door_frame(ctx: Context, fixture: str, lead: float = 0.0) -> tuple[np.ndarr
     the door turned ``lead`` radians further shut than it is now."""
     door = Door.of(ctx, fixture)
     anchor, axis = door.hinge(ctx)
-    pts = door.corners(ctx)
-    rel = pts - anchor
+    panel = door.panel(ctx)
+    rel = panel - anchor
     rel[:, 2] = 0.0
-    # The door's direction from its hinge: toward its far edge, horizontally.
-    u = rel[int(np.argmax(np.linalg.norm(rel, axis=1)))]
+    # The door's direction from its hinge: toward the panel's centre, horizontally.
+    u = rel.mean(axis=0)
     u = u / np.linalg.norm(u)
     t = np.cross(axis, u)  # the way the door moves when it shuts
-    near = np.abs(rel @ u - DOOR_RADIUS) < 0.03  # the panel around the contact, not the handle at the edge
-    face = float(np.max(rel[near] @ -t)) if near.any() else 0.02
+    face = float(np.max(rel @ -t))  # the panel's outer face, in front of the hinge line
+    pts = panel
     turn = axis_rotation(axis, lead)
     return anchor + turn @ (u * DOOR_RADIUS), turn @ t, axis, face, float(pts[:, 2].max())
 
@@ -339,6 +341,10 @@ def close_door(fixture: str) -> list[Phase]:
 
     return [
         Hold(f"fist/{fixture}", 10, CLOSE),
+        # Straight up first: on the way over, the hand must not meet the open door's top edge.
+        MoveTo(f"up/{fixture}", lambda ctx: np.array([*ctx.memory.setdefault(f"up-from/{fixture}", ctx.eef())[:2],
+                                                      _door_frame(ctx, fixture)[4] + 0.10]),
+               CLOSE, tol=0.02, max_steps=30),
         MoveTurn(f"above/{fixture}", _door_push_point(fixture, 0.02, 0.0, 0.12), heading, CLOSE, tol=0.02,
                  max_steps=80),
         MoveTo(f"down/{fixture}", _door_push_point(fixture, 0.02, 0.0), CLOSE, tol=0.01, max_steps=40),
