@@ -37,6 +37,7 @@ from safetensors.torch import load_file, save_file
 
 from agentic_vla.critics import CriticConfig
 from agentic_vla.envs import get_task
+from agentic_vla.errors import ConfigError
 from agentic_vla.policy import load_policy
 from agentic_vla.rollout import Episode, EpisodeRequest, RolloutEngine
 from flows.adapt_config import AdaptRunConfig
@@ -69,10 +70,13 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
                                               config.retrieval, config.seed) if config.use_memory else None)
         state = LoopState(0, CapabilityTracker(subgoals, config.reward.alpha), [], None,
                           {"retrieval": retrieval.to_dict() if retrieval else "disabled (--no-em)"})
-        checkpoint_task(run_dir, policy, None, state)
+        checkpoint_task(run_dir, policy, None, state)  # iterations/0000: what evaluation and a resume read
         if config.eval_before:
             state.start["success_before"] = _success(evaluate_checkpoint(config, run_dir, 0, "before"))
             checkpoint_task(run_dir, policy, None, state)
+    if state.iteration > config.iterations:
+        raise ConfigError(f"{run_dir} already holds {state.iteration} iterations: pass iterations >= "
+                          f"{state.iteration} to continue it, or a new run_dir for a shorter run")
     tracker = state.tracker
     optimizer = load_optimizer(make_optimizer(policy, config.grpo), run_dir, state.iteration)
     reference = load_policy(checkpoint_dir(run_dir, 0) / "policy") if config.grpo.kl_coef > 0 else None
@@ -115,8 +119,9 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
               "memory": insertion.reason if insertion else "disabled (--no-em)",
               "capabilities": tracker.capabilities.tolist()}
     (run_dir / "adapt_result.json").write_text(json.dumps(result, indent=2))
-    print(f"adapt {config.task}: success {result.get('success_before', 'not evaluated')} -> {success_after:.2f}; "
-          f"memory: {result['memory']}")
+    before = result.get("success_before")
+    print(f"adapt {config.task}: success {'not evaluated' if before is None else f'{before:.2f}'} -> "
+          f"{success_after:.2f}; memory: {result['memory']}")
     return result
 
 
