@@ -111,9 +111,50 @@ def test_a_run_started_again_resumes_from_its_last_iteration(adapt_server, base_
     from flows.adapt import adapt_flow
 
     run_dir, memory = tmp_path / "run", tmp_path / "memory"
-    adapt_flow(tiny_config(base_checkpoint, run_dir, memory, iterations=1, explorer=None, use_memory=False))
+    quick = dict(explorer=None, use_memory=False, eval_episodes=1, max_steps=8)
+    adapt_flow(tiny_config(base_checkpoint, run_dir, memory, iterations=1, **quick))
     first = json.loads((run_dir / "metrics.json").read_text())
-    adapt_flow(tiny_config(base_checkpoint, run_dir, memory, iterations=2, explorer=None, use_memory=False))
+    after_one = run_dir / "iterations" / "0001" / "state.json"
+    written = after_one.stat().st_mtime_ns
+    adapt_flow(tiny_config(base_checkpoint, run_dir, memory, iterations=2, **quick))
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert [m["iteration"] for m in metrics] == [0, 1] and metrics[0] == first[0]
+    assert after_one.stat().st_mtime_ns == written  # iteration 0 was not run again
+    assert json.loads((run_dir / "iterations" / "0002" / "state.json").read_text())["iteration"] == 2
+    with pytest.raises(ConfigError, match="already holds 2 iterations"):
+        adapt_flow(tiny_config(base_checkpoint, run_dir, memory, iterations=1, **quick))
     assert not memory.exists()  # --no-em: the memory plays no part
+
+
+def test_retrieval_controls_and_the_insertion_threshold(base_checkpoint, tmp_path):
+    """Plain-function use of the retrieve and memorize stages: cold starts, the threshold, no
+    duplicate for a run stored twice, and random retrieval's uniform mixture."""
+    import torch
+
+    from agentic_vla.policy import TinyVLAConfig, load_policy, make_policy
+    from tasks.memorize import memorize_policy
+    from tasks.retrieve import retrieve_warm_start
+
+    memory = str(tmp_path / "memory")
+    policy = load_policy(base_checkpoint)
+    assert retrieve_warm_start(policy, "lift the cube", memory).cold_start_reason.startswith("the memory at")
+    refused = memorize_policy(policy, "lift the cube", memory, 0.05, 1, 1, {}, threshold=0.1)
+    assert refused.entry_id is None and "below the insertion threshold" in refused.reason
+
+    stored = [make_policy(TinyVLAConfig()) for _ in range(2)]
+    ids = [memorize_policy(p, text, memory, 0.5, 1, 1, {"n": n}, threshold=0.1).entry_id
+           for n, (p, text) in enumerate(zip(stored, ["lift the cube", "open the drawer"]))]
+    again = memorize_policy(stored[0], "lift the cube", memory, 0.5, 1, 1, {"n": 0}, threshold=0.1)
+    assert again.entry_id == ids[0] and "already stored" in again.reason
+
+    retrieval = retrieve_warm_start(policy, "lift the cube", memory, k=2, mode="random", seed=0)
+    assert sorted(n.id for n in retrieval.neighbours) == sorted(ids)
+    assert [n.weight for n in retrieval.neighbours] == [0.5, 0.5]
+    for name, tensor in policy.state_dict().items():
+        mean = (stored[0].state_dict()[name] + stored[1].state_dict()[name]) / 2
+        assert torch.allclose(tensor, mean, atol=1e-6) if tensor.is_floating_point() else True
+
+    other_architecture = make_policy(TinyVLAConfig(d_model=64))
+    for mode in ("similarity", "random"):
+        cold = retrieve_warm_start(other_architecture, "lift the cube", memory, mode=mode)
+        assert not cold.warm and "architecture" in cold.cold_start_reason
