@@ -111,7 +111,8 @@ def test_a_run_started_again_resumes_from_its_last_iteration(adapt_server, base_
     from flows.adapt import adapt_flow
 
     run_dir, memory = tmp_path / "run", tmp_path / "memory"
-    quick = dict(explorer=None, use_memory=False, eval_episodes=1, max_steps=8)
+    # The binary reward's path too: no progress critic, no capability update.
+    quick = dict(explorer=None, use_memory=False, eval_episodes=1, max_steps=8, reward=RewardConfig(kind="binary"))
     adapt_flow(tiny_config(base_checkpoint, run_dir, memory, iterations=1, **quick))
     first = json.loads((run_dir / "metrics.json").read_text())
     after_one = run_dir / "iterations" / "0001" / "state.json"
@@ -158,3 +159,24 @@ def test_retrieval_controls_and_the_insertion_threshold(base_checkpoint, tmp_pat
     for mode in ("similarity", "random"):
         cold = retrieve_warm_start(other_architecture, "lift the cube", memory, mode=mode)
         assert not cold.warm and "architecture" in cold.cold_start_reason
+
+
+def test_checkpoints_round_trip_the_optimizer_state(base_checkpoint, tmp_path):
+    import torch
+
+    from agentic_vla.policy import load_policy
+    from flows.adapt import LoopState, latest_checkpoint, load_optimizer, save_checkpoint
+    from tasks.decompose import decompose_instruction
+    from tasks.reward import CapabilityTracker
+    from tasks.update import make_optimizer
+
+    policy, grpo = load_policy(base_checkpoint), GRPOConfig(group_size=2, batch_size=4)
+    optimizer = make_optimizer(policy, grpo)
+    sum(p.square().sum() for p in policy.parameters()).backward()
+    optimizer.step()
+    tracker = CapabilityTracker(decompose_instruction("lift the cube"))
+    save_checkpoint(tmp_path, policy, optimizer, LoopState(1, tracker, [{"iteration": 0}], [0.5], {}))
+    assert latest_checkpoint(tmp_path).name == "0001"
+    restored = load_optimizer(make_optimizer(policy, grpo), tmp_path, 1).state_dict()
+    for index, values in optimizer.state_dict()["state"].items():
+        assert all(torch.equal(value, restored["state"][index][name]) for name, value in values.items())
