@@ -6,8 +6,10 @@ onto the plate). One planner covers both: pick ``obj``, carry it over the goal, 
 What differs per object comes from its collision box, not from per-task scripts:
 
 - objects narrower than the open hand (8 cm) are grasped in the middle, across their thin side;
-- wider ones (the 10.7 cm bowls) are grasped by the rim, one finger inside, on the side farthest
-  from the other objects.
+- wider ones (the 10.7 cm bowls) are grasped by the rim, one finger inside, at the rim point
+  whose fingers and hand keep farthest from the scene's collision geoms (drawers, cabinets);
+- an object goes 'in' a container by being let go just inside it, and 'on' a target by being set
+  down on it before the fingers open.
 """
 
 from __future__ import annotations
