@@ -28,26 +28,6 @@ def base_checkpoint(tmp_path_factory):
     return str(directory)
 
 
-@pytest.fixture(scope="module")
-def adapt_server(prefect_harness):
-    """The session's Prefect server, with this module's flow runs removed afterwards: the sft and
-    evaluate test checks that the server holds exactly its own flow runs."""
-    from prefect import get_client
-
-    async def flow_run_ids():
-        async with get_client() as client:
-            return {r.id for r in await client.read_flow_runs()}
-
-    async def delete(ids):
-        async with get_client() as client:
-            for run_id in ids:
-                await client.delete_flow_run(run_id)
-
-    before = asyncio.run(flow_run_ids())
-    yield
-    asyncio.run(delete(asyncio.run(flow_run_ids()) - before))
-
-
 def tiny_config(base: str, run_dir: Path, memory: Path, iterations: int = 2, **overrides) -> AdaptRunConfig:
     settings = dict(task=TASK, base_checkpoint=base, run_dir=str(run_dir), memory=str(memory), iterations=iterations,
                     grpo=GRPOConfig(group_size=2, batch_size=4, epochs=1), reward=RewardConfig(kind="ars"),
@@ -64,7 +44,7 @@ def test_config_validates_itself(base_checkpoint, tmp_path):
         AdaptRunConfig(task=TASK, base_checkpoint=base_checkpoint, insert_threshold=1.5)
 
 
-def test_adapt_writes_a_memory_entry_then_warm_starts_from_it(adapt_server, base_checkpoint, tmp_path):
+def test_adapt_writes_a_memory_entry_then_warm_starts_from_it(prefect_harness, base_checkpoint, tmp_path):
     from prefect import get_client
 
     from flows.adapt import adapt_flow
@@ -107,7 +87,7 @@ def test_adapt_writes_a_memory_entry_then_warm_starts_from_it(adapt_server, base
             "adapt-subgoals", "memory-insertion", "grpo-metrics"} <= {a.key for a in artifacts}
 
 
-def test_a_run_started_again_resumes_from_its_last_iteration(adapt_server, base_checkpoint, tmp_path):
+def test_a_run_started_again_resumes_from_its_last_iteration(prefect_harness, base_checkpoint, tmp_path):
     from flows.adapt import adapt_flow
 
     run_dir, memory = tmp_path / "run", tmp_path / "memory"

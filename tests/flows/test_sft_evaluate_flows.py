@@ -24,9 +24,16 @@ def test_configs_validate_themselves(tmp_path):
 def test_sft_then_evaluate(prefect_harness, tmp_path):
     from prefect import get_client
 
+    import asyncio
+
     from flows.evaluate import evaluate_flow
     from flows.sft import sft_flow
 
+    async def run_ids():
+        async with get_client() as client:
+            return {r.id for r in await client.read_flow_runs()}
+
+    before = asyncio.run(run_ids())  # other tests share the session's server
     sft = sft_flow(SFTRunConfig(tasks=["robosuite/lift"], demos_per_task=2, seeds=[0],
                                 run_dir=str(tmp_path / "sft"), data_dir=str(tmp_path / "demos"),
                                 train=TrainConfig(steps=60, batch_size=32, log_every=10, warmup_steps=5),
@@ -50,12 +57,11 @@ def test_sft_then_evaluate(prefect_harness, tmp_path):
     async def records():
         async with get_client() as client:
             flows = {f.id: f.name for f in await client.read_flows()}
-            flow_runs = await client.read_flow_runs()
-            task_runs = await client.read_task_runs()
+            flow_runs = [r for r in await client.read_flow_runs() if r.id not in before]
+            task_runs = [t for t in await client.read_task_runs() if t.flow_run_id in {r.id for r in flow_runs}]
             artifacts = await client.read_artifacts()
         return flows, flow_runs, task_runs, artifacts
 
-    import asyncio
     flows, flow_runs, task_runs, artifacts = asyncio.run(records())
     # Every flow run and task run is recorded by the server (ephemeral mode lost some), and completed.
     assert sorted(flows[r.flow_id] for r in flow_runs) == ["evaluate", "sft"]
