@@ -3,12 +3,15 @@
 Every task's goal is a conjunction of predicates (``env.privileged.goal_predicates()``):
 
     ['in', obj, region] / ['on', obj, target]  -> pick obj, carry it above the target, lower until
-                                                  it lands, release
-    ['open', drawer_region] / ['close', ...]   -> grip the handle and pull / push the drawer front
+                                                  it lands, release; into an enclosed region (a
+                                                  microwave) slide it in through the opening
+    ['open', drawer_region] / ['close', ...]   -> pull / push the drawer by its handle
+                                                  (``agentic_vla.experts.articulated``)
+    ['close', fixture]                         -> swing a hinged door (a microwave's) shut
     ['turnon', stove]                          -> grasp the knob's handle and twist it about +z
 
-A goal with any other predicate (closing the microwave door of libero_10/9) gets no expert:
-``make_expert`` returns None rather than an expert that is bound to fail.
+A goal with any other predicate (opening a hinged door) gets no expert: ``make_expert`` returns
+None rather than an expert that is bound to fail.
 
 ``plan_for_goal`` turns each predicate into phases of ``agentic_vla.experts.primitives`` and
 sequences them (open before putting something inside, put inside before closing, twist a knob
