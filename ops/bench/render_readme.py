@@ -35,6 +35,7 @@ def render(root: Path = Path(".")) -> str:
             continue
         meta = json.loads(js.read_text())
         body = re.sub(r"^<!--.*?-->\n", "", md.read_text(), flags=re.S)
+        body = re.sub(r"^#+ (.*)$", r"**\1**", body, flags=re.M)  # the README owns the heading levels
         machine = meta.get("machine", {})
         parts.append(
             f"### {heading}\n\n{what}\n\n{body.strip()}\n\n"
