@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from prefect import flow
@@ -28,7 +29,7 @@ def sft_flow(config: SFTRunConfig) -> dict:
     # 2. Behaviour cloning, one policy per seed (the paper reports mean and std over seeds).
     demo_files = {r.task_name: r.path for r in reports}
     summaries = [train_base_policy_task(demo_files, config.demos_per_task, config.policy,
-                                        _with_seed(config.train, seed), config.checkpoint_dir(seed))
+                                        replace(config.train, seed=seed), config.checkpoint_dir(seed))
                  for seed in config.seeds]
     result = {"run_dir": str(run_dir), "checkpoints": [s["checkpoint"] for s in summaries],
               "demos": [vars(r) for r in reports], "training": summaries}
@@ -36,7 +37,3 @@ def sft_flow(config: SFTRunConfig) -> dict:
     print(f"SFT done: {len(summaries)} checkpoint(s) under {run_dir / 'checkpoints'}")
     return result
 
-
-def _with_seed(train, seed: int):
-    from dataclasses import replace
-    return replace(train, seed=seed)
