@@ -226,7 +226,6 @@ class _ProcessWorker:
         self.process = ctx.Process(target=_worker_main, args=(child, setup), daemon=True)
         self.process.start()
         child.close()
-        self._result = None
 
     def send(self, command: str, *args) -> None:
         self.conn.send((command, *args))

@@ -30,6 +30,7 @@ from agentic_vla.data.demo import Demo
 
 # Our observation key -> LIBERO dataset key, for the images.
 _IMAGE_KEYS = {"agentview_image": "agentview_rgb", "robot0_eye_in_hand_image": "eye_in_hand_rgb"}
+_FROM_LIBERO_KEYS = {v: k for k, v in _IMAGE_KEYS.items()}
 FORMAT_VERSION = 1
 
 
@@ -118,7 +119,7 @@ def read_demos(path: str | os.PathLike, *, limit: int | None = None, keys: tuple
             group = data[name]
             obs = {}
             for key in group["obs"].keys():
-                ours_key = {v: k for k, v in _IMAGE_KEYS.items()}.get(key, key)
+                ours_key = _FROM_LIBERO_KEYS.get(key, key)
                 if keys is not None and ours_key not in keys and key not in keys:
                     continue
                 value = group["obs"][key][()]

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from agentic_vla.envs.sim_env import eef_position, finger_qpos
+
 
 class PrivilegedState:
     def __init__(self, env) -> None:
@@ -24,18 +26,17 @@ class PrivilegedState:
 
     # ------------------------------------------------------------------ robot
     def eef_pos(self) -> np.ndarray:
-        robot = self.raw.robots[0]
-        return np.array(self.sim.data.site_xpos[robot.eef_site_id])
+        return eef_position(self.raw)
 
     def eef_quat(self) -> np.ndarray:
-        """Gripper orientation as xyzw (the convention of ``robot0_eef_quat``)."""
+        """Orientation (xyzw) of the grip-site frame, which the experts steer by; ``obs["proprio"]``
+        carries the eef body's quaternion instead, as robosuite's ``robot0_eef_quat`` does."""
         from robosuite.utils.transform_utils import mat2quat
         robot = self.raw.robots[0]
         return np.asarray(mat2quat(np.array(self.sim.data.site_xmat[robot.eef_site_id]).reshape(3, 3)))
 
     def gripper_qpos(self) -> np.ndarray:
-        robot = self.raw.robots[0]
-        return np.array([self.sim.data.qpos[i] for i in robot._ref_gripper_joint_pos_indexes])
+        return finger_qpos(self.raw)
 
     # ------------------------------------------------------------------ objects
     def _ref(self, name: str):

@@ -51,6 +51,16 @@ def fixed_point(position: np.ndarray) -> Callable[[Any], tuple[np.ndarray, np.nd
     return lambda raw: (position.copy(), np.array([0.0, 0.0, 0.0, 1.0]))
 
 
+def eef_position(raw) -> np.ndarray:
+    """The gripper's grip-site position, read live from the simulator."""
+    return np.array(raw.sim.data.site_xpos[raw.robots[0].eef_site_id])
+
+
+def finger_qpos(raw) -> np.ndarray:
+    robot = raw.robots[0]
+    return np.array([raw.sim.data.qpos[i] for i in robot._ref_gripper_joint_pos_indexes])
+
+
 def _mat_to_quat_xyzw(m: np.ndarray) -> np.ndarray:
     from robosuite.utils.transform_utils import mat2quat  # xyzw
     return np.asarray(mat2quat(m))
@@ -218,12 +228,10 @@ class SimEnv:
         raw = self._raw_obs
         # Read the robot from the simulator rather than robosuite's observables, which were
         # computed before the forward() in step(): proprio and object poses share one instant.
-        robot = self.raw.robots[0]
-        data = self.raw.sim.data
-        eef_pos = np.array(data.site_xpos[robot.eef_site_id])
-        wxyz = data.get_body_xquat(robot.robot_model.eef_name)
+        eef_pos = eef_position(self.raw)
+        wxyz = self.raw.sim.data.get_body_xquat(self.raw.robots[0].robot_model.eef_name)
         eef_quat = np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
-        gripper = np.array([data.qpos[i] for i in robot._ref_gripper_joint_pos_indexes])
+        gripper = finger_qpos(self.raw)
         poses = np.zeros((len(self.objects), OBJECT_POSE_DIM), dtype=np.float32)
         eef_inv = _quat_conj_xyzw(eef_quat)
         for i, obj in enumerate(self.objects):
