@@ -9,7 +9,7 @@ from prefect import flow
 
 from flows.config import EvalRunConfig
 from tasks.artifacts import publish_table
-from tasks.evaluate import Evaluation, TaskEvaluation, evaluate_policy_task, summarize_over_seeds
+from tasks.evaluate import Evaluation, evaluate_policy_task, summarize_over_seeds
 
 
 @flow(name="evaluate", log_prints=True)
@@ -21,7 +21,7 @@ def evaluate_flow(config: EvalRunConfig) -> dict:
     for i, checkpoint in enumerate(config.checkpoints):
         raw = evaluate_policy_task(checkpoint, config.tasks, config.episodes, config.env_config(),
                                    config.workers, str(run_dir / f"checkpoint{i}.json"), config.greedy)
-        evaluations.append(_from_dict(raw))
+        evaluations.append(Evaluation.from_dict(raw))
     rows = summarize_over_seeds(evaluations)
     publish_table([{k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items() if k != "per_seed"}
                    for r in rows], "eval-summary", "success rate per task: mean and std over seeds")
@@ -32,9 +32,3 @@ def evaluate_flow(config: EvalRunConfig) -> dict:
         print(f"{r['task']:<28} success {r['success_rate_mean']:.2f} +- {r['success_rate_std']:.2f} "
               f"({r['seeds']} seed(s) x {r['episodes_per_seed']} episodes)")
     return result
-
-
-def _from_dict(raw: dict) -> Evaluation:
-    tasks = [TaskEvaluation(t["task_name"], t["instruction"], t["init_states"], t["successes"], t["lengths"], t["video"])
-             for t in raw["tasks"]]
-    return Evaluation(raw["checkpoint"], tasks, raw["wall_time_s"], raw["env_steps"])

@@ -51,6 +51,13 @@ class Evaluation:
         return {"checkpoint": self.checkpoint, "wall_time_s": self.wall_time_s, "env_steps": self.env_steps,
                 "tasks": [dict(asdict(t), success_rate=t.success_rate) for t in self.tasks]}
 
+    @classmethod
+    def from_dict(cls, data: dict) -> "Evaluation":
+        """The inverse of ``to_dict`` (what a Prefect task returns and eval JSON files hold)."""
+        names = ("task_name", "instruction", "init_states", "successes", "lengths", "video")
+        return cls(data["checkpoint"], [TaskEvaluation(**{n: t[n] for n in names}) for t in data["tasks"]],
+                   data["wall_time_s"], data["env_steps"])
+
 
 def evaluation_init_states(task_name: str, n_episodes: int) -> list[int]:
     spec = get_task(task_name)
