@@ -40,16 +40,24 @@ store_state = sa.Table(
     sa.Column("encoder", sa.String(200)),
 )
 
+def _weights_columns() -> list[sa.Column]:
+    """The reference to a weights file, shared by entries and base models (fresh Column objects:
+    SQLAlchemy binds each to one table)."""
+    return [
+        sa.Column("weights_sha256", sa.String(64), nullable=False),
+        sa.Column("weights_path", sa.String(300), nullable=False),
+        sa.Column("weights_bytes", sa.BigInteger, nullable=False),
+        sa.Column("param_count", sa.BigInteger, nullable=False),
+        sa.Column("dtype", sa.String(100), nullable=False),
+        sa.Column("fingerprint", sa.String(64), nullable=False),
+    ]
+
+
 base_models = sa.Table(
     "base_models",
     metadata,
     sa.Column("name", sa.String(200), primary_key=True),
-    sa.Column("weights_sha256", sa.String(64), nullable=False),
-    sa.Column("weights_path", sa.String(300), nullable=False),
-    sa.Column("weights_bytes", sa.BigInteger, nullable=False),
-    sa.Column("param_count", sa.BigInteger, nullable=False),
-    sa.Column("dtype", sa.String(100), nullable=False),
-    sa.Column("fingerprint", sa.String(64), nullable=False),
+    *_weights_columns(),
     sa.Column("created_at", UTCDateTime, nullable=False),
 )
 
@@ -61,12 +69,7 @@ entries = sa.Table(
     sa.Column("embedding", sa.LargeBinary, nullable=False),  # float32 bytes, as inserted
     sa.Column("embedding_dim", sa.Integer, nullable=False),
     sa.Column("encoder", sa.String(200), nullable=False),
-    sa.Column("weights_sha256", sa.String(64), nullable=False),
-    sa.Column("weights_path", sa.String(300), nullable=False),
-    sa.Column("weights_bytes", sa.BigInteger, nullable=False),
-    sa.Column("param_count", sa.BigInteger, nullable=False),
-    sa.Column("dtype", sa.String(100), nullable=False),
-    sa.Column("fingerprint", sa.String(64), nullable=False),
+    *_weights_columns(),
     sa.Column("base_model", sa.String(200), sa.ForeignKey("base_models.name")),
     sa.Column("success_rate", sa.Float, nullable=False),
     sa.Column("iterations", sa.Integer, nullable=False),
