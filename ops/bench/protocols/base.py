@@ -1,0 +1,496 @@
+"""The benchmark suite's framework: profiles, the run context, and cached building blocks.
+
+Every protocol (``ops/bench/protocols/<name>.py``) is a Prefect flow ``bench-<name>`` that composes
+three cached building blocks around the project's own flows:
+
+* ``sft_base``: the ``sft`` flow, cached by a hash of its settings under ``runs/bench/_sft/<hash>``,
+  so that protocols (and profiles) that need the same base policy train it once;
+* ``adapt_arm``: the ``adapt`` flow for one (arm, task, seed), its result kept as JSON in the
+  protocol's work folder; a finished arm is read back, an interrupted one resumes (the ``adapt``
+  flow resumes from its newest checkpoint);
+* ``evaluate_arm``: the ``evaluate`` flow, cached the same way.
+
+``write_results`` writes ``results/<protocol>/<protocol>.json`` (+ ``.md`` and PNG plots) with the
+command, versions, machine and wall time (``ops.bench.common.BenchmarkRecord``), the profile and
+what it cut relative to the paper's settings, the embedded stand-ins used, and the paper's numbers
+where the paper states them (``ops.bench.paper_numbers``).
+
+Cost model (``../shared/PLATFORM.md``, GRPO-on-CPU calibration): rollouts are the whole cost, about
+80 env steps/s with 2 worker processes. Failing episodes run to the step cap, so an upper bound
+of a protocol's cost is (episodes x step cap) / 80 s; ``plan_hours`` computes it and the quick
+profile is sized so that each protocol's bound is about two hours.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+from agentic_vla.errors import ConfigError
+
+SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "robosuite")
+SUITE_LABELS = {"libero_spatial": "LIBERO-Spatial", "libero_object": "LIBERO-Object", "libero_goal": "LIBERO-Goal",
+                "libero_10": "LIBERO-Long", "robosuite": "robosuite (extra)"}
+PROTOCOLS = ("main", "oneshot", "cross_task", "efficiency", "ablation", "controls", "decomposition", "suggestions")
+CALIBRATION_STEPS_PER_S = 80.0  # env steps/s with 2 workers, PLATFORM.md's GRPO calibration
+
+# The embedded defaults every protocol runs on; written into each results file.
+BACKENDS = {
+    "policy": "TinyVLA (embedded, not OpenVLA-OFT)",
+    "decomposer": "rule decomposer",
+    "progress_critic": "state progress critic (stand-in for VLAC)",
+    "exploration_critic": "scene critic (stand-in for a VLM)",
+}
+
+# The JSON keys (inside "results") each protocol's README table reads. A path "rows[].x" means
+# every element of the list "rows" has a key "x". The smoke tests check every one.
+README_FIELDS: dict[str, list[str]] = {
+    "main": ["rows", "rows[].suite", "rows[].arm", "rows[].success", "rows[].success.mean", "rows[].success.std",
+             "rows[].tasks", "delta_vs_sft", "curriculum"],
+    "oneshot": ["rows", "rows[].suite", "rows[].arm", "rows[].success", "rows[].success.mean",
+                "rows[].success.std", "rows[].tasks", "delta_vs_sft", "curriculum", "demos_per_task"],
+    "cross_task": ["rows", "rows[].arm", "rows[].success", "rows[].success.mean", "rows[].success.std",
+                   "rows[].final_progress", "rows[].final_progress.mean", "rows[].final_progress.std",
+                   "source_tasks", "target_tasks"],
+    "efficiency": ["rows", "rows[].arm", "rows[].iterations_to_target", "rows[].rollouts_to_target",
+                   "rows[].reached", "rows[].ratio_vs_binary", "target_success", "criterion", "budget_iterations"],
+    "ablation": ["rows", "rows[].arm", "rows[].ars", "rows[].lge", "rows[].em", "rows[].success",
+                 "rows[].success.mean", "rows[].success.std", "tasks"],
+    "controls": ["rows", "rows[].group", "rows[].arm", "rows[].success", "rows[].success.mean",
+                 "rows[].success.std", "rows[].rollouts", "tasks", "memory_seeding"],
+    "decomposition": ["rows"],  # engineer I's protocol fills in its own list
+    "suggestions": ["rows", "rows[].condition", "rows[].value", "metric"],
+}
+
+
+# ---------------------------------------------------------------------- profiles
+@dataclass(frozen=True)
+class Profile:
+    """How large a benchmark run is. ``cuts`` says, in sentences, what differs from ``paper``."""
+
+    name: str  # "smoke" | "quick" | "paper"
+    suites: tuple[str, ...] = SUITES  # the suites of the per-suite tables (main, oneshot)
+    tasks_per_suite: int | None = None  # first N tasks with a scripted expert; None: all
+    task_lists: dict[str, tuple[str, ...]] = field(default_factory=dict)  # explicit tasks per suite
+    long_suite: str = "libero_10"  # where the LIBERO-Long protocols run (efficiency, ablation, controls)
+    demos_per_task: int = 50
+    sft_steps: int = 2000
+    iterations: int = 50
+    batch_size: int = 32
+    group_size: int = 8
+    max_steps: int | None = None  # cap on the episode length; None: each task's own
+    eval_episodes: int = 50
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    workers: int | None = None  # environment worker processes; None: one per core; 0: in-process
+    cuts: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.name not in ("smoke", "quick", "paper"):
+            raise ConfigError(f"Profile.name must be smoke, quick or paper, got {self.name!r}")
+        for suite in (*self.suites, self.long_suite, *self.task_lists):
+            if suite not in SUITES:
+                raise ConfigError(f"Profile {self.name}: unknown suite {suite!r}; suites are {', '.join(SUITES)}")
+        for name in ("demos_per_task", "sft_steps", "iterations", "batch_size", "group_size", "eval_episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"Profile {self.name}: {name} must be a positive integer, got {value!r}")
+        if self.group_size < 2 or self.batch_size % self.group_size:
+            raise ConfigError(f"Profile {self.name}: batch_size={self.batch_size} must be a multiple of "
+                              f"group_size={self.group_size} >= 2 (whole GRPO groups)")
+        if self.tasks_per_suite is not None and self.tasks_per_suite < 1:
+            raise ConfigError(f"Profile {self.name}: tasks_per_suite must be >= 1 or None (all tasks)")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ConfigError(f"Profile {self.name}: max_steps must be >= 1 or None (each task's own)")
+        if not self.seeds:
+            raise ConfigError(f"Profile {self.name}: seeds is empty")
+        if self.workers is not None and self.workers < 0:
+            raise ConfigError(f"Profile {self.name}: workers must be >= 0 (0: in-process) or None (one per core)")
+
+    # -- tasks
+    def tasks(self, suite: str) -> list[str]:
+        """The tasks this profile runs on ``suite``: the explicit list, else the first
+        ``tasks_per_suite`` tasks that have a scripted expert (a task without one has no demos)."""
+        if suite in self.task_lists:
+            return list(self.task_lists[suite])
+        with_expert, _ = tasks_with_expert(suite)
+        return with_expert if self.tasks_per_suite is None else with_expert[: self.tasks_per_suite]
+
+    def step_cap(self, task: str) -> int | None:
+        """The ``max_steps`` override for ``task``: the cap where it shortens the task, else None."""
+        from agentic_vla.envs import get_task
+
+        own = get_task(task).max_steps
+        return self.max_steps if self.max_steps is not None and self.max_steps < own else None
+
+    def episode_steps(self, task: str) -> int:
+        """Upper bound of one episode's length (failing episodes run to the cap)."""
+        from agentic_vla.envs import get_task
+
+        return self.step_cap(task) or get_task(task).max_steps
+
+    def resolved_workers(self) -> int:
+        if self.workers is not None:
+            return self.workers
+        from agentic_vla.rollout import default_workers
+
+        return default_workers()
+
+    def to_dict(self) -> dict:
+        data = dataclasses.asdict(self)
+        data["task_lists"] = {k: list(v) for k, v in self.task_lists.items()}
+        return data
+
+
+def tasks_with_expert(suite: str) -> tuple[list[str], list[str]]:
+    """(tasks of ``suite`` with a scripted expert, tasks without one), in registry order."""
+    from agentic_vla.envs import list_tasks
+    from agentic_vla.experts import has_expert
+
+    have, lack = [], []
+    for spec in list_tasks(suite):
+        (have if has_expert(spec) else lack).append(spec.name)
+    return have, lack
+
+
+_PAPER = Profile(name="paper")
+
+_QUICK = Profile(
+    name="quick", tasks_per_suite=2, demos_per_task=10, sft_steps=1000, iterations=5, batch_size=8, group_size=4,
+    max_steps=300, eval_episodes=8, seeds=(0, 1), workers=2,
+)
+
+# One task, one seed, one iteration, tiny episodes: checks that every protocol runs end to end and
+# writes every field its README table reads, in CI (not a measurement). The LIBERO-Long protocols run
+# on robosuite/lift here because a LIBERO environment costs 2-4 s to build and 2 s per reset.
+_SMOKE = Profile(
+    name="smoke", suites=("robosuite",), tasks_per_suite=1, long_suite="robosuite",
+    task_lists={"robosuite": ("robosuite/lift",), "libero_10": ("libero_10/5",), "libero_object": ("libero_object/0",)},
+    demos_per_task=1, sft_steps=50, iterations=1, batch_size=2, group_size=2, max_steps=12, eval_episodes=1,
+    seeds=(0,), workers=0,
+)
+
+# Per-protocol adjustments of the quick profile, so that each protocol's cost bound is ~2 h on 2
+# cores (the protocols differ in how many arms they run; see each module's ``plan``).
+QUICK_OVERRIDES: dict[str, dict] = {
+    "main": {},
+    "oneshot": {"demos_per_task": 1},
+    "cross_task": {"iterations": 15},
+    "efficiency": {"tasks_per_suite": 1, "iterations": 30},
+    "ablation": {"tasks_per_suite": 1, "iterations": 8},
+    "controls": {"tasks_per_suite": 1, "iterations": 8},
+    "decomposition": {},
+    "suggestions": {},
+}
+PAPER_OVERRIDES: dict[str, dict] = {"oneshot": {"demos_per_task": 1}}
+SMOKE_OVERRIDES: dict[str, dict] = {}
+
+PROFILES: dict[str, Profile] = {"smoke": _SMOKE, "quick": _QUICK, "paper": _PAPER}
+_OVERRIDES = {"smoke": SMOKE_OVERRIDES, "quick": QUICK_OVERRIDES, "paper": PAPER_OVERRIDES}
+
+
+def get_profile(name: str, seeds: int | None = None, protocol: str | None = None) -> Profile:
+    """The named profile, with ``protocol``'s adjustments and ``seeds`` seeds (0..N-1) if given,
+    its ``cuts`` written out against the paper profile."""
+    if name not in PROFILES:
+        raise ConfigError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}")
+    profile = PROFILES[name]
+    changes = dict(_OVERRIDES[name].get(protocol, {})) if protocol else {}
+    if seeds is not None:
+        if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+            raise ConfigError(f"--seeds must be a positive number of seeds, got {seeds!r}")
+        changes["seeds"] = tuple(range(seeds))
+    profile = dataclasses.replace(profile, **changes) if changes else profile
+    paper = dataclasses.replace(_PAPER, **(PAPER_OVERRIDES.get(protocol, {}) if protocol else {}))
+    return dataclasses.replace(profile, cuts=describe_cuts(profile, paper))
+
+
+def describe_cuts(profile: Profile, paper: Profile = _PAPER) -> list[str]:
+    """Sentences saying what ``profile`` runs differently from ``paper`` (empty for paper itself)."""
+    cuts = []
+    if profile.suites != paper.suites:
+        cuts.append(f"Per-suite tables cover {', '.join(profile.suites)} only (paper: {', '.join(paper.suites)}).")
+    if profile.task_lists or profile.tasks_per_suite != paper.tasks_per_suite:
+        lists = "; ".join(f"{s}: {', '.join(t)}" for s, t in profile.task_lists.items())
+        per = "all" if profile.tasks_per_suite is None else f"the first {profile.tasks_per_suite}"
+        cuts.append(f"Tasks: {per} task(s) with a scripted expert per suite"
+                    + (f", and exactly these where named ({lists})" if lists else "") + " (paper: all tasks of a suite).")
+    if profile.long_suite != paper.long_suite:
+        cuts.append(f"The LIBERO-Long protocols (efficiency, ablation, controls) run on {profile.long_suite} "
+                    f"(paper: {paper.long_suite}).")
+    for name, what in (("demos_per_task", "SFT demos per task"), ("sft_steps", "SFT steps"),
+                       ("iterations", "GRPO iterations per adaptation"), ("batch_size", "rollouts per iteration"),
+                       ("group_size", "rollouts per GRPO group"), ("eval_episodes", "evaluation episodes per task")):
+        if getattr(profile, name) != getattr(paper, name):
+            cuts.append(f"{what[0].upper() + what[1:]}: {getattr(profile, name)} (paper: {getattr(paper, name)}).")
+    if profile.max_steps != paper.max_steps:
+        cuts.append(f"Episodes are capped at {profile.max_steps} steps where a task allows more "
+                    "(paper: each task's own limit, e.g. 520 on LIBERO-Long).")
+    if len(profile.seeds) != len(paper.seeds):
+        cuts.append(f"Seeds: {len(profile.seeds)} ({', '.join(map(str, profile.seeds))}) (paper: {len(paper.seeds)}).")
+    return cuts
+
+
+def plan_hours(env_steps: int, steps_per_s: float = CALIBRATION_STEPS_PER_S) -> float:
+    """Upper bound of the wall time of ``env_steps`` environment steps at the calibrated rate."""
+    return env_steps / steps_per_s / 3600.0
+
+
+def adapt_episodes(profile: Profile, eval_before: bool = False) -> int:
+    """Episodes one ``adapt_arm`` runs: training rollouts plus its evaluation(s)."""
+    return profile.iterations * profile.batch_size + profile.eval_episodes * (2 if eval_before else 1)
+
+
+# ---------------------------------------------------------------------- the run context
+@dataclass
+class BenchContext:
+    """One protocol run: its profile, where it writes, and what it has recorded so far."""
+
+    protocol: str
+    profile: Profile
+    out_dir: Path | None = None  # default results/<protocol>/
+    work_dir: Path | None = None  # default runs/bench/<protocol>/<profile>/: checkpoints, per-arm JSON
+    sft_cache: Path = Path("runs/bench/_sft")  # shared by every protocol and profile
+    data_dir: Path = Path("data/demos")  # expert demos, reused across runs once collected
+    command: str | None = None  # the command line to record (the CLI passes its own)
+    record: object = None  # ops.bench.common.BenchmarkRecord, created here
+
+    def __post_init__(self) -> None:
+        from ops.bench.common import BenchmarkRecord
+
+        if self.protocol not in PROTOCOLS:
+            raise ConfigError(f"unknown protocol {self.protocol!r}; protocols are {', '.join(PROTOCOLS)}")
+        self.out_dir = Path(self.out_dir) if self.out_dir is not None else Path("results") / self.protocol
+        self.work_dir = (Path(self.work_dir) if self.work_dir is not None
+                         else Path("runs/bench") / self.protocol / self.profile.name)
+        self.sft_cache, self.data_dir = Path(self.sft_cache), Path(self.data_dir)
+        if self.record is None:
+            self.record = BenchmarkRecord(self.protocol, notes="embedded stand-ins: " + "; ".join(BACKENDS.values()))
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        return self.profile.seeds
+
+    def memory_dir(self, arm: str, seed: int) -> Path:
+        """The Experience Memory of one arm and seed (arms never share a memory)."""
+        return self.work_dir / "memory" / f"{_safe(arm)}-seed{seed}"
+
+    def arm_dir(self, arm: str, task: str, seed: int) -> Path:
+        from agentic_vla.envs import get_task
+
+        return self.work_dir / "arms" / _safe(arm) / get_task(task).slug / f"seed{seed}"
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def settings_hash(settings: dict) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except json.JSONDecodeError:
+        # A file cut short by a killed run: redo that step rather than fail the whole protocol.
+        print(f"warning: {path} is not valid JSON (an interrupted write?); recomputing it")
+        return None
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps(data, indent=2, default=float))
+    partial.replace(path)  # atomic: a cached result is either complete or absent
+
+
+# ---------------------------------------------------------------------- building blocks
+def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed: int) -> str:
+    """A base policy trained by the ``sft`` flow on ``tasks``; cached by its settings, so every
+    protocol asking for the same base (same tasks, demos, steps, seed) reuses one checkpoint."""
+    from flows.config import SFTRunConfig
+    from flows.sft import sft_flow
+    from agentic_vla.policy.training import TrainConfig
+
+    settings = {"tasks": sorted(tasks), "demos_per_task": demos_per_task, "sft_steps": ctx.profile.sft_steps,
+                "seed": seed, "obs_mode": "lowdim", "policy": {}}
+    run_dir = ctx.sft_cache / settings_hash(settings)
+    checkpoint = run_dir / "checkpoints" / f"seed{seed}"
+    done = _read_json(run_dir / "bench_sft.json")
+    if done == settings and (checkpoint / "config.json").is_file():
+        return str(checkpoint)
+    workers = ctx.profile.resolved_workers()
+    config = SFTRunConfig(tasks=list(tasks), demos_per_task=demos_per_task, seeds=[seed], run_dir=str(run_dir),
+                          data_dir=str(ctx.data_dir), train=TrainConfig(steps=ctx.profile.sft_steps, seed=seed),
+                          collect_workers=max(1, workers))
+    sft_flow(config)
+    _write_json(run_dir / "bench_sft.json", settings)  # written last: the cache entry is complete
+    return str(checkpoint)
+
+
+def _adapt_config(ctx: BenchContext, arm: str, task: str, base: str, seed: int, overrides: dict):
+    from flows.adapt_config import AdaptRunConfig
+    from tasks.reward import RewardConfig
+    from tasks.update import GRPOConfig
+
+    profile = ctx.profile
+    known = {f.name for f in dataclasses.fields(AdaptRunConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ConfigError(f"arm {arm!r}: AdaptRunConfig has no field(s) {', '.join(unknown)}; "
+                          f"its fields are {', '.join(sorted(known))}")
+    overrides = dict(overrides)
+    grpo = {"group_size": profile.group_size, "batch_size": profile.batch_size}
+    if isinstance(overrides.get("grpo"), dict):
+        grpo.update(overrides.pop("grpo"))
+    if isinstance(overrides.get("reward"), str):  # shorthand: reward="binary"
+        overrides["reward"] = RewardConfig(kind=overrides["reward"])
+    kwargs = {"task": task, "base_checkpoint": base, "run_dir": str(ctx.arm_dir(arm, task, seed)),
+              "memory": str(ctx.memory_dir(arm, seed)), "iterations": profile.iterations,
+              "grpo": GRPOConfig(**grpo), "eval_episodes": profile.eval_episodes, "eval_before": False,
+              "workers": profile.resolved_workers(), "max_steps": profile.step_cap(task), "seed": seed}
+    kwargs.update(overrides)
+    return AdaptRunConfig(**kwargs)
+
+
+def adapt_arm(ctx: BenchContext, arm: str, task: str, base: str, seed: int, **adapt_overrides) -> dict:
+    """One adaptation run (the ``adapt`` flow) of ``arm`` on ``task`` from ``base``.
+
+    The profile gives iterations, batch, group, evaluation episodes, step cap and workers;
+    ``adapt_overrides`` are ``AdaptRunConfig`` fields (``reward="binary"`` is short for
+    ``RewardConfig(kind="binary")``, ``grpo={...}`` updates the profile's GRPO settings). The
+    starting policy is not evaluated (``eval_before=False``): protocols evaluate the base once with
+    ``evaluate_arm``. Returns the flow's ``adapt_result`` plus ``arm``, ``seed``, ``metrics`` (one
+    row per iteration), ``rollouts`` and ``wall_time_s``; a finished arm with the same settings is
+    read back from ``bench_arm.json`` instead of run again.
+    """
+    config = _adapt_config(ctx, arm, task, base, seed, adapt_overrides)
+    run_dir = Path(config.run_dir)
+    key = settings_hash(config.to_dict())
+    cached = _read_json(run_dir / "bench_arm.json")
+    if cached is not None and cached.get("settings_hash") == key:
+        return cached
+    if cached is not None:
+        # Settings changed (e.g. another profile size): the old checkpoints must not be resumed.
+        print(f"{run_dir}: settings changed since the cached run; starting it afresh")
+        shutil.rmtree(run_dir)
+    from flows.adapt import adapt_flow
+
+    start = time.perf_counter()
+    result = dict(adapt_flow(config))
+    metrics = _read_json(run_dir / "metrics.json") or []
+    result.update({"arm": arm, "seed": seed, "settings_hash": key, "metrics": metrics,
+                   "rollouts": config.iterations * config.grpo.batch_size,
+                   "reward_kind": config.reward.kind, "lge": config.explorer is not None,
+                   "em": config.use_memory, "retrieval": config.retrieval,
+                   "memory_dir": config.memory, "wall_time_s": round(time.perf_counter() - start, 2)})
+    _write_json(run_dir / "bench_arm.json", result)
+    return result
+
+
+def evaluate_arm(ctx: BenchContext, arm: str, checkpoint: str, tasks: Sequence[str], seed: int) -> dict:
+    """Success of ``checkpoint`` on each task (the ``evaluate`` flow, one run per task so that
+    each gets its own step cap, the same as ``adapt_arm`` uses). Returns
+    ``{"arm", "seed", "checkpoint", "tasks": {task: success_rate}, "mean"}``, cached."""
+    from flows.config import EvalRunConfig
+    from flows.evaluate import evaluate_flow
+
+    out = {"arm": arm, "seed": seed, "checkpoint": checkpoint, "tasks": {}}
+    for task in tasks:
+        run_dir = ctx.work_dir / "eval" / _safe(arm) / _task_slug(task) / f"seed{seed}"
+        config = EvalRunConfig(checkpoints=[checkpoint], tasks=[task], episodes=ctx.profile.eval_episodes,
+                               run_dir=str(run_dir), workers=ctx.profile.resolved_workers(),
+                               max_steps=ctx.profile.step_cap(task))
+        key = settings_hash(config.to_dict() | {"seed": seed})
+        cached = _read_json(run_dir / "bench_eval.json")
+        if cached is None or cached.get("settings_hash") != key:
+            result = evaluate_flow(config)
+            cached = {"settings_hash": key, "success_rate": result["summary"][0]["success_rate_mean"]}
+            _write_json(run_dir / "bench_eval.json", cached)
+        out["tasks"][task] = cached["success_rate"]
+    out["mean"] = statistics.fmean(out["tasks"].values()) if out["tasks"] else None
+    return out
+
+
+def _task_slug(task: str) -> str:
+    from agentic_vla.envs import get_task
+
+    return get_task(task).slug
+
+
+def summarise(values: Iterable[float | None]) -> dict:
+    """Mean and population std over seeds (the convention of ``tasks.evaluate.summarize_over_seeds``);
+    None entries (e.g. a run that never reached a target) are left out of the mean and counted."""
+    values = list(values)
+    present = [float(v) for v in values if v is not None]
+    return {"mean": statistics.fmean(present) if present else None,
+            "std": statistics.pstdev(present) if len(present) > 1 else (0.0 if present else None),
+            "n": len(present), "values": values}
+
+
+def fmt(summary: dict | None, scale: float = 100.0, digits: int = 1) -> str:
+    """``mean +- std`` of a ``summarise`` dict for a Markdown table (success rates in percent)."""
+    if not summary or summary.get("mean") is None:
+        return "n/a"
+    return f"{summary['mean'] * scale:.{digits}f} ± {summary['std'] * scale:.{digits}f}"
+
+
+# ---------------------------------------------------------------------- results
+def missing_readme_fields(protocol: str, data: dict) -> list[str]:
+    """The README_FIELDS paths of ``protocol`` absent from ``data["results"]``."""
+    missing = []
+    for path in README_FIELDS[protocol]:
+        if not _has_path(data.get("results", {}), path.split(".")):
+            missing.append(path)
+    return missing
+
+
+def _has_path(node, parts: list[str]) -> bool:
+    if not parts:
+        return True
+    head, rest = parts[0], parts[1:]
+    if head.endswith("[]"):
+        items = node.get(head[:-2]) if isinstance(node, dict) else None
+        return isinstance(items, list) and bool(items) and all(_has_path(i, rest) for i in items)
+    return isinstance(node, dict) and head in node and _has_path(node[head], rest)
+
+
+def write_results(ctx: BenchContext, payload: dict, markdown: str, plots: dict[str, Path] | None = None) -> Path:
+    """Write ``<out_dir>/<protocol>.json`` (+ ``.md`` and PNGs) with provenance, profile, cuts,
+    backends and the paper's numbers; returns the JSON path. Plots are copied into ``out_dir``."""
+    from ops.bench.paper_numbers import paper_numbers
+
+    out_dir = Path(ctx.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plot_files = {}
+    for name, path in (plots or {}).items():
+        path = Path(path)
+        target = out_dir / f"{ctx.protocol}_{name}.png"
+        if path.resolve() != target.resolve():
+            shutil.copyfile(path, target)
+        plot_files[name] = target.name
+    ctx.record.results = payload
+    ctx.record.settings = {"profile": ctx.profile.name, "seeds": list(ctx.seeds), "work_dir": str(ctx.work_dir)}
+    data = ctx.record.to_dict()
+    if ctx.command:
+        data["command"] = ctx.command
+    data.update({"protocol": ctx.protocol, "profile": ctx.profile.to_dict(), "cuts": list(ctx.profile.cuts),
+                 "backends": dict(BACKENDS), "paper": paper_numbers(ctx.protocol), "plots": plot_files})
+    path = out_dir / f"{ctx.protocol}.json"
+    _write_json(path, data)
+    header = (f"<!-- generated by `{data['command']}` on {data['started_utc']}, "
+              f"wall time {data['wall_time_s']} s; do not edit -->\n")
+    cuts = ("\n\nProfile `" + ctx.profile.name + "`; cut from the paper's settings: " + " ".join(ctx.profile.cuts)
+            if ctx.profile.cuts else f"\n\nProfile `{ctx.profile.name}` (the paper's settings).")
+    backends = " Embedded stand-ins: " + "; ".join(BACKENDS.values()) + "."
+    path.with_suffix(".md").write_text(header + markdown.rstrip() + cuts + backends + "\n")
+    return path
