@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import time
 import traceback
 from collections import deque
 from dataclasses import dataclass, field, replace
@@ -100,6 +101,33 @@ class _WorkerSetup:
     critic: CriticConfig | None = None
     explorer: ExplorationConfig | None = None
     check_interval: int = 16
+
+
+@dataclass
+class RolloutStats:
+    """Where a ``RolloutEngine``'s time went, summed over its ``run`` calls (``reset()`` zeroes it).
+
+    ``policy_s``: batching observations and ``policy.act`` (and a ``suggestion_fn``) in the
+    learner. ``env_s``: the learner waiting for worker replies (process workers) or running the
+    workers' commands itself (``workers=0``): environment steps, resets and the critics that run
+    next to them.
+    ``run_s``: wall time inside ``run``; the rest of it is the engine's own bookkeeping.
+    """
+
+    run_s: float = 0.0
+    policy_s: float = 0.0
+    env_s: float = 0.0
+    env_steps: int = 0
+    decisions: int = 0
+    episodes: int = 0
+
+    def reset(self) -> None:
+        self.run_s = self.policy_s = self.env_s = 0.0
+        self.env_steps = self.decisions = self.episodes = 0
+
+    def to_dict(self) -> dict:
+        return {"run_s": self.run_s, "policy_s": self.policy_s, "env_s": self.env_s, "env_steps": self.env_steps,
+                "decisions": self.decisions, "episodes": self.episodes}
 
 
 class _EnvRunner:
@@ -309,6 +337,7 @@ class RolloutEngine:
         self.critic = critic
         self.explorer = explorer
         self._runs = 0  # run calls so far: each run's exploration draws differ, and are reproducible
+        self.stats = RolloutStats()  # timing counters, read by ops/bench/rollout_throughput.py
         setup = _WorkerSetup(self.env_config, critic, explorer, check_interval)
         n = max(1, workers)
         self.workers = [(_ProcessWorker if workers > 0 else _LocalWorker)(setup) for _ in range(n)]
@@ -333,6 +362,7 @@ class RolloutEngine:
         """
         from agentic_vla.policy import collate
 
+        started = time.perf_counter()
         if self.critic is not None or self.explorer is not None:
             missing = [r.task_name for r in requests if r.subgoals is None]
             if missing:
@@ -353,7 +383,7 @@ class RolloutEngine:
             # One seed per (engine seed, run, request): draws do not depend on which worker runs it.
             seed = int(np.random.SeedSequence([self.seed, run_id, index]).generate_state(1)[0])
             # The tag stays here: it is the caller's, and need not be picklable.
-            self.workers[w].send("reset", replace(request, tag=None), p, seed)
+            self._send(w, "reset", replace(request, tag=None), p, seed)
             active[w] = (index, None, None, None)
             awaiting[w] = "reset"
 
@@ -361,7 +391,9 @@ class RolloutEngine:
             start_next(w)
 
         while active:
+            t0 = time.perf_counter()
             ready = self._ready(awaiting)
+            self.stats.env_s += time.perf_counter() - t0
             needs_action = []
             for w in ready:
                 kind = awaiting.pop(w)
@@ -377,6 +409,7 @@ class RolloutEngine:
                 else:
                     obs, done, infos, frames, suggestion, summary = payload
                     episode.length += len(infos)
+                    self.stats.env_steps += len(infos)
                     episode.step_infos.extend(infos)
                     episode.frames.extend(frames)
                     if episode.decisions:
@@ -385,6 +418,7 @@ class RolloutEngine:
                         episode.success = bool(infos[-1]["success"])
                         episode.progress, episode.suggestions = summary
                         results[index] = episode
+                        self.stats.episodes += 1
                         del active[w]
                         if progress is not None:
                             progress(episode)
@@ -394,7 +428,14 @@ class RolloutEngine:
                         needs_action.append(w)
             if needs_action:
                 self._act(needs_action, active, awaiting, collate)
+        self.stats.run_s += time.perf_counter() - started
         return results  # type: ignore[return-value]
+
+    def _send(self, w: int, command: str, *args) -> None:
+        # An in-process worker runs the command inside send: that is environment time.
+        t0 = time.perf_counter()
+        self.workers[w].send(command, *args)
+        self.stats.env_s += time.perf_counter() - t0
 
     def _ready(self, awaiting: dict[int, str]) -> list[int]:
         local = [w for w in awaiting if isinstance(self.workers[w], _LocalWorker)]
@@ -405,6 +446,7 @@ class RolloutEngine:
 
     @torch.no_grad()
     def _act(self, worker_ids, active, awaiting, collate) -> None:
+        t0 = time.perf_counter()
         episodes = [active[w][1] for w in worker_ids]
         observations = [active[w][2] for w in worker_ids]
         suggestions = None
@@ -419,6 +461,8 @@ class RolloutEngine:
         actions = out.actions[:, :n_steps].cpu().numpy()
         tokens = out.tokens.cpu().numpy()
         log_probs = out.log_probs.cpu().numpy()
+        self.stats.policy_s += time.perf_counter() - t0
+        self.stats.decisions += len(worker_ids)
         for i, w in enumerate(worker_ids):
             episode = episodes[i]
             if episode.request.record:
@@ -426,5 +470,5 @@ class RolloutEngine:
                     obs=observations[i], tokens=tokens[i], log_probs=log_probs[i], n_executed=0,
                     suggestion=None if suggestions is None else suggestions[i],
                 ))
-            self.workers[w].send("step_chunk", actions[i])
+            self._send(w, "step_chunk", actions[i])
             awaiting[w] = "chunk"
