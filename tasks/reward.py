@@ -9,7 +9,28 @@ its progress critic recorded (p_k at step 0, every ``check_interval`` steps and 
   (under GRPO's per-group normalisation it ranks a group exactly as ``progress`` does; they differ
   only in scale);
 * ``progress``: summed progress, no sub-goal weights;
-* ``binary``: success only (SimpleVLA-RL).
+* ``binary``: success only (SimpleVLA-RL);
+* ``fixed_schedule``: a hand-set curriculum, the control for *measuring* capability: the weights
+  follow the iteration index, not the policy. In iteration i of N, with K sub-goals, the focus is
+  sub-goal k*(i) = min(K - 1, floor(K * i / N)) and
+
+      w_k = 1 for k = k*(i),   w_k = ``schedule_floor`` (default 0.1) otherwise,
+
+  so the first N/K iterations reward the first sub-goal, the next N/K the second, and so on;
+* ``learning_progress``: learning-progress sampling (Oudeyer et al. 2007; Baranes & Oudeyer 2013)
+  instead of "how far from mastered": with the same capabilities c_k(t) after t tracker updates
+  and LP_k = |c_k(t) - c_k(t - W)| (W = ``lp_window`` iterations; before W updates the initial
+  capabilities stand in for c_k(t - W)),
+
+      w_k = eps / K + (1 - eps) * LP_k / sum_j LP_j     (eps = ``lp_epsilon``, default 0.1),
+
+  and w_k = 1 / K while no sub-goal has moved (sum_j LP_j = 0). The weights sum to 1 (like
+  ``uniform``'s) and every sub-goal keeps at least eps / K.
+
+Every weighted kind (``ars``, ``uniform``, ``fixed_schedule``, ``learning_progress``) runs the same
+pipeline: critic deltas Delta_k, R = sum_k w_k Delta_k, the capability tracker updated after the
+policy; only the weights differ (``reward_weights``). ARS's w_k = 1 - c_k lives in
+``CapabilityTracker.weights`` only.
 
 Algorithm 1's order: rewards use the capabilities of the iteration *before* the update; the
 capability update (``update_capabilities``) runs after the policy update.
@@ -30,13 +51,16 @@ from agentic_vla.errors import ConfigError
 from agentic_vla.subgoals import SubGoal
 from tasks.artifacts import publish_media, publish_table
 
-REWARD_KINDS = ("ars", "binary", "progress", "uniform")
+REWARD_KINDS = ("ars", "binary", "progress", "uniform", "fixed_schedule", "learning_progress")
 
 
 @dataclass
 class RewardConfig:
-    kind: str = "ars"  # "ars" | "binary" | "progress" | "uniform"
+    kind: str = "ars"  # "ars" | "binary" | "progress" | "uniform" | "fixed_schedule" | "learning_progress"
     alpha: float = 0.9  # capability EMA coefficient (paper)
+    schedule_floor: float = 0.1  # fixed_schedule: weight of the sub-goals outside the current slice
+    lp_window: int = 3  # learning_progress: W, iterations between the capabilities compared
+    lp_epsilon: float = 0.1  # learning_progress: share of the weight spread uniformly (floor eps / K)
     success_threshold: float = 0.9  # progress at which a sub-goal counts as achieved
     check_interval: int = 16  # env steps between progress checks (paper, Table 8)
     milestone_interval: int = 64  # env steps between milestones: achievement checks (paper, Table 8)
@@ -48,10 +72,14 @@ class RewardConfig:
             raise ConfigError(f"RewardConfig.alpha must lie in [0, 1), got {self.alpha}")
         if not 0.0 < self.success_threshold <= 1.0:
             raise ConfigError(f"RewardConfig.success_threshold must lie in (0, 1], got {self.success_threshold}")
-        for name in ("check_interval", "milestone_interval"):
+        if not 0.0 <= self.schedule_floor <= 1.0:
+            raise ConfigError(f"RewardConfig.schedule_floor is a weight in [0, 1], got {self.schedule_floor}")
+        if not 0.0 <= self.lp_epsilon <= 1.0:
+            raise ConfigError(f"RewardConfig.lp_epsilon is a mixing share in [0, 1], got {self.lp_epsilon}")
+        for name in ("check_interval", "milestone_interval", "lp_window"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
-                raise ConfigError(f"RewardConfig.{name} must be a positive number of steps, got {value!r}")
+                raise ConfigError(f"RewardConfig.{name} must be a positive integer, got {value!r}")
         if self.milestone_interval % self.check_interval:
             raise ConfigError(
                 f"RewardConfig.milestone_interval={self.milestone_interval} must be a multiple of "
@@ -112,6 +140,30 @@ def uniform_weights(n_subgoals: int) -> np.ndarray:
     return np.full(n_subgoals, 1.0 / n_subgoals)
 
 
+def fixed_schedule_weights(n_subgoals: int, iteration: int, total_iterations: int, floor: float = 0.1) -> np.ndarray:
+    """A hand-set curriculum (control): w_k = 1 for the focus k* = min(K - 1, floor(K i / N)),
+    ``floor`` for every other sub-goal; i is the 0-based iteration, N the run's iterations."""
+    if total_iterations < 1 or not 0 <= iteration:
+        raise ValueError(f"the fixed schedule needs 0 <= iteration and total_iterations >= 1, "
+                         f"got iteration={iteration}, total_iterations={total_iterations}")
+    focus = min(n_subgoals - 1, (n_subgoals * iteration) // total_iterations)
+    weights = np.full(n_subgoals, float(floor))
+    weights[focus] = 1.0
+    return weights
+
+
+def learning_progress_weights(tracker: "CapabilityTracker", window: int = 3, epsilon: float = 0.1) -> np.ndarray:
+    """Learning-progress weights (control): w_k = eps / K + (1 - eps) LP_k / sum_j LP_j with
+    LP_k = |c_k(t) - c_k(t - W)|; uniform while no capability has moved."""
+    now = tracker.capabilities
+    progress = np.abs(now - tracker.capabilities_at(len(tracker.history) - window))
+    n = len(now)
+    total = float(progress.sum())
+    if total <= 1e-12:
+        return uniform_weights(n)
+    return epsilon / n + (1.0 - epsilon) * progress / total
+
+
 class CapabilityTracker:
     """Per-sub-goal capability estimates c_k and the ARS weights w_k = 1 - c_k.
 
@@ -132,42 +184,65 @@ class CapabilityTracker:
             raise ConfigError(f"alpha must lie in [0, 1), got {alpha}")
         self.subgoals = tuple(subgoals)
         self.alpha = alpha
-        self.capabilities = np.full(len(subgoals), float(initial))
+        self.initial = float(initial)
+        self.capabilities = np.full(len(subgoals), self.initial)
         self.history: list[dict] = []  # one row per update: the paper's Figure 3 curves
 
     @property
     def weights(self) -> np.ndarray:
+        """The ARS weights w_k = 1 - c_k (the one place this equation lives)."""
         return 1.0 - self.capabilities
 
-    def update(self, achieved: np.ndarray) -> np.ndarray:
-        """``achieved``: (N, K) bool per trajectory (or (K,) success rates); returns the new c."""
+    def capabilities_at(self, updates: int) -> np.ndarray:
+        """c after ``updates`` updates (the initial value for 0 or fewer)."""
+        if updates <= 0:
+            return np.full(len(self.subgoals), self.initial)
+        return np.asarray(self.history[updates - 1]["capability"], dtype=np.float64)
+
+    def update(self, achieved: np.ndarray, reward_weights: np.ndarray | None = None,
+               reward_kind: str | None = None) -> np.ndarray:
+        """``achieved``: (N, K) bool per trajectory (or (K,) success rates); returns the new c.
+        ``reward_weights``/``reward_kind``: the weights the iteration's rewards used, kept in the
+        history for the plot when they are not ARS's."""
         achieved = np.asarray(achieved, dtype=np.float64)
         rates = achieved.mean(axis=0) if achieved.ndim == 2 else achieved
         if rates.shape != self.capabilities.shape:
             raise ValueError(f"achievement for {rates.size} sub-goals, tracker has {self.capabilities.size}")
         self.capabilities = self.alpha * self.capabilities + (1.0 - self.alpha) * rates
-        self.history.append({"iteration": len(self.history) + 1, "success_rate": rates.tolist(),
-                             "capability": self.capabilities.tolist(), "weight": self.weights.tolist()})
+        row = {"iteration": len(self.history) + 1, "success_rate": rates.tolist(),
+               "capability": self.capabilities.tolist(), "weight": self.weights.tolist()}
+        if reward_weights is not None and reward_kind is not None:
+            row.update(reward_kind=reward_kind, reward_weight=np.asarray(reward_weights, dtype=float).tolist())
+        self.history.append(row)
         return self.capabilities
 
     def state_dict(self) -> dict:
-        return {"subgoals": [s.to_dict() for s in self.subgoals], "alpha": self.alpha,
+        return {"subgoals": [s.to_dict() for s in self.subgoals], "alpha": self.alpha, "initial": self.initial,
                 "capabilities": self.capabilities.tolist(), "history": list(self.history)}
 
     @classmethod
     def from_state_dict(cls, state: dict) -> "CapabilityTracker":
-        tracker = cls([SubGoal.from_dict(s) for s in state["subgoals"]], state["alpha"])
+        tracker = cls([SubGoal.from_dict(s) for s in state["subgoals"]], state["alpha"], state.get("initial", 0.0))
         tracker.capabilities = np.asarray(state["capabilities"], dtype=np.float64)
         tracker.history = list(state["history"])
         return tracker
 
 
-def reward_weights(config: RewardConfig, tracker: CapabilityTracker | None, n_subgoals: int) -> np.ndarray | None:
-    """The sub-goal weights a reward kind uses (None for the binary reward)."""
-    if config.kind == "ars":
+def reward_weights(config: RewardConfig, tracker: CapabilityTracker | None, n_subgoals: int,
+                   iteration: int | None = None, total_iterations: int | None = None) -> np.ndarray | None:
+    """The sub-goal weights a reward kind uses (None for the binary reward). ``fixed_schedule``
+    needs the 0-based ``iteration`` and the run's ``total_iterations``."""
+    if config.kind in ("ars", "learning_progress"):
         if tracker is None:
-            raise ValueError("the ARS reward needs a CapabilityTracker")
-        return tracker.weights
+            raise ValueError(f"the {config.kind!r} reward needs a CapabilityTracker")
+        if config.kind == "ars":
+            return tracker.weights
+        return learning_progress_weights(tracker, config.lp_window, config.lp_epsilon)
+    if config.kind == "fixed_schedule":
+        if iteration is None or total_iterations is None:
+            raise ValueError("the 'fixed_schedule' reward follows the iteration index: pass iteration and "
+                             "total_iterations to compute_rewards")
+        return fixed_schedule_weights(n_subgoals, iteration, total_iterations, config.schedule_floor)
     if config.kind == "uniform":
         return uniform_weights(n_subgoals)
     if config.kind == "progress":
@@ -183,6 +258,7 @@ class RewardBatch:
     achieved: np.ndarray | None = None  # (N, K) bool, dense kinds only
     weights: np.ndarray | None = None  # (K,) used for this batch
     subgoals: tuple[SubGoal, ...] = field(default_factory=tuple)
+    kind: str = ""  # the RewardConfig.kind that computed it
 
     def rows(self) -> list[dict]:
         """Per sub-goal: mean gain, achievement rate and weight (for the UI)."""
@@ -194,11 +270,13 @@ class RewardBatch:
 
 
 def compute_rewards(successes: Sequence[bool], traces: Sequence[ProgressTrace] | None, config: RewardConfig,
-                    tracker: CapabilityTracker | None = None) -> RewardBatch:
-    """One reward per episode, by ``config.kind``."""
+                    tracker: CapabilityTracker | None = None, iteration: int | None = None,
+                    total_iterations: int | None = None) -> RewardBatch:
+    """One reward per episode, by ``config.kind`` (``iteration``/``total_iterations``: see
+    ``reward_weights``)."""
     successes = np.asarray(successes, dtype=bool)
     if not config.needs_critic:
-        return RewardBatch(np.array([binary_reward(s) for s in successes]), successes)
+        return RewardBatch(np.array([binary_reward(s) for s in successes]), successes, kind=config.kind)
     if traces is None or len(traces) != len(successes):
         raise ValueError(f"the {config.kind!r} reward needs one progress trace per episode "
                          f"({len(successes)} episodes, {0 if traces is None else len(traces)} traces)")
@@ -207,18 +285,20 @@ def compute_rewards(successes: Sequence[bool], traces: Sequence[ProgressTrace] |
         raise ValueError("progress traces of one batch must score the same sub-goals")
     deltas = np.stack([progress_deltas(t) for t in traces])
     achieved = np.stack([subgoal_achieved(t, config) for t in traces])
-    weights = reward_weights(config, tracker, len(subgoals))
+    weights = reward_weights(config, tracker, len(subgoals), iteration, total_iterations)
     if config.kind == "progress":
         rewards = np.array([progress_reward(d) for d in deltas])
     else:
         rewards = np.array([ars_reward(d, weights) for d in deltas])
-    return RewardBatch(rewards, successes, deltas, achieved, weights, subgoals)
+    return RewardBatch(rewards, successes, deltas, achieved, weights, subgoals, config.kind)
 
 
 def update_capabilities(tracker: CapabilityTracker, batch: RewardBatch) -> np.ndarray:
     if batch.achieved is None:
         raise ValueError("capabilities are estimated from sub-goal achievement: use a dense reward kind")
-    return tracker.update(batch.achieved)
+    # ARS's own weights are already in the history (1 - c); other kinds' are kept for the plot.
+    other = batch.kind not in ("", "ars")
+    return tracker.update(batch.achieved, batch.weights if other else None, batch.kind if other else None)
 
 
 def plot_capability_curves(tracker: CapabilityTracker, path: str | Path) -> Path:
@@ -230,11 +310,18 @@ def plot_capability_curves(tracker: CapabilityTracker, path: str | Path) -> Path
     path = Path(path)
     iterations = [h["iteration"] for h in tracker.history]
     fig, (ax_c, ax_w) = plt.subplots(1, 2, figsize=(9, 3.2), sharex=True)
+    # A control's own weights (the ones its rewards used) where the history has them, dashed
+    # next to ARS's 1 - c_k, so a fixed schedule or learning-progress run shows what it rewarded.
+    kinds = {h["reward_kind"] for h in tracker.history if "reward_kind" in h}
     for k, subgoal in enumerate(tracker.subgoals):
         ax_c.plot(iterations, [h["capability"][k] for h in tracker.history], label=subgoal.text)
-        ax_w.plot(iterations, [h["weight"][k] for h in tracker.history])
+        line, = ax_w.plot(iterations, [h["weight"][k] for h in tracker.history])
+        if kinds:
+            ax_w.plot(iterations, [h.get("reward_weight", [np.nan] * len(tracker.subgoals))[k]
+                                   for h in tracker.history], linestyle="--", color=line.get_color())
     ax_c.set(xlabel="iteration", ylabel="capability c_k", ylim=(0, 1))
-    ax_w.set(xlabel="iteration", ylabel="weight w_k = 1 - c_k", ylim=(0, 1))
+    ax_w.set(xlabel="iteration", ylim=(0, 1),
+             ylabel="w_k = 1 - c_k" + (f" (dashed: {', '.join(sorted(kinds))})" if kinds else ""))
     ax_c.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -245,8 +332,9 @@ def plot_capability_curves(tracker: CapabilityTracker, path: str | Path) -> Path
 
 @task(name="compute-rewards", cache_policy=NO_CACHE, task_run_name="rewards ({config.kind})")
 def compute_rewards_task(successes: Sequence[bool], traces: Sequence[ProgressTrace] | None, config: RewardConfig,
-                         tracker: CapabilityTracker | None = None) -> RewardBatch:
-    batch = compute_rewards(successes, traces, config, tracker)
+                         tracker: CapabilityTracker | None = None, iteration: int | None = None,
+                         total_iterations: int | None = None) -> RewardBatch:
+    batch = compute_rewards(successes, traces, config, tracker, iteration, total_iterations)
     publish_table(batch.rows(), f"rewards-{config.kind}", "per sub-goal: mean progress gain, achievement, weight")
     return batch
 
@@ -254,8 +342,9 @@ def compute_rewards_task(successes: Sequence[bool], traces: Sequence[ProgressTra
 @task(name="update-capabilities", cache_policy=NO_CACHE)
 def update_capabilities_task(tracker: CapabilityTracker, batch: RewardBatch, plot_path: str | None = None) -> list[float]:
     capabilities = update_capabilities(tracker, batch)
-    publish_table([{"subgoal": s.text, "capability": round(float(c), 4), "weight": round(1.0 - float(c), 4)}
-                   for s, c in zip(tracker.subgoals, capabilities)], "capabilities", "c_k and w_k after this iteration")
+    publish_table([{"subgoal": s.text, "capability": round(float(c), 4), "weight": round(float(w), 4)}
+                   for s, c, w in zip(tracker.subgoals, capabilities, tracker.weights)],
+                  "capabilities", "c_k and w_k = 1 - c_k after this iteration")
     if plot_path is not None:
         publish_media(plot_capability_curves(tracker, plot_path), "capability-curves", "Capabilities and weights")
     return capabilities.tolist()
