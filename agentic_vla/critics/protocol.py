@@ -36,6 +36,8 @@ from agentic_vla.subgoals import SubGoal
 
 BUILTIN_CRITICS = {
     "state": "agentic_vla.critics.state_progress:StateProgressCritic",
+    "learned": "agentic_vla.critics.learned_progress:LearnedProgressCritic",  # options {"path": DIR}
+    "http": "agentic_vla.critics.http_progress:HTTPProgressCritic",  # options {"url": ..., "fallback": ...}
 }
 
 
