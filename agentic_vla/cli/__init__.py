@@ -23,7 +23,10 @@ SUBCOMMAND_MODULES = [
     "ui_cmd",
     "memory_cmd",
     "decompose_cmd",
+    "critic_cmd",
     "adapt_cmd",
+    "curriculum_cmd",
+    "serve_cmd",
 ]
 
 
