@@ -9,13 +9,16 @@ starting policy, after the warm start):
 * ``policy/``: ``policy.save``;
 * ``optimizer.safetensors``: the AdamW state tensors, flattened to ``"<param index>.<name>"``
   (no pickle); the hyper-parameters are not saved, they come from the run's ``GRPOConfig``;
+* ``intrinsic.safetensors``: with ``intrinsic="rnd"|"icm"``, the bonus module's networks, Adam
+  state and running statistics (``tasks/intrinsic.py``);
 * ``state.json``: iterations done, capability tracker, the rewards of the last iteration (R_bar
   for LGE), the metrics so far (one row per iteration, with the seed it ran on), and what happened
   before the loop (sub-goals, retrieval, success before).
 
 A checkpoint is written to a temporary folder and renamed, so the newest complete one is the
 state to resume from: a run killed at iteration k, started again with the same ``run_dir``,
-carries on with iteration k. Each iteration draws its initial states, sampling noise and minibatch
+carries on with iteration k (a ``NNNN.partial`` folder the kill left behind is replaced when
+iteration k is checkpointed again). Each iteration draws its initial states, sampling noise and minibatch
 order from a seed derived from (``seed``, iteration), so a resumed iteration starts the groups
 where an uninterrupted one would; the exploration draws also count the engine's runs, which
 restart with the process.
@@ -35,7 +38,6 @@ from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from safetensors.torch import load_file, save_file
 
-from agentic_vla.critics import CriticConfig
 from agentic_vla.envs import get_task
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import load_policy
@@ -45,6 +47,8 @@ from tasks.artifacts import publish_media, publish_progress, publish_table
 from tasks.decompose import decompose_task, subgoal_rows
 from tasks.evaluate import ROBOSUITE_EVAL_SEED_OFFSET, evaluate_policy_task
 from tasks.explore import explore_rollouts_task, suggestion_rows
+from tasks.intrinsic import CHECKPOINT_FILE as INTRINSIC_FILE
+from tasks.intrinsic import intrinsic_config, intrinsic_rewards_task, load_intrinsic
 from tasks.memorize import memorize_policy_task
 from tasks.retrieve import retrieve_warm_start_task
 from tasks.reward import CapabilityTracker, compute_rewards_task, plot_capability_curves, update_capabilities_task
@@ -79,6 +83,8 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
                           f"{state.iteration} to continue it, or a new run_dir for a shorter run")
     tracker = state.tracker
     optimizer = load_optimizer(make_optimizer(policy, config.grpo), run_dir, state.iteration)
+    intrinsic = load_intrinsic(intrinsic_config(config.intrinsic, policy, config.seed),
+                               checkpoint_dir(run_dir, state.iteration))  # None without --intrinsic
     reference = load_policy(checkpoint_dir(run_dir, 0) / "policy") if config.grpo.kl_coef > 0 else None
     progress = publish_progress(100.0 * state.iteration / config.iterations, "adapt-iterations",
                                 f"GRPO iterations on {config.task}")
@@ -89,22 +95,27 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
             engine.generator.manual_seed(seed)
             requests = group_requests(config, tracker, i, seed)
             # LGE: suggestions with p = p_max exp(-lambda R_bar) (agentic_vla/critics/exploration.py).
-            episodes = rollouts(engine, requests, state.rewards, i)
-            # ARS: R = sum_k w_k Delta_k, w_k = 1 - c_k (tasks/reward.py).
+            episodes = rollouts(engine, config, run_dir, requests, state.rewards, i)
+            # ARS: R = sum_k w_k Delta_k, w_k = 1 - c_k, or a control's weights (tasks/reward.py).
             batch = compute_rewards_task([e.success for e in episodes],
                                          [e.progress for e in episodes] if config.reward.needs_critic else None,
-                                         config.reward, tracker)
+                                         config.reward, tracker, i, config.iterations)
+            # Controls for LGE: R <- R + coef * (RND or ICM bonus) (tasks/intrinsic.py).
+            rewards, bonus_metrics = batch.rewards, {}
+            if intrinsic is not None:
+                bonus = intrinsic_rewards_task(intrinsic, episodes, batch.rewards, config.intrinsic_coef, seed, i)
+                rewards, bonus_metrics = bonus.rewards, bonus.metrics
             # GRPO: group-relative advantages, clipped objective (tasks/update.py, agentic_vla/rl).
-            metrics = grpo_update_task(policy, episodes, batch.rewards.tolist(), [r.tag for r in requests],
+            metrics = grpo_update_task(policy, episodes, rewards.tolist(), [r.tag for r in requests],
                                        replace(config.grpo, seed=seed),
-                                       successes=None if config.reward.needs_critic else batch.successes.tolist(),
+                                       successes=batch.successes.tolist() if success_filter(config) else None,
                                        optimizer=optimizer, reference=reference)
             # Capabilities: c_k <- alpha c_k + (1 - alpha) s_k, after the update (tasks/reward.py).
             if config.reward.needs_critic:
                 update_capabilities_task(tracker, batch)
             state.iteration, state.rewards = i + 1, batch.rewards.tolist()
-            state.metrics.append({"iteration": i, "seed": seed, **metrics})
-            checkpoint_task(run_dir, policy, optimizer, state)
+            state.metrics.append({"iteration": i, "seed": seed, **metrics, **bonus_metrics})
+            checkpoint_task(run_dir, policy, optimizer, state, intrinsic)
             progress(100.0 * (i + 1) / config.iterations)
 
     success_after = _success(evaluate_checkpoint(config, run_dir, config.iterations, "after"))
@@ -149,10 +160,19 @@ def iteration_seed(seed: int, iteration: int) -> int:
 
 
 def make_engine(policy, config: AdaptRunConfig) -> RolloutEngine:
-    """One engine for the whole loop: its workers keep their environments between iterations."""
-    return RolloutEngine(policy, config.env_config(), workers=config.workers, temperature=config.grpo.temperature,
-                         seed=config.seed, critic=CriticConfig("state") if config.reward.needs_critic else None,
+    """One engine for the whole loop: its workers keep their environments between iterations.
+    With the Dask backend the rollouts run on the cluster and this engine stays in-process and
+    idle (an in-process worker builds nothing until it runs an episode)."""
+    workers = 0 if config.rollout_backend == "dask" else config.workers
+    return RolloutEngine(policy, config.env_config(), workers=workers, temperature=config.grpo.temperature,
+                         seed=config.seed, critic=config.critic if config.reward.needs_critic else None,
                          explorer=config.explorer, check_interval=config.reward.check_interval)
+
+
+def success_filter(config: AdaptRunConfig) -> bool:
+    """SimpleVLA-RL's success-rate filter applies to the binary reward alone: dense rewards, an
+    intrinsic bonus included, still rank a group that failed everywhere."""
+    return not config.reward.needs_critic and config.intrinsic == "none"
 
 
 def group_requests(config: AdaptRunConfig, tracker: CapabilityTracker, iteration: int, seed: int) -> list[EpisodeRequest]:
@@ -165,8 +185,17 @@ def group_requests(config: AdaptRunConfig, tracker: CapabilityTracker, iteration
             for s in states for _ in range(config.grpo.group_size)]
 
 
-def rollouts(engine: RolloutEngine, requests: list[EpisodeRequest], previous_rewards: list[float] | None,
-             iteration: int) -> list[Episode]:
+def rollouts(engine: RolloutEngine, config: AdaptRunConfig, run_dir: Path, requests: list[EpisodeRequest],
+             previous_rewards: list[float] | None, iteration: int) -> list[Episode]:
+    if config.rollout_backend == "dask":
+        try:  # imported here: the Dask stack is needed only by runs that ask for it
+            from flows.dask_rollouts import submit_rollouts
+        except ImportError as exc:
+            raise ConfigError(f"rollout_backend='dask' needs flows/dask_rollouts.py and prefect-dask ({exc}); "
+                              "use rollout_backend='local'") from exc
+        # Iteration i's checkpoint holds the current policy: the loop checkpoints after each iteration.
+        return submit_rollouts(policy_dir=str(checkpoint_dir(run_dir, iteration) / "policy"), requests=requests,
+                               config=config, previous_rewards=previous_rewards, iteration=iteration)
     if engine.explorer is not None:
         return explore_rollouts_task(engine, requests, previous_rewards, iteration)
     return rollouts_task(engine, requests, iteration)
@@ -184,7 +213,8 @@ def _success(evaluation: dict) -> float:
 
 def memory_tags(config: AdaptRunConfig) -> dict:
     return {"task": config.task, "reward": config.reward.kind, "base_checkpoint": config.base_checkpoint,
-            "lge": config.explorer is not None, "retrieval": config.retrieval,
+            "lge": config.explorer is not None, "retrieval": config.retrieval, "intrinsic": config.intrinsic,
+            "critic": config.critic.kind if config.reward.needs_critic else None,
             "run_dir": str(Path(config.run_dir).resolve())}
 
 
@@ -193,11 +223,14 @@ def checkpoint_dir(run_dir: Path, iteration: int) -> Path:
     return run_dir / "iterations" / f"{iteration:04d}"
 
 
-def save_checkpoint(run_dir: Path, policy, optimizer: torch.optim.Optimizer | None, state: LoopState) -> Path:
+def save_checkpoint(run_dir: Path, policy, optimizer: torch.optim.Optimizer | None, state: LoopState,
+                    intrinsic=None) -> Path:
     final = checkpoint_dir(run_dir, state.iteration)
     partial = final.with_name(final.name + ".partial")
     shutil.rmtree(partial, ignore_errors=True)
     policy.save(partial / "policy")
+    if intrinsic is not None:
+        intrinsic.save(partial / INTRINSIC_FILE)  # writes nothing before the module's first batch
     if optimizer is not None:
         save_file({f"{index}.{name}": value.detach().contiguous()
                    for index, values in optimizer.state_dict()["state"].items() for name, value in values.items()},
@@ -261,8 +294,9 @@ def rollouts_task(engine: RolloutEngine, requests: list[EpisodeRequest], iterati
 
 
 @task(name="checkpoint", cache_policy=NO_CACHE, task_run_name="checkpoint {state.iteration}")
-def checkpoint_task(run_dir: Path, policy, optimizer: torch.optim.Optimizer | None, state: LoopState) -> str:
-    path = save_checkpoint(run_dir, policy, optimizer, state)
+def checkpoint_task(run_dir: Path, policy, optimizer: torch.optim.Optimizer | None, state: LoopState,
+                    intrinsic=None) -> str:
+    path = save_checkpoint(run_dir, policy, optimizer, state, intrinsic)
     (run_dir / "metrics.json").write_text(json.dumps(state.metrics, indent=2))
     publish_table([{"iteration": m["iteration"], **{k: round(m[k], 4) if k in m else None for k in METRICS_SHOWN}}
                    for m in state.metrics], "adapt-metrics", "per iteration: reward, success, GRPO losses, entropy")

@@ -1,8 +1,20 @@
 """``AdaptRunConfig``: the typed configuration of the ``adapt`` flow (Algorithm 1 on one task).
 
 Every ablation and control of the paper is a field here, so that each is a run of the same flow:
-``reward.kind`` (binary | progress | ars | uniform), ``explorer=None`` (--no-lge),
-``use_memory=False`` (--no-em) and ``retrieval="random"`` (random instead of similarity retrieval).
+
+* rewards, ``reward.kind``: ``ars`` (the method), ``binary`` (SimpleVLA-RL), ``progress`` (no
+  sub-goal weights); sub-goal weighting controls ``uniform`` (equal weights), ``fixed_schedule``
+  (a hand-set curriculum) and ``learning_progress`` (learning-progress sampling), see
+  ``tasks/reward.py``;
+* exploration: ``explorer=None`` (--no-lge); ``intrinsic="rnd"`` or ``"icm"`` adds an RND or ICM
+  bonus (``intrinsic_coef`` x bonus) to the trajectory reward *in place of* LGE. Both at once is
+  refused with a ConfigError (pass ``explorer=None`` / --no-lge): the controls compare exploration
+  methods, and silently dropping an explorer the user set would make a run that is not the one
+  asked for;
+* memory: ``use_memory=False`` (--no-em), ``retrieval="random"`` (random instead of similarity);
+* the progress critic the dense rewards read, ``critic`` (a ``CriticConfig`` or its dict);
+* where rollouts run, ``rollout_backend`` ("local": this process's ``RolloutEngine``; "dask":
+  ``flows.dask_rollouts.submit_rollouts`` on the cluster at ``dask_address``).
 """
 
 from __future__ import annotations
@@ -10,6 +22,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from agentic_vla.critics import CriticConfig
 from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.decomposers import DecomposerConfig
 from agentic_vla.envs import EnvConfig, get_task
@@ -19,6 +32,8 @@ from tasks.reward import RewardConfig
 from tasks.update import GRPOConfig
 
 RETRIEVALS = ("similarity", "random")
+INTRINSICS = ("none", "rnd", "icm")
+ROLLOUT_BACKENDS = ("local", "dask")
 
 
 @dataclass
@@ -46,6 +61,15 @@ class AdaptRunConfig:
     workers: int = 0  # environment worker processes for rollouts and evaluation (0: in-process)
     max_steps: int | None = None  # override the task's episode length (smoke tests, benchmarks)
     seed: int = 0
+    # The progress critic of the dense rewards (unused by reward.kind="binary"): "state" is the
+    # embedded privileged-state stand-in for VLAC; see agentic_vla.critics for the other kinds.
+    critic: CriticConfig = field(default_factory=lambda: CriticConfig("state"))
+    intrinsic: str = "none"  # "none" | "rnd" | "icm": an exploration bonus in place of LGE (control)
+    # R = R_ext + intrinsic_coef * bonus; bonuses are normalised by their running std (about 1),
+    # so 0.1 makes the bonus a tie-breaker next to ARS rewards of 0..1 per sub-goal.
+    intrinsic_coef: float = 0.1
+    rollout_backend: str = "local"  # "local" | "dask"
+    dask_address: str | None = None  # scheduler address for rollout_backend="dask" (None: the module's default)
 
     def __post_init__(self) -> None:
         self.task = get_task(self.task).name  # raises UnknownTaskError listing what exists
@@ -59,6 +83,30 @@ class AdaptRunConfig:
             self.explorer = ExplorationConfig(**self.explorer)
         if self.explorer is not None and self.explorer.kind == "none":
             self.explorer = None
+        if isinstance(self.critic, dict):
+            self.critic = CriticConfig(**self.critic)
+        if not isinstance(self.critic, CriticConfig):
+            raise ConfigError(f"AdaptRunConfig.critic must be a CriticConfig or a dict with 'kind' and 'options', "
+                              f"got {self.critic!r}")
+        if self.intrinsic not in INTRINSICS:
+            raise ConfigError(f"AdaptRunConfig.intrinsic must be one of {', '.join(INTRINSICS)}, got {self.intrinsic!r}")
+        if self.intrinsic != "none" and self.explorer is not None:
+            raise ConfigError(f"AdaptRunConfig.intrinsic={self.intrinsic!r} replaces language-guided exploration: "
+                              "pass explorer=None (CLI: --no-lge) to run the intrinsic-bonus control")
+        if isinstance(self.intrinsic_coef, bool) or not isinstance(self.intrinsic_coef, (int, float)) \
+                or not self.intrinsic_coef >= 0:
+            raise ConfigError(f"AdaptRunConfig.intrinsic_coef must be a number >= 0, got {self.intrinsic_coef!r}")
+        if self.rollout_backend not in ROLLOUT_BACKENDS:
+            raise ConfigError(f"AdaptRunConfig.rollout_backend must be one of {', '.join(ROLLOUT_BACKENDS)}, "
+                              f"got {self.rollout_backend!r}")
+        if self.dask_address is not None:
+            if self.rollout_backend != "dask":
+                raise ConfigError("AdaptRunConfig.dask_address is only read with rollout_backend='dask': "
+                                  "set rollout_backend='dask' (CLI: --rollout-backend dask) or drop the address")
+            if not isinstance(self.dask_address, str) or not self.dask_address.strip() \
+                    or any(c.isspace() for c in self.dask_address):
+                raise ConfigError(f"AdaptRunConfig.dask_address must be a scheduler address such as "
+                                  f"'tcp://127.0.0.1:8786', got {self.dask_address!r}")
         for name in ("iterations", "eval_episodes", "k"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

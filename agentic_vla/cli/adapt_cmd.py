@@ -1,6 +1,26 @@
-"""``agentic-vla adapt``: online adaptation to one task (Prefect flow ``adapt``, Algorithm 1)."""
+"""``agentic-vla adapt``: online adaptation to one task (Prefect flow ``adapt``, Algorithm 1).
+
+Every ablation and control of the paper is a switch here (see ``flows/adapt_config.py``).
+"""
 
 from __future__ import annotations
+
+import argparse
+import json
+
+REWARDS = ["ars", "binary", "progress", "uniform", "fixed_schedule", "learning_progress"]
+
+
+def critic_option(text: str) -> tuple[str, object]:
+    """``key=value`` -> (key, value), the value parsed as JSON where it is JSON (numbers, true,
+    lists...), else kept as the string."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
+    try:
+        return key.strip(), json.loads(value)
+    except json.JSONDecodeError:
+        return key.strip(), value
 
 
 def register(subparsers) -> None:
@@ -14,10 +34,21 @@ def register(subparsers) -> None:
     p.add_argument("--task", required=True, help="task name (see `agentic-vla tasks`)")
     p.add_argument("--base", required=True, help="base policy folder, e.g. written by `agentic-vla sft`")
     p.add_argument("--iterations", type=int, default=10, help="GRPO iterations")
-    p.add_argument("--reward", choices=["ars", "binary", "progress", "uniform"], default="ars",
-                   help="ars: the method; binary: SimpleVLA-RL; progress: no sub-goal weights; "
-                        "uniform: equal sub-goal weights (control)")
+    p.add_argument("--reward", choices=REWARDS, default="ars",
+                   help="ars: the method; binary: SimpleVLA-RL (ablation); progress: no sub-goal weights "
+                        "(ablation); sub-goal weighting controls: uniform (equal weights), fixed_schedule "
+                        "(hand-set curriculum over the iterations), learning_progress (learning-progress sampling)")
     p.add_argument("--no-lge", action="store_true", help="no language-guided exploration (ablation)")
+    p.add_argument("--intrinsic", choices=["none", "rnd", "icm"], default="none",
+                   help="exploration control in place of LGE: an RND or ICM bonus added to the trajectory "
+                        "reward (needs --no-lge)")
+    p.add_argument("--intrinsic-coef", type=float, default=0.1,
+                   help="R = R_ext + coef x bonus (bonuses are normalised to about 1)")
+    p.add_argument("--critic", default="state",
+                   help="progress critic of the dense rewards: a built-in kind (state: the privileged-state "
+                        "stand-in for VLAC; see agentic_vla.critics) or 'package.module:Class'")
+    p.add_argument("--critic-option", type=critic_option, action="append", default=[], metavar="KEY=VALUE",
+                   help="a keyword option of the critic, repeatable; values are parsed as JSON where possible")
     p.add_argument("--no-em", action="store_true", help="no experience memory: no warm start, no insertion (ablation)")
     p.add_argument("--retrieval", choices=["similarity", "random"], default="similarity",
                    help="random: k random entries mixed uniformly (control)")
@@ -31,6 +62,11 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=int, default=None, help="environment worker processes (default: one per core)")
     p.add_argument("--max-steps", type=int, default=None, help="override the task's episode length")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rollout-backend", choices=["local", "dask"], default="local",
+                   help="local: worker processes on this machine; dask: rollout groups on a Dask cluster "
+                        "(flows/dask_rollouts.py); a scaling option, not a paper control")
+    p.add_argument("--dask-address", default=None,
+                   help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 (with --rollout-backend dask)")
     p.add_argument("--run-dir", default=None, help="output folder (default runs/adapt-<time>); reuse it to resume")
     add_server_options(p)
     p.set_defaults(func=run)
@@ -38,6 +74,7 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from agentic_vla.cli._common import connect_prefect, prepare_process
+    from agentic_vla.critics import CriticConfig
     from agentic_vla.rollout import default_workers
     from flows.adapt_config import AdaptRunConfig
     from tasks.reward import RewardConfig
@@ -53,7 +90,10 @@ def run(args) -> int:
                             retrieval=args.retrieval, eval_episodes=args.eval_episodes,
                             eval_before=not args.no_eval_before, insert_threshold=args.insert_threshold,
                             workers=default_workers() if args.workers is None else args.workers,
-                            max_steps=args.max_steps, seed=args.seed, **kwargs)
+                            max_steps=args.max_steps, seed=args.seed,
+                            critic=CriticConfig(args.critic, dict(args.critic_option)), intrinsic=args.intrinsic,
+                            intrinsic_coef=args.intrinsic_coef, rollout_backend=args.rollout_backend,
+                            dask_address=args.dask_address, **kwargs)
     connect_prefect(args)
     from flows.adapt import adapt_flow
 
