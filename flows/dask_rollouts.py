@@ -111,10 +111,25 @@ def submit_rollout_groups(policy_dir: str, requests: list[EpisodeRequest], confi
                           previous_rewards: list[float] | None, iteration: int) -> list[GroupRollout]:
     """Submit one task per group to the current flow's task runner; the groups in request order."""
     groups = split_groups(requests, config.grpo.group_size)
-    futures = [rollout_group_task.submit(str(policy_dir), [_untagged(r) for r in g], config, previous_rewards,
-                                         iteration, k)
-               for k, g in enumerate(groups)]
-    results = [f.result() for f in futures]
+    parameters = [{"policy_dir": str(policy_dir), "requests": [_untagged(r) for r in g], "config": config,
+                   "previous_rewards": previous_rewards, "iteration": iteration, "group": k}
+                  for k, g in enumerate(groups)]
+    if uses_dask(config) and not _flow_runs_on_dask():
+        # The flow was started plainly (`adapt_flow(config)`, not `run_adapt`): connect to the
+        # cluster for this iteration's groups. Cheap with a dask_address; without one this starts
+        # (and stops) a local cluster every iteration, hence the warning.
+        if not getattr(config, "dask_address", None):
+            from prefect.logging import get_run_logger
+
+            get_run_logger().warning("rollout_backend='dask' without dask_address in a flow not started by "
+                                     "flows.dask_rollouts.run_adapt: starting a local Dask cluster for this "
+                                     "iteration only; run the flow with run_adapt(config) to keep one")
+        with dask_task_runner(getattr(config, "dask_address", None)) as runner:
+            futures = [runner.submit(rollout_group_task, p) for p in parameters]
+            results = [f.result() for f in futures]
+    else:  # the flow's own task runner: Dask under run_adapt, threads in a plain flow
+        futures = [rollout_group_task.submit(**p) for p in parameters]
+        results = [f.result() for f in futures]
     # The requests went to the workers as copies: hand the caller's own objects (and tags) back.
     for g, result in zip(groups, results):
         if len(result.episodes) != len(g):
@@ -144,6 +159,14 @@ def submit_rollouts(policy_dir: str, requests: list[EpisodeRequest], config, pre
         publish_table(suggestion_rows(episodes), f"suggestions-{iteration}",
                       f"iteration {iteration}: suggestions acted on (p = {p:.2f})")
     return episodes
+
+
+def _flow_runs_on_dask() -> bool:
+    from prefect.context import FlowRunContext
+    from prefect_dask import DaskTaskRunner
+
+    context = FlowRunContext.get()
+    return context is not None and isinstance(context.task_runner, DaskTaskRunner)
 
 
 def _untagged(request: EpisodeRequest) -> EpisodeRequest:

@@ -90,8 +90,13 @@ def serve_curricula(deployments: list, run_now: bool = False, limit: int = 1) ->
     the schedules, so no runs pile up while nothing serves them."""
     from prefect import serve
 
+    import os
+
     if not deployments:
         raise ConfigError("nothing to serve: pass at least one curriculum file")
+    # Each run is a subprocess of this one: torch.set_num_threads here would not reach it, the
+    # environment does (one thread per process, PLATFORM.md; set OMP_NUM_THREADS to change it).
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     if run_now:
         for deployment in deployments:
             print(f"scheduled a run of {deployment_full_name(deployment)} now: flow run {trigger(deployment)}")

@@ -80,7 +80,7 @@ def test_a_group_run_in_process_pickles_whole(base_checkpoint, tmp_path):
 def test_submit_rollouts_runs_each_group_on_a_dask_worker(prefect_harness, cluster, base_checkpoint, tmp_path):
     from prefect import flow
 
-    from flows.dask_rollouts import dask_task_runner, run_group, split_groups, submit_rollout_groups, submit_rollouts
+    from flows.dask_rollouts import dask_task_runner, run_group, split_groups, submit_rollout_groups
 
     address, worker_pids = cluster
     config = tiny_config(base_checkpoint, tmp_path)
@@ -103,11 +103,14 @@ def test_submit_rollouts_runs_each_group_on_a_dask_worker(prefect_harness, clust
     for there, local in zip(groups[1].episodes, here.episodes):
         assert [d.tokens.tolist() for d in there.decisions] == [d.tokens.tolist() for d in local.decisions]
 
-    @flow(task_runner=dask_task_runner(address))
-    def flat():
-        return submit_rollouts(base_checkpoint, requests, config, None, 0)
+    # A flow started plainly (default thread-pool runner, as `agentic-vla adapt` starts adapt) with
+    # rollout_backend="dask" still sends its groups to the cluster at dask_address.
+    @flow
+    def plain():
+        return submit_rollout_groups(base_checkpoint, requests, dask_config, None, 0)
 
-    assert [e.request for e in flat()] == requests
+    dask_config = tiny_config(base_checkpoint, tmp_path, rollout_backend="dask", dask_address=address)
+    assert {g.pid for g in plain()} <= worker_pids
 
 
 def test_adapt_with_the_dask_backend_runs_its_rollout_tasks_on_the_workers(prefect_harness, cluster,
