@@ -40,7 +40,12 @@ def demos(tmp_path_factory):
         env.close()
     assert all(e.success for e in episodes)
     path = write_demos(tmp_path_factory.mktemp("demos") / "lift.hdf5", [e.to_demo() for e in episodes])
-    return read_demos(path)
+    demos = read_demos(path)
+    demos_path[:] = [path]
+    return demos
+
+
+demos_path: list = []  # where the demos fixture wrote its HDF5 file (for the CLI test)
 
 
 @pytest.fixture(scope="module")
@@ -180,3 +185,21 @@ def test_a_real_rollout_worker_builds_it_from_its_config(critic, tmp_path):
     assert trace.critic == "learned (demo-trained, observations only)"
     assert trace.steps == [0, 16] and trace.array().shape == (2, 3)
     assert np.all((trace.array() >= 0) & (trace.array() <= 1))
+
+
+def test_cli_trains_saves_and_scores(demos, tmp_path, capsys):
+    from agentic_vla.cli import main
+
+    out = tmp_path / "cli-critic"
+    assert main(["critic", "train", "--demos", str(demos_path[0]), "--held-out", "1", "--steps", "300",
+                 "--hidden", "32", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    report = json.loads(text[:text.index("\nlearned critic trained on")])
+    assert report["n_demos"] == 4 and report["held_out"]["n_demos"] == 1
+    assert 0 <= report["held_out"]["mean_abs_error_vs_time_labels"] < 0.3
+    assert LearnedProgressCritic(path=out).config.hidden == 32
+    assert main(["critic", "score", "--critic", str(out), "--demos", str(demos_path[0]), "--demo", "4"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "reach the cube" in lines[1] and lines[2].split()[0] == "0"
+    assert main(["critic", "score", "--critic", str(tmp_path / "none"), "--demos", str(demos_path[0])]) == 2
+    assert "no learned critic at" in capsys.readouterr().err
