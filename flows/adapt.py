@@ -17,8 +17,8 @@ starting policy, after the warm start):
 
 A checkpoint is written to a temporary folder and renamed, so the newest complete one is the
 state to resume from: a run killed at iteration k, started again with the same ``run_dir``,
-carries on with iteration k (a ``NNNN.partial`` folder the kill left behind is replaced when
-iteration k is checkpointed again). Each iteration draws its initial states, sampling noise and minibatch
+carries on with iteration k (a ``NNNN.partial`` folder the kill left behind is removed on
+resume). Each iteration draws its initial states, sampling noise and minibatch
 order from a seed derived from (``seed``, iteration), so a resumed iteration starts the groups
 where an uninterrupted one would; the exploration draws also count the engine's runs, which
 restart with the process.
@@ -280,6 +280,9 @@ def plot_training_curves(metrics: Sequence[dict], path: Path) -> Path:
 @task(name="resume", cache_policy=NO_CACHE)
 def resume_task(run_dir: Path) -> tuple[object | None, LoopState | None]:
     """(policy, loop state) of the newest checkpoint in ``run_dir``, or (None, None) for a new run."""
+    for partial in sorted((run_dir / "iterations").glob("*.partial")):  # what a kill mid-checkpoint left
+        print(f"removing {partial}: an incomplete checkpoint of a run that was stopped")
+        shutil.rmtree(partial)
     latest = latest_checkpoint(run_dir)
     if latest is None:
         return None, None
