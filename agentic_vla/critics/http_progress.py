@@ -44,7 +44,7 @@ import os
 import re
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Sequence
 from urllib.parse import urlparse
 
@@ -135,11 +135,14 @@ class HTTPProgressCritic:
     """
 
     def __init__(self, **options) -> None:
+        known = {f.name for f in fields(HTTPCriticConfig)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise ConfigError(f"unknown http-critic option(s) {unknown}; known: {sorted(known)}")
         try:
             self.config = HTTPCriticConfig(**options)
-        except TypeError as exc:
-            raise ConfigError(f"unknown http-critic option ({exc}); known: "
-                              f"{sorted(HTTPCriticConfig.__dataclass_fields__)}") from None
+        except TypeError as exc:  # e.g. timeout_s="5 s": a comparison with a string
+            raise ConfigError(f"http-critic options of the wrong type ({exc}): {sorted(options)}") from None
         config = self.config
         self.name = f"http (VLAC-style server at {config.url})"
         self.requires_env = config.fallback == "state"

@@ -299,7 +299,10 @@ class LearnedProgressCritic:
 
     def __init__(self, path: str | os.PathLike | None = None, *, model=None, mean: np.ndarray | None = None,
                  std: np.ndarray | None = None, config: LearnedCriticConfig | None = None,
-                 summary: TrainingSummary | None = None) -> None:
+                 summary: TrainingSummary | None = None, **unknown) -> None:
+        if unknown:
+            raise ConfigError(f"unknown learned-critic option(s) {sorted(unknown)}; the 'learned' kind takes "
+                              "{'path': DIR} (a folder written by `agentic-vla critic train`)")
         if path is not None:
             model, mean, std, config, summary = _load(Path(path))
         elif model is None or mean is None or std is None:

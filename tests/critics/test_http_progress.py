@@ -265,6 +265,7 @@ def test_bad_configs_are_clear_errors(monkeypatch):
         ({"retries": -1}, "retries"),
         ({"api_key_env": "sk-live-1234"}, "NAME of an environment variable"),
         ({"urll": "http://x"}, "unknown http-critic option"),
+        ({"timeout_s": "5 s"}, "wrong type"),
     ]:
         with pytest.raises(ConfigError, match=match):
             HTTPProgressCritic(**options)

@@ -117,6 +117,8 @@ def test_save_load_round_trip_and_the_critic_kind(critic, demos, tmp_path):
 
 
 def test_missing_or_corrupt_folders_are_clear_errors(critic, tmp_path):
+    with pytest.raises(ConfigError, match="unknown learned-critic option"):
+        make_critic(CriticConfig("learned", {"pth": str(tmp_path)}))
     with pytest.raises(ConfigError, match="does not exist"):
         make_critic(CriticConfig("learned", {"path": str(tmp_path / "nowhere")}))
     good = critic.save(tmp_path / "good")
