@@ -45,8 +45,9 @@ def register(subparsers) -> None:
     p.add_argument("--intrinsic-coef", type=float, default=0.1,
                    help="R = R_ext + coef x bonus (bonuses are normalised to about 1)")
     p.add_argument("--critic", default="state",
-                   help="progress critic of the dense rewards: a built-in kind (state: the privileged-state "
-                        "stand-in for VLAC; see agentic_vla.critics) or 'package.module:Class'")
+                   help="progress critic of the dense rewards: state (the privileged-state stand-in for VLAC, "
+                        "default), learned (--critic-option path=DIR), http (--critic-option url=...), see "
+                        "docs/critics.md; or 'package.module:Class'")
     p.add_argument("--critic-option", type=critic_option, action="append", default=[], metavar="KEY=VALUE",
                    help="a keyword option of the critic, repeatable; values are parsed as JSON where possible")
     p.add_argument("--no-em", action="store_true", help="no experience memory: no warm start, no insertion (ablation)")
