@@ -27,6 +27,7 @@ SUBCOMMAND_MODULES = [
     "adapt_cmd",
     "curriculum_cmd",
     "serve_cmd",
+    "bench_cmd",
 ]
 
 

@@ -66,7 +66,8 @@ README_FIELDS: dict[str, list[str]] = {
     "controls": ["rows", "rows[].group", "rows[].arm", "rows[].success", "rows[].success.mean",
                  "rows[].success.std", "rows[].rollouts", "tasks", "memory_seeding"],
     "decomposition": ["rows"],  # engineer I's protocol fills in its own list
-    "suggestions": ["rows", "rows[].condition", "rows[].value", "metric"],
+    "suggestions": ["rows", "rows[].variant", "rows[].condition", "rows[].value", "rows[].value.mean",
+                    "rows[].value.std", "metric", "tasks"],
 }
 
 
@@ -80,6 +81,8 @@ class Profile:
     tasks_per_suite: int | None = None  # first N tasks with a scripted expert; None: all
     task_lists: dict[str, tuple[str, ...]] = field(default_factory=dict)  # explicit tasks per suite
     long_suite: str = "libero_10"  # where the LIBERO-Long protocols run (efficiency, ablation, controls)
+    # cross_task: (SFT source tasks, adaptation target tasks); None: LIBERO-Long -> LIBERO-Object tasks
+    cross_tasks: tuple[tuple[str, ...], tuple[str, ...]] | None = None
     demos_per_task: int = 50
     sft_steps: int = 2000
     iterations: int = 50
@@ -104,6 +107,10 @@ class Profile:
         if self.group_size < 2 or self.batch_size % self.group_size:
             raise ConfigError(f"Profile {self.name}: batch_size={self.batch_size} must be a multiple of "
                               f"group_size={self.group_size} >= 2 (whole GRPO groups)")
+        if self.cross_tasks is not None and (len(self.cross_tasks) != 2 or not all(self.cross_tasks)
+                                             or set(self.cross_tasks[0]) & set(self.cross_tasks[1])):
+            raise ConfigError(f"Profile {self.name}: cross_tasks must be (source tasks, target tasks), both "
+                              "non-empty and disjoint: transfer is to tasks without demos")
         if self.tasks_per_suite is not None and self.tasks_per_suite < 1:
             raise ConfigError(f"Profile {self.name}: tasks_per_suite must be >= 1 or None (all tasks)")
         if self.max_steps is not None and self.max_steps < 1:
@@ -145,6 +152,7 @@ class Profile:
     def to_dict(self) -> dict:
         data = dataclasses.asdict(self)
         data["task_lists"] = {k: list(v) for k, v in self.task_lists.items()}
+        data["cross_tasks"] = None if self.cross_tasks is None else [list(t) for t in self.cross_tasks]
         return data
 
 
@@ -168,10 +176,11 @@ _QUICK = Profile(
 
 # One task, one seed, one iteration, tiny episodes: checks that every protocol runs end to end and
 # writes every field its README table reads, in CI (not a measurement). The LIBERO-Long protocols run
-# on robosuite/lift here because a LIBERO environment costs 2-4 s to build and 2 s per reset.
+# on robosuite/lift here, and cross-task transfer on robosuite/stack -> robosuite/lift, because a
+# LIBERO environment costs 2-4 s to build and 2 s per reset.
 _SMOKE = Profile(
     name="smoke", suites=("robosuite",), tasks_per_suite=1, long_suite="robosuite",
-    task_lists={"robosuite": ("robosuite/lift",), "libero_10": ("libero_10/5",), "libero_object": ("libero_object/0",)},
+    task_lists={"robosuite": ("robosuite/lift",)}, cross_tasks=(("robosuite/stack",), ("robosuite/lift",)),
     demos_per_task=1, sft_steps=50, iterations=1, batch_size=2, group_size=2, max_steps=12, eval_episodes=1,
     seeds=(0,), workers=0,
 )
@@ -181,9 +190,9 @@ _SMOKE = Profile(
 QUICK_OVERRIDES: dict[str, dict] = {
     "main": {},
     "oneshot": {"demos_per_task": 1},
-    "cross_task": {"iterations": 15},
+    "cross_task": {"iterations": 20},
     "efficiency": {"tasks_per_suite": 1, "iterations": 30},
-    "ablation": {"tasks_per_suite": 1, "iterations": 8},
+    "ablation": {"iterations": 8},
     "controls": {"tasks_per_suite": 1, "iterations": 8},
     "decomposition": {},
     "suggestions": {},
@@ -221,6 +230,10 @@ def describe_cuts(profile: Profile, paper: Profile = _PAPER) -> list[str]:
         per = "all" if profile.tasks_per_suite is None else f"the first {profile.tasks_per_suite}"
         cuts.append(f"Tasks: {per} task(s) with a scripted expert per suite"
                     + (f", and exactly these where named ({lists})" if lists else "") + " (paper: all tasks of a suite).")
+    if profile.cross_tasks is not None:
+        source, target = profile.cross_tasks
+        cuts.append(f"Cross-task transfer runs SFT on {', '.join(source)} and adapts to {', '.join(target)} "
+                    "(paper: LIBERO-Long -> LIBERO-Object).")
     if profile.long_suite != paper.long_suite:
         cuts.append(f"The LIBERO-Long protocols (efficiency, ablation, controls) run on {profile.long_suite} "
                     f"(paper: {paper.long_suite}).")
@@ -314,15 +327,19 @@ def _write_json(path: Path, data: dict) -> None:
 
 
 # ---------------------------------------------------------------------- building blocks
-def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed: int) -> str:
+def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed: int,
+             train: dict | None = None) -> str:
     """A base policy trained by the ``sft`` flow on ``tasks``; cached by its settings, so every
-    protocol asking for the same base (same tasks, demos, steps, seed) reuses one checkpoint."""
+    protocol asking for the same base (same tasks, demos, steps, seed) reuses one checkpoint.
+    ``train``: further ``TrainConfig`` fields (e.g. ``suggestion_fraction``)."""
     from flows.config import SFTRunConfig
     from flows.sft import sft_flow
     from agentic_vla.policy.training import TrainConfig
 
     settings = {"tasks": sorted(tasks), "demos_per_task": demos_per_task, "sft_steps": ctx.profile.sft_steps,
                 "seed": seed, "obs_mode": "lowdim", "policy": {}}
+    if train:
+        settings["train"] = dict(sorted(train.items()))
     run_dir = ctx.sft_cache / settings_hash(settings)
     checkpoint = run_dir / "checkpoints" / f"seed{seed}"
     done = _read_json(run_dir / "bench_sft.json")
@@ -330,7 +347,7 @@ def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed:
         return str(checkpoint)
     workers = ctx.profile.resolved_workers()
     config = SFTRunConfig(tasks=list(tasks), demos_per_task=demos_per_task, seeds=[seed], run_dir=str(run_dir),
-                          data_dir=str(ctx.data_dir), train=TrainConfig(steps=ctx.profile.sft_steps, seed=seed),
+                          data_dir=str(ctx.data_dir), train=TrainConfig(steps=ctx.profile.sft_steps, seed=seed, **(train or {})),
                           collect_workers=max(1, workers))
     sft_flow(config)
     _write_json(run_dir / "bench_sft.json", settings)  # written last: the cache entry is complete
@@ -391,7 +408,7 @@ def adapt_arm(ctx: BenchContext, arm: str, task: str, base: str, seed: int, **ad
     result.update({"arm": arm, "seed": seed, "settings_hash": key, "metrics": metrics,
                    "rollouts": config.iterations * config.grpo.batch_size,
                    "reward_kind": config.reward.kind, "lge": config.explorer is not None,
-                   "em": config.use_memory, "retrieval": config.retrieval,
+                   "em": config.use_memory, "retrieval_mode": config.retrieval,
                    "memory_dir": config.memory, "wall_time_s": round(time.perf_counter() - start, 2)})
     _write_json(run_dir / "bench_arm.json", result)
     return result
@@ -493,4 +510,48 @@ def write_results(ctx: BenchContext, payload: dict, markdown: str, plots: dict[s
             if ctx.profile.cuts else f"\n\nProfile `{ctx.profile.name}` (the paper's settings).")
     backends = " Embedded stand-ins: " + "; ".join(BACKENDS.values()) + "."
     path.with_suffix(".md").write_text(header + markdown.rstrip() + cuts + backends + "\n")
+    return path
+
+
+# ---------------------------------------------------------------------- arms and plots shared by protocols
+# AdaptRunConfig overrides of the arms several tables share. The explorer default is the scene
+# critic (LGE on); the memory default is on (EM), with similarity retrieval.
+ARMS: dict[str, dict] = {
+    "binary": {"reward": "binary", "explorer": None, "use_memory": False},  # SimpleVLA-RL: no LGE, no EM
+    "progress": {"reward": "progress", "explorer": None, "use_memory": False},  # dense progress, no weights
+    "full": {"reward": "ars"},  # ARS + LGE + EM: the method
+}
+
+
+def warm_started(result: dict) -> bool:
+    """Whether an adapt result started from a mixture of memory entries (not a cold start)."""
+    retrieval = result.get("retrieval")
+    return isinstance(retrieval, dict) and retrieval.get("cold_start_reason") is None
+
+
+def bar_plot(groups: Sequence[str], series: dict[str, Sequence[dict]], path: Path, ylabel: str,
+             scale: float = 100.0, title: str = "") -> Path:
+    """Grouped bars of ``summarise`` dicts (mean, std error bars): one group per entry of
+    ``groups``, one bar per series."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    x = np.arange(len(groups))
+    width = 0.8 / max(1, len(series))
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.4 * len(groups) * max(1, len(series)) / 2), 3.4))
+    for i, (name, values) in enumerate(series.items()):
+        means = [scale * (v["mean"] or 0.0) if v else 0.0 for v in values]
+        stds = [scale * (v["std"] or 0.0) if v else 0.0 for v in values]
+        ax.bar(x + (i - (len(series) - 1) / 2) * width, means, width, yerr=stds, capsize=3, label=name)
+    ax.set_xticks(x, groups, rotation=15 if len(groups) > 4 else 0)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
     return path

@@ -1,0 +1,64 @@
+"""``agentic-vla bench``: run a benchmark protocol (a Prefect flow ``bench-<protocol>``).
+
+Results go to ``<out>/<protocol>/<protocol>.{json,md}`` (+ PNG plots); checkpoints and per-arm
+JSON to ``<work-dir>/<protocol>/<profile>/``, so that running the same command again skips the
+arms that finished and resumes the one that was interrupted.
+"""
+
+from __future__ import annotations
+
+ORDER = ("main", "oneshot", "cross_task", "efficiency", "ablation", "controls", "decomposition", "suggestions")
+
+
+def register(subparsers) -> None:
+    from agentic_vla.cli._common import add_server_options
+
+    p = subparsers.add_parser("bench", help="run a benchmark protocol: main, oneshot, cross_task, efficiency, "
+                                            "ablation, controls, decomposition, suggestions, or all",
+                              description="Run one protocol of the benchmark suite (docs/benchmarks.md) as a Prefect "
+                                          "flow over the sft, adapt and evaluate flows. Resumable: the same command "
+                                          "again skips finished arms.")
+    p.add_argument("protocol", choices=[*ORDER, "all"], help="the protocol (table) to run, or all of them in order")
+    p.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick",
+                   help="smoke: CI check (one task, one seed, one iteration); quick: ~2 h per protocol on 2 cores "
+                        "(says what it cuts); paper: the paper's settings")
+    p.add_argument("--seeds", type=int, default=None, help="number of seeds (0..N-1), overriding the profile's")
+    p.add_argument("--out", default="results", help="results root: writes <out>/<protocol>/<protocol>.json")
+    p.add_argument("--work-dir", default="runs/bench",
+                   help="work root: checkpoints under <work-dir>/<protocol>/<profile>/, SFT cache in <work-dir>/_sft")
+    add_server_options(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import importlib
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from agentic_vla.cli._common import connect_prefect, prepare_process
+    from agentic_vla.errors import ConfigError
+    from ops.bench.protocols.base import BenchContext, get_profile
+
+    prepare_process()
+    protocols = list(ORDER) if args.protocol == "all" else [args.protocol]
+    modules = {}
+    for name in protocols:
+        try:
+            modules[name] = importlib.import_module(f"ops.bench.protocols.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"ops.bench.protocols.{name}":
+                raise
+            raise ConfigError(f"protocol {name!r} is not available (ops/bench/protocols/{name}.py is missing)") from None
+    connect_prefect(args)
+    command = "agentic-vla " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    work_root = Path(args.work_dir)
+    for name, module in modules.items():
+        profile = get_profile(args.profile, seeds=args.seeds, protocol=name)
+        ctx = BenchContext(name, profile, out_dir=Path(args.out) / name, work_dir=work_root / name / profile.name,
+                           sft_cache=work_root / "_sft", command=command)
+        print(f"bench {name} (profile {profile.name}, seeds {list(profile.seeds)}): results -> {ctx.out_dir}, "
+              f"work -> {ctx.work_dir}")
+        module.run(ctx)
+        print(f"bench {name}: wrote {ctx.out_dir / (name + '.json')} and .md")
+    return 0

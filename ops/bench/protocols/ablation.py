@@ -1,0 +1,113 @@
+"""Table 5 (ablation): adding and removing each component (ARS, LGE, EM) on LIBERO-Long.
+
+    agentic-vla bench ablation --profile quick|paper [--seeds N]
+
+Rows, all from the same SFT base per seed and the same rollout budget:
+
+| row | reward | LGE | EM |
+|---|---|---|---|
+| SFT | - | - | - |
+| + ARS | ars | no | no |
+| + ARS + LGE | ars | yes | no |
+| full | ars | yes | yes |
+| full - ARS | binary | yes | yes |
+| full - LGE | ars | no | yes |
+| full - EM | ars | yes | no |
+
+"full - EM" is the same configuration as "+ ARS + LGE": it is run once and shown in both rows
+(marked). Arms with EM run the protocol's tasks as a curriculum with one memory per (arm, seed)
+growing as it goes (task i warm-starts from tasks < i; the first starts cold), as in ``main``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from prefect import flow
+
+from ops.bench.protocols.base import (SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt, sft_base,
+                                      summarise, write_results)
+
+# row -> (reward kind, LGE, EM); None: the SFT base itself
+ROWS: dict[str, tuple[str, bool, bool] | None] = {
+    "SFT": None,
+    "+ ARS": ("ars", False, False),
+    "+ ARS + LGE": ("ars", True, False),
+    "full": ("ars", True, True),
+    "full - ARS (binary reward)": ("binary", True, True),
+    "full - LGE": ("ars", False, True),
+    "full - EM": ("ars", True, False),
+}
+
+
+def arm_name(reward: str, lge: bool, em: bool) -> str:
+    return f"{reward}{'+lge' if lge else ''}{'+em' if em else ''}"
+
+
+def unique_arms() -> dict[str, tuple[str, bool, bool]]:
+    return {arm_name(*spec): spec for spec in ROWS.values() if spec is not None}
+
+
+def plan(profile) -> int:
+    tasks = profile.tasks(profile.long_suite)
+    per_task = profile.eval_episodes + len(unique_arms()) * (profile.iterations * profile.batch_size
+                                                             + profile.eval_episodes)
+    return sum((per_task * len(profile.seeds) + profile.demos_per_task) * profile.episode_steps(t) for t in tasks)
+
+
+def measure(ctx: BenchContext) -> dict:
+    profile = ctx.profile
+    tasks = profile.tasks(profile.long_suite)
+    success: dict[str, dict[int, dict[str, float]]] = {}  # arm -> seed -> task -> success
+    for seed in ctx.seeds:
+        base = sft_base(ctx, tasks, profile.demos_per_task, seed)
+        success.setdefault("sft", {})[seed] = evaluate_arm(ctx, "sft", base, tasks, seed)["tasks"]
+        for task in tasks:  # curriculum order: the EM arms' memories grow task by task
+            for arm, (reward, lge, em) in unique_arms().items():
+                overrides = {"reward": reward, "use_memory": em, "memory": str(ctx.memory_dir(arm, seed))}
+                if not lge:
+                    overrides["explorer"] = None
+                result = adapt_arm(ctx, arm, task, base, seed, **overrides)
+                success.setdefault(arm, {}).setdefault(seed, {})[task] = result["success_after"]
+    rows, seen = [], set()
+    for label, spec in ROWS.items():
+        arm = "sft" if spec is None else arm_name(*spec)
+        per_seed = success[arm]
+        rows.append({"arm": label, "config": arm, "ars": bool(spec and spec[0] == "ars"), "lge": bool(spec and spec[1]),
+                     "em": bool(spec and spec[2]), "same_run_as_above": arm in seen,
+                     "success": summarise(sum(per_seed[s].values()) / len(tasks) for s in ctx.seeds),
+                     "tasks": {t: summarise(per_seed[s][t] for s in ctx.seeds) for t in tasks}})
+        seen.add(arm)
+    full = next(r for r in rows if r["arm"] == "full")["success"]["mean"]
+    for r in rows:
+        r["delta_vs_full_points"] = round(100.0 * (r["success"]["mean"] - full), 2)
+    return {"rows": rows, "tasks": tasks, "suite": profile.long_suite,
+            "curriculum": "EM arms: the tasks in registry order, one memory per (arm, seed) growing as it goes"}
+
+
+def markdown(payload: dict) -> str:
+    lines = [f"# Ablation (Table 5): {SUITE_LABELS.get(payload['suite'], payload['suite'])}", "",
+             "| configuration | ARS | LGE | EM | success (%) | vs full (points) |", "|---|---|---|---|---|---|"]
+    tick = {True: "✓", False: "–"}
+    for r in payload["rows"]:
+        note = " (same run as + ARS + LGE)" if r["same_run_as_above"] else ""
+        lines.append(f"| {r['arm']}{note} | {tick[r['ars']]} | {tick[r['lge']]} | {tick[r['em']]} | "
+                     f"{fmt(r['success'])} | {r['delta_vs_full_points']:+.1f} |")
+    lines += ["", "Success rate in percent, mean ± std over seeds of the mean over the tasks "
+              f"({', '.join(payload['tasks'])}); the ARS column off with a reward means the binary reward. "
+              f"EM curriculum: {payload['curriculum']}."]
+    return "\n".join(lines) + "\n"
+
+
+@flow(name="bench-ablation", log_prints=True, validate_parameters=False)
+def ablation_flow(ctx: BenchContext) -> dict:
+    payload = measure(ctx)
+    rows = [r for r in payload["rows"] if not r["same_run_as_above"]]
+    figure = bar_plot([r["arm"] for r in rows], {"success": [r["success"] for r in rows]},
+                      ctx.work_dir / "ablation.png", "success rate (%)")
+    write_results(ctx, payload, markdown(payload), {"success": Path(figure)})
+    return payload
+
+
+def run(ctx: BenchContext) -> dict:
+    return ablation_flow(ctx)

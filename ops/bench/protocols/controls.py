@@ -1,0 +1,173 @@
+"""Table 6 (controls), at a matched rollout budget: is each component better than its obvious
+alternative?
+
+    agentic-vla bench controls --profile quick|paper [--seeds N]
+
+Every arm runs the same iterations x batch rollouts from the same SFT base per seed, on the
+protocol's target tasks (LIBERO-Long):
+
+* reward (no LGE, no EM, so that only the reward differs): ``ars`` vs ``uniform`` sub-goal
+  weights, a ``fixed_schedule`` curriculum and ``learning_progress`` weights;
+* exploration (ARS reward, no EM): LGE (``scene`` critic suggestions) vs an RND or ICM intrinsic
+  bonus in its place, and vs none (the ``ars`` arm of the reward group);
+* retrieval (ARS + LGE + EM): ``similarity`` vs ``random`` warm-start retrieval. Retrieval needs a
+  memory with entries: per seed, the memory is first seeded by adapting (ARS + LGE) on neighbour
+  tasks of the same suite (the suite's next tasks after the targets), stored with
+  ``insert_threshold=0`` so that short runs that never succeeded are stored too; each retrieval
+  arm then adapts each target from its own copy of that seeded memory (arms never see each other's
+  insertions, and a target never retrieves itself).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from prefect import flow
+
+from ops.bench.protocols.base import (SUITE_LABELS, BenchContext, adapt_arm, bar_plot, fmt, sft_base, summarise,
+                                      tasks_with_expert, warm_started, write_results)
+
+# group -> arm -> AdaptRunConfig overrides (explorer default: scene critic; memory default: on)
+GROUPS: dict[str, dict[str, dict]] = {
+    "reward": {
+        "ars": {"reward": "ars", "explorer": None, "use_memory": False},
+        "uniform": {"reward": "uniform", "explorer": None, "use_memory": False},
+        "fixed_schedule": {"reward": "fixed_schedule", "explorer": None, "use_memory": False},
+        "learning_progress": {"reward": "learning_progress", "explorer": None, "use_memory": False},
+    },
+    "exploration": {
+        "lge": {"reward": "ars", "use_memory": False},
+        "rnd": {"reward": "ars", "explorer": None, "intrinsic": "rnd", "use_memory": False},
+        "icm": {"reward": "ars", "explorer": None, "intrinsic": "icm", "use_memory": False},
+        "none": {"reward": "ars", "explorer": None, "use_memory": False},  # = the reward group's ars arm
+    },
+    "retrieval": {
+        "similarity": {"reward": "ars", "retrieval": "similarity"},
+        "random": {"reward": "ars", "retrieval": "random"},
+    },
+}
+REFERENCE = {"reward": "ars", "exploration": "lge", "retrieval": "similarity"}  # the method's choice per group
+SEED_TASKS = {"smoke": 1, "quick": 1, "paper": 3}  # neighbour tasks that seed the retrieval memory
+
+
+def neighbour_tasks(profile, targets: list[str]) -> list[str]:
+    """Tasks of the same suite after the targets (with a scripted expert) that seed the memory."""
+    have, _ = tasks_with_expert(profile.long_suite)
+    rest = [t for t in have if t not in targets]
+    return rest[: SEED_TASKS[profile.name]]
+
+
+def _arm_key(group: str, arm: str) -> str:
+    return "ars" if (group, arm) == ("exploration", "none") else f"{group}-{arm}"
+
+
+def plan(profile) -> int:
+    targets = profile.tasks(profile.long_suite)
+    neighbours = neighbour_tasks(profile, targets)
+    runs = len({_arm_key(g, a) for g, arms in GROUPS.items() for a in arms})
+    per_arm = profile.iterations * profile.batch_size + profile.eval_episodes
+    steps = sum(runs * per_arm * profile.episode_steps(t) for t in targets)
+    steps += sum(per_arm * profile.episode_steps(t) for t in neighbours)
+    return steps * len(profile.seeds) + profile.demos_per_task * sum(
+        profile.episode_steps(t) for t in targets + neighbours)
+
+
+def seed_memory(ctx: BenchContext, neighbours: list[str], base: str, seed: int) -> dict:
+    """Adapt on the neighbour tasks into one memory (every run stored); returns what was stored."""
+    memory = ctx.memory_dir("seeded", seed)
+    stored = []
+    for task in neighbours:
+        result = adapt_arm(ctx, "memory-seeding", task, base, seed, reward="ars", memory=str(memory),
+                           insert_threshold=0.0)
+        stored.append({"task": task, "memory_entry": result["memory_entry"], "success_after": result["success_after"]})
+    return {"memory": str(memory), "runs": stored}
+
+
+def _copy_memory(source: Path, target: Path) -> None:
+    """A private copy of the seeded memory for one retrieval arm (made once: a resumed run keeps
+    the copy it has already written into)."""
+    if target.exists():
+        return
+    partial = target.with_name(target.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    if source.exists():
+        shutil.copytree(source, partial)
+    else:
+        partial.mkdir(parents=True)
+    partial.rename(target)
+
+
+def measure(ctx: BenchContext) -> dict:
+    profile = ctx.profile
+    targets = profile.tasks(profile.long_suite)
+    neighbours = neighbour_tasks(profile, targets)
+    results: dict[str, dict[int, dict[str, dict]]] = {}  # arm key -> seed -> task -> result
+    seeding = {}
+    for seed in ctx.seeds:
+        base = sft_base(ctx, targets + neighbours, profile.demos_per_task, seed)
+        seeding[seed] = seed_memory(ctx, neighbours, base, seed)
+        for task in targets:
+            for group, arms in GROUPS.items():
+                for arm, overrides in arms.items():
+                    key = _arm_key(group, arm)
+                    if key in results and seed in results[key] and task in results[key][seed]:
+                        continue  # the exploration group's "none" is the reward group's "ars" run
+                    overrides = dict(overrides)
+                    if group == "retrieval":
+                        memory = ctx.memory_dir(key, seed) / _slug(task)
+                        _copy_memory(Path(seeding[seed]["memory"]), memory)
+                        overrides["memory"] = str(memory)
+                    result = adapt_arm(ctx, key, task, base, seed, **overrides)
+                    results.setdefault(key, {}).setdefault(seed, {})[task] = result
+    rows = []
+    for group, arms in GROUPS.items():
+        for arm in arms:
+            per_seed = results[_arm_key(group, arm)]
+            runs = [per_seed[s][t] for s in ctx.seeds for t in targets]
+            rows.append({"group": group, "arm": arm, "reference": arm == REFERENCE[group],
+                         "success": summarise(sum(per_seed[s][t]["success_after"] for t in targets) / len(targets)
+                                              for s in ctx.seeds),
+                         "rollouts": runs[0]["rollouts"],
+                         "warm_starts": sum(warm_started(r) for r in runs) if group == "retrieval" else None,
+                         "runs": len(runs)})
+    return {"rows": rows, "tasks": targets, "suite": profile.long_suite,
+            "memory_seeding": {"neighbour_tasks": neighbours, "insert_threshold": 0.0,
+                               "per_seed": {str(s): v for s, v in seeding.items()},
+                               "how": "adapt (ARS + LGE) on neighbour tasks into one memory per seed, every run "
+                                      "stored; each retrieval arm and target adapts from its own copy"}}
+
+
+def _slug(task: str) -> str:
+    from agentic_vla.envs import get_task
+
+    return get_task(task).slug
+
+
+def markdown(payload: dict) -> str:
+    lines = [f"# Controls (Table 6): {SUITE_LABELS.get(payload['suite'], payload['suite'])}, matched rollout budget",
+             "", "| group | arm | success (%) | rollouts per run | warm starts |", "|---|---|---|---|---|"]
+    for r in payload["rows"]:
+        name = f"**{r['arm']}** (method)" if r["reference"] else r["arm"]
+        warm = "" if r["warm_starts"] is None else f"{r['warm_starts']}/{r['runs']}"
+        lines.append(f"| {r['group']} | {name} | {fmt(r['success'])} | {r['rollouts']} | {warm} |")
+    seeding = payload["memory_seeding"]
+    lines += ["", "Success rate in percent, mean ± std over seeds of the mean over the target tasks "
+              f"({', '.join(payload['tasks'])}). Reward arms run without LGE and EM; exploration arms with the ARS "
+              "reward and without EM (\"none\" is the reward group's ars run); retrieval arms with ARS + LGE + EM. "
+              f"Retrieval memory: {seeding['how']} (neighbour tasks: {', '.join(seeding['neighbour_tasks']) or 'none'})."]
+    return "\n".join(lines) + "\n"
+
+
+@flow(name="bench-controls", log_prints=True, validate_parameters=False)
+def controls_flow(ctx: BenchContext) -> dict:
+    payload = measure(ctx)
+    rows = payload["rows"]
+    figure = bar_plot([f"{r['group']}: {r['arm']}" for r in rows], {"success": [r["success"] for r in rows]},
+                      ctx.work_dir / "controls.png", "success rate (%)")
+    write_results(ctx, payload, markdown(payload), {"success": figure})
+    return payload
+
+
+def run(ctx: BenchContext) -> dict:
+    return controls_flow(ctx)

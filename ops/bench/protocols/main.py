@@ -1,0 +1,118 @@
+"""Table 1 (main results): per suite, SFT base vs binary-reward GRPO vs the full method.
+
+    agentic-vla bench main --profile quick|paper [--seeds N]
+
+Per suite (LIBERO-Spatial, -Object, -Goal, -Long = libero_10, and the robosuite extra suite) and
+seed: one SFT base trained on the suite's tasks (``demos_per_task`` expert demos each), then per
+task of the suite
+
+* ``sft``: the base, evaluated as it is;
+* ``binary``: GRPO with the binary success reward, no LGE, no EM (SimpleVLA-RL's recipe);
+* ``full``: ARS reward + LGE + EM.
+
+EM needs neighbours in the memory: the ``full`` arm runs the suite's tasks as a curriculum, in
+registry order, with one memory per (suite, seed) that grows as it goes, so task i warm-starts
+from the adapted policies of tasks < i that passed the insertion threshold (the first task of a
+suite starts cold). Success is the environment's own check on the evaluation initial states;
+each row reports the mean over the suite's tasks, then mean and std over seeds.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from prefect import flow
+
+from ops.bench.protocols.base import (ARMS, SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt,
+                                      sft_base, summarise, warm_started, write_results)
+
+TABLE_ARMS = ("sft", "binary", "full")
+ARM_LABELS = {"sft": "SFT base", "binary": "GRPO, binary reward (SimpleVLA-RL)", "full": "Agentic-VLA (ARS + LGE + EM)"}
+CURRICULUM = ("full arm: the suite's tasks in registry order, one Experience Memory per (suite, seed) growing as "
+              "it goes; task i warm-starts from tasks < i that passed the insertion threshold, the first starts cold")
+
+
+def plan(profile) -> int:
+    """Upper bound of the env steps this protocol runs under ``profile`` (failures run to the cap)."""
+    steps = 0
+    for suite in profile.suites:
+        for task in profile.tasks(suite):
+            per_seed = profile.eval_episodes + 2 * (profile.iterations * profile.batch_size + profile.eval_episodes)
+            steps += (per_seed * len(profile.seeds) + profile.demos_per_task) * profile.episode_steps(task)
+    return steps
+
+
+def suite_table(ctx: BenchContext, demos_per_task: int) -> dict:
+    """The per-suite comparison shared by ``main`` and ``oneshot``."""
+    profile = ctx.profile
+    runs: dict = {}  # suite -> arm -> seed -> {task: success}
+    warm: dict = {}  # suite -> [warm-started full runs, full runs]
+    for seed in ctx.seeds:
+        for suite in profile.suites:
+            tasks = profile.tasks(suite)
+            base = sft_base(ctx, tasks, demos_per_task, seed)
+            per_arm = runs.setdefault(suite, {a: {} for a in TABLE_ARMS})
+            per_arm["sft"][seed] = evaluate_arm(ctx, f"sft-{suite}", base, tasks, seed)["tasks"]
+            per_arm["binary"][seed], per_arm["full"][seed] = {}, {}
+            for task in tasks:  # curriculum order: the full arm's memory grows task by task
+                binary = adapt_arm(ctx, "binary", task, base, seed, **ARMS["binary"])
+                full = adapt_arm(ctx, "full", task, base, seed, memory=str(ctx.memory_dir(f"full-{suite}", seed)),
+                                 **ARMS["full"])
+                per_arm["binary"][seed][task] = binary["success_after"]
+                per_arm["full"][seed][task] = full["success_after"]
+                counts = warm.setdefault(suite, [0, 0])
+                counts[0] += int(warm_started(full))
+                counts[1] += 1
+    rows, delta = [], {}
+    for suite in profile.suites:
+        tasks = profile.tasks(suite)
+        for arm in TABLE_ARMS:
+            per_seed = runs[suite][arm]
+            rows.append({"suite": suite, "arm": arm, "label": ARM_LABELS[arm],
+                         "success": summarise(sum(per_seed[s].values()) / len(tasks) for s in ctx.seeds),
+                         "tasks": {t: summarise(per_seed[s][t] for s in ctx.seeds) for t in tasks}})
+        by_arm = {r["arm"]: r["success"]["mean"] for r in rows if r["suite"] == suite}
+        delta[suite] = {arm: round(100.0 * (by_arm[arm] - by_arm["sft"]), 2) for arm in ("binary", "full")}
+    return {"rows": rows, "delta_vs_sft": delta, "curriculum": CURRICULUM, "demos_per_task": demos_per_task,
+            "suites": list(profile.suites), "tasks": {s: profile.tasks(s) for s in profile.suites},
+            "full_warm_starts": {s: {"warm": w, "runs": n} for s, (w, n) in warm.items()},
+            "success_source": "environment check on evaluation initial states (greedy decoding)"}
+
+
+def suite_markdown(payload: dict, title: str) -> str:
+    lines = [f"# {title}", "",
+             "| suite | " + " | ".join(ARM_LABELS[a] for a in TABLE_ARMS) + " | full − SFT (points) |",
+             "|---|" + "---|" * (len(TABLE_ARMS) + 1)]
+    for suite in payload["suites"]:
+        cells = {r["arm"]: fmt(r["success"]) for r in payload["rows"] if r["suite"] == suite}
+        lines.append(f"| {SUITE_LABELS.get(suite, suite)} | " + " | ".join(cells[a] for a in TABLE_ARMS)
+                     + f" | {payload['delta_vs_sft'][suite]['full']:+.1f} |")
+    warm = "; ".join(f"{SUITE_LABELS.get(s, s)} {v['warm']}/{v['runs']}" for s, v in payload["full_warm_starts"].items())
+    lines += ["", "Success rate in percent, mean ± std over seeds of the mean over each suite's tasks "
+              f"({payload['demos_per_task']} demo(s) per task for SFT). Tasks: "
+              + "; ".join(f"{SUITE_LABELS.get(s, s)}: {', '.join(t)}" for s, t in payload["tasks"].items()) + ".",
+              f"EM curriculum: {payload['curriculum']}. Full-method runs that warm-started from the memory: {warm}."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(payload: dict, path: Path) -> Path:
+    suites = payload["suites"]
+    series = {ARM_LABELS[a]: [next(r["success"] for r in payload["rows"] if r["suite"] == s and r["arm"] == a)
+                              for s in suites] for a in TABLE_ARMS}
+    return bar_plot([SUITE_LABELS.get(s, s) for s in suites], series, path, "success rate (%)")
+
+
+def markdown(payload: dict) -> str:
+    return suite_markdown(payload, "Main results (Table 1): success rate per suite")
+
+
+@flow(name="bench-main", log_prints=True, validate_parameters=False)
+def main_flow(ctx: BenchContext) -> dict:
+    payload = suite_table(ctx, ctx.profile.demos_per_task)
+    figure = plot(payload, ctx.work_dir / "main_success.png")
+    write_results(ctx, payload, markdown(payload), {"success": figure})
+    return payload
+
+
+def run(ctx: BenchContext) -> dict:
+    return main_flow(ctx)
