@@ -40,9 +40,19 @@ class SFTRunConfig:
     policy: dict = field(default_factory=dict)  # TinyVLAConfig fields (or another policy's, with "type")
     train: TrainConfig = field(default_factory=TrainConfig)
     collect_workers: int | None = None
+    # PerturbationConfig fields (agentic_vla.experts.perturb; {} for its defaults): collect perturbed
+    # expert demos (detours, DART noise) so that suggestions can be learnt; None: plain demos.
+    perturbation: dict | None = None
 
     def __post_init__(self) -> None:
         self.tasks = _check_tasks(self.tasks, "SFTRunConfig")
+        if self.perturbation is not None:
+            from agentic_vla.experts.perturb import PerturbationConfig
+
+            if not isinstance(self.perturbation, dict):
+                raise ConfigError("SFTRunConfig.perturbation must be a dict of PerturbationConfig fields (or None), "
+                                  f"got {self.perturbation!r}")
+            self.perturbation = PerturbationConfig.from_dict(self.perturbation).to_dict()
         if self.demos_per_task < 1:
             raise ConfigError(f"SFTRunConfig.demos_per_task must be at least 1, got {self.demos_per_task}")
         if not self.seeds:

@@ -33,6 +33,9 @@ class CollectReport:
     expert_success_rate: float
     failed_init_states: list[int]
     wall_time_s: float
+    # Perturbed collection with counterfactual branches: the file of branch segments (not demos).
+    branches_path: str | None = None
+    branches: int = 0
 
 
 def demo_path(data_dir: str | os.PathLike, task_name: str, obs_mode: str) -> Path:
@@ -42,8 +45,10 @@ def demo_path(data_dir: str | os.PathLike, task_name: str, obs_mode: str) -> Pat
 _WORKER_ENVS: dict = {}
 
 
-def _expert_episode(task_name: str, env_config: EnvConfig, init_state_index: int):
-    """Runs in a worker process: one expert episode; the environment is cached per worker."""
+def _expert_episode(task_name: str, env_config: EnvConfig, init_state_index: int, perturbation: dict | None = None):
+    """Runs in a worker process: one expert episode; the environment is cached per worker.
+    With ``perturbation`` (``PerturbationConfig`` fields) the expert is perturbed, seeded by the
+    initial state so that a rerun collects the same demo."""
     import torch
 
     from agentic_vla.envs import make_env
@@ -53,8 +58,22 @@ def _expert_episode(task_name: str, env_config: EnvConfig, init_state_index: int
     key = (task_name, env_config.obs_mode, env_config.image_size)
     if key not in _WORKER_ENVS:
         _WORKER_ENVS[key] = make_env(task_name, env_config)
-    episode = run_expert_episode(_WORKER_ENVS[key], expert_for(task_name), init_state_index, record=True)
-    return init_state_index, (episode.to_demo() if episode.success else None), episode.steps
+    if perturbation is None:
+        episode = run_expert_episode(_WORKER_ENVS[key], expert_for(task_name), init_state_index, record=True)
+        return init_state_index, (episode.to_demo() if episode.success else None), episode.steps, []
+    import numpy as np
+
+    from agentic_vla.experts.perturb import (
+        PerturbationConfig, PerturbedExpert, counterfactual_branches, perturbed_demo, run_perturbed_episode,
+    )
+
+    config = PerturbationConfig.from_dict(perturbation)
+    expert = PerturbedExpert(expert_for(task_name), config, seed=init_state_index)
+    episode, detours = run_perturbed_episode(_WORKER_ENVS[key], expert, init_state_index, record=True)
+    if not episode.success:
+        return init_state_index, None, episode.steps, []
+    branches = counterfactual_branches(_WORKER_ENVS[key], episode, config, np.random.default_rng(init_state_index))
+    return init_state_index, perturbed_demo(episode, detours, config), episode.steps, branches
 
 
 def candidate_init_states(task_name: str, n: int, offset: int = 0) -> list[int]:
@@ -67,8 +86,14 @@ def candidate_init_states(task_name: str, n: int, offset: int = 0) -> list[int]:
 
 def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "data/demos",
                   obs_mode: str = "lowdim", image_size: int = 84, workers: int | None = None,
-                  init_state_offset: int = 0, progress: bool = True, overwrite: bool = False) -> CollectReport:
-    """Collect ``n_demos`` successful expert demos of one task (reuses a file that already has them)."""
+                  init_state_offset: int = 0, progress: bool = True, overwrite: bool = False,
+                  perturbation: dict | None = None) -> CollectReport:
+    """Collect ``n_demos`` successful expert demos of one task (reuses a file that already has them).
+
+    ``perturbation`` (``agentic_vla.experts.perturb.PerturbationConfig`` fields; ``{}`` for its
+    defaults) collects perturbed expert episodes (detours, DART noise) for learning to follow
+    suggestions, into a file of their own (``<task>-perturbed-<tag>.hdf5``); its counterfactual branch
+    segments, if any, go to ``<task>-perturbed-<tag>-branches.hdf5`` (``CollectReport.branches_path``)."""
     from agentic_vla.data import read_demos, write_demos
     from agentic_vla.experts import has_expert
 
@@ -79,6 +104,11 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
         raise AgenticVLAError(f"{spec.name} has no scripted expert, so no demos can be collected for it "
                               "(see README, 'Scripted experts', for the tasks that have one)")
     path = demo_path(data_dir, spec.name, obs_mode)
+    if perturbation is not None:
+        from agentic_vla.experts.perturb import PerturbationConfig
+
+        perturbation = PerturbationConfig.from_dict(perturbation).to_dict()  # validated, in the parent
+        path = path.with_name(f"{path.stem}-perturbed-{PerturbationConfig.from_dict(perturbation).tag}.hdf5")
     report_path = path.with_suffix(".json")
     if path.exists() and report_path.exists() and not overwrite:
         cached = CollectReport(**json.loads(report_path.read_text()))
@@ -90,17 +120,18 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
     workers = workers or min(os.cpu_count() or 1, n_demos)
     start = time.perf_counter()
     demos: dict[int, object] = {}
+    branches: dict[int, list] = {}
     failed: list[int] = []
     attempted = 0
     bar = tqdm(total=n_demos, desc=f"collect {spec.name}", disable=not progress, leave=False)
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
         queue = iter(candidates)
-        running = {pool.submit(_expert_episode, spec.name, env_config, i): i
+        running = {pool.submit(_expert_episode, spec.name, env_config, i, perturbation): i
                    for i in (next(queue) for _ in range(min(workers, len(candidates))))}
         while running:
             future = next(as_completed(running))
             running.pop(future)
-            index, demo, _steps = future.result()
+            index, demo, _steps, branches[index] = future.result()
             attempted += 1
             if demo is None:
                 failed.append(index)
@@ -110,20 +141,28 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
             if len(demos) + len(running) < n_demos:
                 nxt = next(queue, None)
                 if nxt is not None:
-                    running[pool.submit(_expert_episode, spec.name, env_config, nxt)] = nxt
+                    running[pool.submit(_expert_episode, spec.name, env_config, nxt, perturbation)] = nxt
     bar.close()
     if not demos:
         raise AgenticVLAError(f"the expert for {spec.name} failed on all {attempted} initial states tried")
     kept = [demos[i] for i in sorted(demos)][:n_demos]
     write_demos(path, kept, env_args={"env_name": spec.name, "type": spec.family,
                                       "env_kwargs": {"obs_mode": obs_mode, "image_size": image_size}})
+    segments = [b for i in sorted(demos)[:n_demos] for b in branches[i]]
+    branches_path = None
+    if segments:  # segments are not episodes: a file of their own, so that no reader takes them for demos
+        branches_path = str(write_demos(path.with_name(f"{path.stem}-branches.hdf5"), segments,
+                                        env_args={"env_name": spec.name, "type": spec.family,
+                                                  "env_kwargs": {"obs_mode": obs_mode, "image_size": image_size}}))
     report = CollectReport(spec.name, str(path), n_demos, len(kept), attempted,
-                           len(demos) / attempted, sorted(failed), time.perf_counter() - start)
+                           len(demos) / attempted, sorted(failed), time.perf_counter() - start,
+                           branches_path, len(segments))
     report_path.write_text(json.dumps(asdict(report), indent=2))
     return report
 
 
 @task(name="collect-demos", cache_policy=NO_CACHE, task_run_name="collect {task_name}")
 def collect_demos_task(task_name: str, n_demos: int, data_dir: str, obs_mode: str = "lowdim",
-                       image_size: int = 84, workers: int | None = None) -> CollectReport:
-    return collect_demos(task_name, n_demos, data_dir, obs_mode, image_size, workers)
+                       image_size: int = 84, workers: int | None = None,
+                       perturbation: dict | None = None) -> CollectReport:
+    return collect_demos(task_name, n_demos, data_dir, obs_mode, image_size, workers, perturbation=perturbation)

@@ -16,6 +16,14 @@ then, by construction, a true description of the action the policy must output:
   holding, "move the bowl forward toward the plate") when it is at least half the vertical
   motion, else vertical ("lower the gripper toward the cube", "lift the cube up");
 * a step where the expert barely moves gets no suggestion.
+
+Perturbed demos (``agentic_vla.experts.perturb``) list their detours: a step inside a detour is
+labelled with the detour's own direction (the motion over the rest of the detour, which is what
+was done there, whatever the expert would have done), and the hindsight window of a step before
+a detour stops where the detour starts, so the expert's motion is described, not the detour's.
+A detour is an arbitrary choice that only its suggestion explains, so ``detour_mask`` lets
+training count a detour's actions only for samples inside it that carry its suggestion
+(``train_supervised`` does).
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ import torch
 from agentic_vla.critics.exploration import grip_phrase, motion_phrase
 from agentic_vla.critics.matching import content_words
 from agentic_vla.data.demo import Demo
+from agentic_vla.experts.perturb import DIRECTIONS, demo_detours
 from agentic_vla.policy.batch import PolicyInput
 
 
@@ -78,13 +87,43 @@ def hindsight_suggestions(demos: list[Demo], horizon: int, min_motion: float = 0
     for demo in demos:
         thing, target = instructed_objects(demo.instruction, list(demo.object_names))
         T = len(demo)
+        detours = demo_detours(demo)
+        in_detour = np.full(T, -1)
+        for k, d in enumerate(detours):
+            in_detour[d.start:d.stop] = k
         for t in range(T):
             if thing is None:  # the instruction names no scene object: nothing to say it about
                 out.append(None)
                 continue
             previous = demo.actions[t - 1, 6] if t > 0 else demo.actions[0, 6]
-            out.append(hindsight_suggestion(demo.actions[t:t + horizon], previous, thing, target, min_motion))
+            if in_detour[t] >= 0:
+                detour = detours[in_detour[t]]
+                # The detour's own direction: its recorded actions move that way by construction.
+                out.append(motion_phrase(np.asarray(DIRECTIONS[detour.direction]), thing, target,
+                                         holding=bool(demo.actions[t, 6] > 0))[0])
+                continue
+            stop = t + horizon
+            upcoming = [d.start for d in detours if d.start > t]
+            if upcoming:
+                stop = min(stop, upcoming[0])
+            out.append(hindsight_suggestion(demo.actions[t:stop], previous, thing, target, min_motion))
     return out
+
+
+def detour_mask(demos: list[Demo], horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two (N, horizon) bool masks, in ``build_chunk_dataset``'s row order: where step t + h of a
+    sample's target chunk lies inside a detour of its demo, and where that detour also holds step t
+    (so that the sample's own hindsight suggestion names it). All False for plain demos."""
+    inside, same = [], []
+    for demo in demos:
+        T = len(demo)
+        ids = np.full(T + horizon, -1)
+        for k, d in enumerate(demo_detours(demo)):
+            ids[d.start:d.stop] = k
+        chunk = ids[np.arange(T)[:, None] + np.arange(horizon)[None, :]]
+        inside.append(torch.from_numpy(chunk >= 0))
+        same.append(torch.from_numpy((chunk >= 0) & (chunk == ids[:T, None])))
+    return torch.cat(inside), torch.cat(same)
 
 
 def attach_suggestions(batch: PolicyInput, suggestions: list[str | None], fraction: float,

@@ -7,6 +7,11 @@ padded with copies of the last action: after the final step the expert did nothi
 With ``suggestion_fraction > 0`` that share of samples also carries a hindsight suggestion, the
 expert's own next motion in words (``agentic_vla.policy.relabel``), so that the policy learns to
 act on the suggestions Language-Guided Exploration gives it.
+
+Demos from a perturbed expert (``agentic_vla.experts.perturb``) list their detours: the chunk steps
+that fall inside a detour count in the loss only for samples inside that detour that carry a
+suggestion (its direction), since the detour's direction is random and only its suggestion explains
+it (plain demos: nothing changes).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from tqdm.auto import tqdm
 
 from agentic_vla.data.demo import Demo
 from agentic_vla.policy.batch import PolicyInput, collate
-from agentic_vla.policy.relabel import attach_suggestions, hindsight_suggestions
+from agentic_vla.policy.relabel import attach_suggestions, detour_mask, hindsight_suggestions
 from agentic_vla.policy.tokenizer import ActionTokenizer
 
 
@@ -123,6 +128,8 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
     image_keys = policy.config.image_keys if getattr(policy.config, "use_images", False) else ()
     data = build_chunk_dataset(demos, policy.config.chunk_size, policy.tokenizer, image_keys)
     hindsight = hindsight_suggestions(demos, policy.config.chunk_size) if config.suggestion_fraction > 0 else None
+    in_detour, own_detour = detour_mask(demos, policy.config.chunk_size)
+    detours = (in_detour, own_detour) if bool(in_detour.any()) else None
     torch.manual_seed(config.seed)  # dropout draws from the global generator
     generator = torch.Generator().manual_seed(config.seed)
 
@@ -145,7 +152,11 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
         if hindsight is not None:
             batch = attach_suggestions(batch, [hindsight[i] for i in index.tolist()], config.suggestion_fraction,
                                        generator)
-        loss, metrics = bc_loss(policy, batch, data.targets[index], data.valid[index])
+        valid = data.valid[index]
+        if detours is not None:
+            suggested = torch.tensor([s is not None for s in batch.suggestions]).unsqueeze(1)
+            valid = valid & ~(detours[0][index] & ~(detours[1][index] & suggested))
+        loss, metrics = bc_loss(policy, batch, data.targets[index], valid)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip)
