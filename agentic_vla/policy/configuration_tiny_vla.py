@@ -8,6 +8,7 @@ from agentic_vla.errors import ConfigError
 from agentic_vla.text_encoder import DEFAULT_TEXT_ENCODER
 
 IMAGE_KEYS = ("agentview_image", "robot0_eye_in_hand_image")
+SUGGESTION_ENCODINGS = ("sentence", "sentence+words")
 
 
 @dataclass
@@ -38,6 +39,13 @@ class TinyVLAConfig:
     # --- language
     text_encoder: str = DEFAULT_TEXT_ENCODER
     text_dim: int = 384
+    # How a suggestion enters: "sentence" (one token, its sentence embedding: the default, and how
+    # every earlier checkpoint was trained) or "sentence+words" (also one token per word, each word
+    # embedded on its own). MiniLM puts "move the gripper left toward the cube" and "... right ..."
+    # at cosine 0.99, the words "left" and "right" alone at 0.41: the direction word is nearly lost
+    # in the sentence embedding (docs/lge.md).
+    suggestion_encoding: str = "sentence"
+    max_suggestion_words: int = 12
 
     # --- images (camera mode only)
     use_images: bool = False
@@ -62,6 +70,11 @@ class TinyVLAConfig:
         for name in positive:
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"TinyVLAConfig.{name} must be a positive integer, got {getattr(self, name)}")
+        if self.suggestion_encoding not in SUGGESTION_ENCODINGS:
+            raise ConfigError(f"TinyVLAConfig.suggestion_encoding must be one of {list(SUGGESTION_ENCODINGS)}, "
+                              f"got {self.suggestion_encoding!r}")
+        if self.max_suggestion_words < 1:
+            raise ConfigError(f"TinyVLAConfig.max_suggestion_words must be positive, got {self.max_suggestion_words}")
         if self.n_action_bins < 2:
             raise ConfigError(f"TinyVLAConfig.n_action_bins must be at least 2, got {self.n_action_bins}")
         if self.n_action_steps > self.chunk_size:

@@ -5,7 +5,10 @@ Inputs become a short token sequence for a pre-LN transformer encoder:
     [instruction] [suggestion] [proprio] [focus] [object_1 .. object_N] [image cells] [query_1 .. query_H]
 
 * instruction, suggestion: frozen sentence embeddings (MiniLM, 384-d) through their own linear maps;
-  a missing suggestion is a learnt "no suggestion" token.
+  a missing suggestion is a learnt "no suggestion" token. With
+  ``suggestion_encoding="sentence+words"`` each word of the suggestion is also a token (its own
+  MiniLM embedding plus a learnt slot embedding, placed before the queries): sentence embeddings
+  barely separate "left" from "right", single words do.
 * proprio and each object: an MLP over pose features (positions scaled to O(1), quaternions turned
   into the first two columns of their rotation matrix, which is continuous where quaternions flip
   sign: the Panda's start pose points down, at w ~ 0). An object token adds the embedding of the
@@ -27,6 +30,7 @@ The text encoder is held outside the module tree (a plain attribute), so it neve
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import torch
@@ -48,6 +52,14 @@ PROPRIO_FEATURES = 3 + 6 + 2  # eef pos, eef rotation (6-d), fingers
 OBJECT_FEATURES = 3 + 6 + 3 + 6 + 2  # pos, rot, rel. pos, rel. rot, sim. to instruction / suggestion
 # Token types, added to every token so that the trunk knows what each one is.
 INSTRUCTION, SUGGESTION, PROPRIO, FOCUS, OBJECT, IMAGE, QUERY = range(7)
+_FILLER_WORDS = frozenset({"the", "a", "an"})
+
+
+def suggestion_words(text: str | None, limit: int) -> list[str]:
+    """The words of a suggestion that become word tokens (lower case, no articles), at most ``limit``."""
+    if not text:
+        return []
+    return [w for w in re.findall(r"[a-z]+", text.lower()) if w not in _FILLER_WORDS][:limit]
 
 
 def quat_to_rot6(quat_xyzw: torch.Tensor) -> torch.Tensor:
@@ -124,6 +136,10 @@ class TinyVLAPolicy(nn.Module):
         self.instruction_proj = nn.Linear(config.text_dim, d)
         self.suggestion_proj = nn.Linear(config.text_dim, d)
         self.no_suggestion = nn.Parameter(torch.zeros(d))
+        if config.suggestion_encoding == "sentence+words":
+            # Only built when asked: checkpoints of the default encoding keep their exact state_dict.
+            self.suggestion_word_proj = nn.Linear(config.text_dim, d)
+            self.suggestion_word_slot = nn.Parameter(torch.randn(config.max_suggestion_words, d) * 0.02)
         self.name_proj = nn.Linear(config.text_dim, d)
         self.proprio_mlp = _mlp(PROPRIO_FEATURES, d)
         self.object_mlp = _mlp(OBJECT_FEATURES, d)
@@ -210,12 +226,22 @@ class TinyVLAPolicy(nn.Module):
                     "camera mode, or train a low-dim policy (use_images=False)."
                 )
             parts.append((self.image_encoder([batch.images[k].to(device) for k in c.image_keys]), IMAGE))
+        words = None
+        if c.suggestion_encoding == "sentence+words":
+            words = [suggestion_words(s, c.max_suggestion_words) for s in batch.suggestions]
+            W = max(1, max(len(w) for w in words))  # one masked slot when no sample has a suggestion
+            embedded = self.embed_texts([w for row in words for w in row + [""] * (W - len(row))]).view(B, W, -1)
+            parts.append((self.suggestion_word_proj(embedded) + self.suggestion_word_slot[:W], SUGGESTION))
         parts.append((self.queries.expand(B, -1, -1), QUERY))
 
         tokens = torch.cat([x + self.type_embedding.weight[kind] for x, kind in parts], dim=1)
         ignore = torch.zeros(B, tokens.shape[1], dtype=torch.bool, device=device)
         first_object = 4  # after instruction, suggestion, proprio, focus
         ignore[:, first_object : first_object + N] = ~batch.object_mask.to(device)
+        if words is not None:
+            first_word = tokens.shape[1] - c.chunk_size - W  # just before the queries
+            slots = torch.arange(W, device=device).unsqueeze(0)
+            ignore[:, first_word : first_word + W] = slots >= torch.tensor([len(w) for w in words], device=device)[:, None]
         return tokens, ignore
 
     # ------------------------------------------------------------------ outputs

@@ -145,3 +145,40 @@ def test_sft_trains_on_relabelled_samples_only_when_asked(monkeypatch):
     assert len(attached) > 16 and set(attached) <= set(hindsight_suggestions(demos, 4))
     with pytest.raises(ValueError, match="suggestion_fraction"):
         TrainConfig(suggestion_fraction=1.5)
+
+
+def test_word_tokens_are_opt_in_and_keep_default_checkpoints_loadable(tmp_path):
+    """``suggestion_encoding="sentence+words"`` adds parameters only when asked: a default policy's
+    state_dict is what every earlier checkpoint holds, and both kinds round-trip through save/load."""
+    from agentic_vla.errors import ConfigError
+    from agentic_vla.policy import load_policy
+    from agentic_vla.policy.modeling_tiny_vla import suggestion_words
+
+    torch.manual_seed(0)
+    plain = TinyVLAPolicy(TinyVLAConfig(d_model=32, ff_dim=64, n_layers=1))
+    worded = TinyVLAPolicy(TinyVLAConfig(d_model=32, ff_dim=64, n_layers=1, suggestion_encoding="sentence+words"))
+    assert not any("suggestion_word" in k for k in plain.state_dict())
+    assert set(worded.state_dict()) - set(plain.state_dict()) == {
+        "suggestion_word_proj.weight", "suggestion_word_proj.bias", "suggestion_word_slot"}
+    old_config = plain.config.to_dict()
+    del old_config["suggestion_encoding"], old_config["max_suggestion_words"]  # a config saved before the flag
+    assert TinyVLAConfig.from_dict(old_config).suggestion_encoding == "sentence"
+
+    batch = collate([{"proprio": np.zeros(9), "object_poses": np.zeros((1, 14))}] * 3, [["cube"]] * 3,
+                    ["lift the cube"] * 3, [None, "move the gripper left toward the cube", "lift the cube up"])
+    for policy, name in ((plain, "plain"), (worded, "worded")):
+        policy.eval()
+        policy.save(tmp_path / name)
+        again = load_policy(tmp_path / name)
+        torch.testing.assert_close(again(batch), policy(batch))
+    # The word tokens are real inputs: changing only the direction word changes the logits.
+    right = collate([{"proprio": np.zeros(9), "object_poses": np.zeros((1, 14))}], [["cube"]], ["lift the cube"],
+                    ["move the gripper right toward the cube"])
+    left = collate([{"proprio": np.zeros(9), "object_poses": np.zeros((1, 14))}], [["cube"]], ["lift the cube"],
+                   ["move the gripper left toward the cube"])
+    assert not torch.allclose(worded(left), worded(right))
+    assert suggestion_words("Move the gripper LEFT toward the cube.", 12) == ["move", "gripper", "left", "toward",
+                                                                              "cube"]
+    assert suggestion_words(None, 12) == [] and len(suggestion_words("a b c d e", 3)) == 3
+    with pytest.raises(ConfigError, match="suggestion_encoding"):
+        TinyVLAConfig(suggestion_encoding="bag-of-words")
