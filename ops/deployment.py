@@ -83,11 +83,11 @@ def trigger(deployment) -> str:
 
 
 def serve_curricula(deployments: list, run_now: bool = False, limit: int = 1) -> None:
-    """Register ``deployments`` and execute their runs here until interrupted (Ctrl-C).
+    """Register ``deployments`` and execute their runs here until interrupted (Ctrl-C, SIGTERM).
 
     ``limit=1``: one curriculum at a time, since every run wants all the cores. ``run_now``
     schedules one run of each immediately, besides the cron schedule. On shutdown Prefect pauses
-    the schedules, so no runs pile up while nothing serves them."""
+    the deployments, so no runs pile up while nothing serves them; serving again un-pauses them."""
     from prefect import serve
 
     import os

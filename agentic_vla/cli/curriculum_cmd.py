@@ -27,10 +27,15 @@ def run(args) -> int:
 
     prepare_process()
     config = CurriculumConfig.from_yaml(args.file, run_dir=args.run_dir)  # a bad file fails before the server starts
-    connect_prefect(args)
+    api_url = connect_prefect(args)
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
     from flows.dask_rollouts import run_curriculum
 
-    summary = run_curriculum(config)
+    # Prefect read its settings when the config's modules imported it, before the server was
+    # ensured: bind the run to that server explicitly (else it reports to a throw-away one).
+    with temporary_settings({PREFECT_API_URL: api_url}):
+        summary = run_curriculum(config)
     for row in summary["tasks"]:
         before, after = row["success_before"], row["success_after"]
         print(f"  {row['position']:02d} {row['task']:<24} {'-' if before is None else f'{before:.2f}'} -> "

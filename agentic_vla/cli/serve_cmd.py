@@ -10,8 +10,9 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("serve", help="run curricula on a cron schedule (Prefect deployment, blocks)",
                               description="Register one Prefect deployment of the `curriculum` flow per file, on a "
-                                          "cron schedule, and execute its runs in this process until Ctrl-C (on "
-                                          "shutdown the schedules are paused). Each run re-reads its file and "
+                                          "cron schedule, and execute its runs in this process until Ctrl-C or "
+                                          "SIGTERM (on shutdown the deployments are paused; serving again "
+                                          "un-pauses them). Each run re-reads its file and "
                                           "writes under <run_dir>/<scheduled time>; the memory is shared across "
                                           "runs. Runs can also be started from the UI or with `prefect deployment "
                                           "run curriculum/NAME`.")
@@ -34,8 +35,12 @@ def run(args) -> int:
     if args.name and len(args.files) > 1:
         raise ConfigError("--name names one deployment: pass one FILE, or drop --name to name each after its file")
     deployments = [build_deployment(f, cron=args.cron, name=args.name, run_dir=args.run_dir) for f in args.files]
-    connect_prefect(args)
+    api_url = connect_prefect(args)
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
     for deployment in deployments:
         print(f"serving {deployment_full_name(deployment)} on cron {args.cron!r}")
-    serve_curricula(deployments, run_now=args.run_now)
+    # Prefect read its settings at import, before the server was ensured (see curriculum_cmd).
+    with temporary_settings({PREFECT_API_URL: api_url}):
+        serve_curricula(deployments, run_now=args.run_now)
     return 0

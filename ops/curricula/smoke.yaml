@@ -1,7 +1,7 @@
 # The smallest curriculum that exercises everything (two tasks, one GRPO iteration each, tiny
 # episodes): a check that the stack works, not an experiment. About 1-2 min on 2 CPU cores.
 #
-#   agentic-vla sft --task robosuite/lift --demos 2 --run-dir runs/sft-smoke
+#   agentic-vla sft --task robosuite/lift --demos 2 --steps 200 --run-dir runs/sft-smoke
 #   agentic-vla curriculum ops/curricula/smoke.yaml
 #   agentic-vla serve ops/curricula/smoke.yaml --cron "*/30 * * * *" --run-now
 base_checkpoint: runs/sft-smoke/checkpoints/seed0

@@ -77,6 +77,7 @@ def test_a_group_run_in_process_pickles_whole(base_checkpoint, tmp_path):
     assert np.array_equal(again.decisions[-1].tokens, episode.decisions[-1].tokens)
 
 
+@pytest.mark.slow
 def test_submit_rollouts_runs_each_group_on_a_dask_worker(prefect_harness, cluster, base_checkpoint, tmp_path):
     from prefect import flow
 
@@ -113,6 +114,7 @@ def test_submit_rollouts_runs_each_group_on_a_dask_worker(prefect_harness, clust
     assert {g.pid for g in plain()} <= worker_pids
 
 
+@pytest.mark.slow
 def test_adapt_with_the_dask_backend_runs_its_rollout_tasks_on_the_workers(prefect_harness, cluster,
                                                                            base_checkpoint, tmp_path):
     from prefect import get_client

@@ -100,14 +100,22 @@ def test_a_served_deployment_runs_a_triggered_curriculum(prefect_harness, curric
         took = time.monotonic() - started
         assert flow_run.state.is_completed(), (flow_run.state, took)
     finally:
+        stopped_gracefully = None
         if server.poll() is None:
-            os.killpg(server.pid, signal.SIGINT)  # Ctrl-C: serve pauses its schedule and exits
+            # SIGTERM, as a service manager stops it (SIGINT may be ignored in a background job):
+            # Prefect's runner pauses the schedule and exits.
+            os.killpg(server.pid, signal.SIGTERM)
             try:
-                server.wait(timeout=30)
+                server.wait(timeout=60)
+                stopped_gracefully = True
             except subprocess.TimeoutExpired:
                 os.killpg(server.pid, signal.SIGKILL)
                 server.wait()
+                stopped_gracefully = False
         output = server.stdout.read()
+    assert stopped_gracefully, output[-3000:]
+    stored = read(lambda client: client.read_deployment_by_name("curriculum/served-smoke"))
+    assert stored.paused  # paused on shutdown: no scheduled runs pile up while nothing serves them
     # Parameters the deployment gave the run; the dated folder under the file's run_dir.
     assert flow_run.parameters["config"] == str(curriculum_file.resolve()) and flow_run.parameters["dated_subdir"]
     results = list((curriculum_file.parent / "runs").glob("*/curriculum_result.json"))
