@@ -12,7 +12,8 @@ protocol's target tasks (LIBERO-Long):
   bonus in its place, and vs none (the ``ars`` arm of the reward group);
 * retrieval (ARS + LGE + EM): ``similarity`` vs ``random`` warm-start retrieval. Retrieval needs a
   memory with entries: per seed, the memory is first seeded by adapting (ARS + LGE) on neighbour
-  tasks of the same suite (the suite's next tasks after the targets), stored with
+  tasks of the same suite (the suite's next tasks after the targets; with the paper profile,
+  whose targets would be the whole suite, its last ``SEED_TASKS`` tasks), stored with
   ``insert_threshold=0`` so that short runs that never succeeded are stored too; each retrieval
   arm then adapts each target from its own copy of that seeded memory (arms never see each other's
   insertions, and a target never retrieves itself).
@@ -51,11 +52,16 @@ REFERENCE = {"reward": "ars", "exploration": "lge", "retrieval": "similarity"}  
 SEED_TASKS = {"smoke": 1, "quick": 1, "paper": 3}  # neighbour tasks that seed the retrieval memory
 
 
-def neighbour_tasks(profile, targets: list[str]) -> list[str]:
-    """Tasks of the same suite after the targets (with a scripted expert) that seed the memory."""
+def split_tasks(profile) -> tuple[list[str], list[str]]:
+    """(target tasks, neighbour tasks that seed the retrieval memory), both of the protocol's suite
+    and disjoint: the neighbours are the suite's next tasks after the targets; where the targets
+    are the whole suite (paper), its last ``SEED_TASKS`` tasks become the neighbours instead."""
     have, _ = tasks_with_expert(profile.long_suite)
+    targets, n = profile.tasks(profile.long_suite), SEED_TASKS[profile.name]
     rest = [t for t in have if t not in targets]
-    return rest[: SEED_TASKS[profile.name]]
+    if not rest:
+        targets, rest = targets[:-n], targets[-n:]
+    return targets, rest[:n]
 
 
 def _arm_key(group: str, arm: str) -> str:
@@ -63,8 +69,7 @@ def _arm_key(group: str, arm: str) -> str:
 
 
 def plan(profile) -> int:
-    targets = profile.tasks(profile.long_suite)
-    neighbours = neighbour_tasks(profile, targets)
+    targets, neighbours = split_tasks(profile)
     runs = len({_arm_key(g, a) for g, arms in GROUPS.items() for a in arms})
     per_arm = profile.iterations * profile.batch_size + profile.eval_episodes
     steps = sum(runs * per_arm * profile.episode_steps(t) for t in targets)
@@ -100,8 +105,7 @@ def _copy_memory(source: Path, target: Path) -> None:
 
 def measure(ctx: BenchContext) -> dict:
     profile = ctx.profile
-    targets = profile.tasks(profile.long_suite)
-    neighbours = neighbour_tasks(profile, targets)
+    targets, neighbours = split_tasks(profile)
     results: dict[str, dict[int, dict[str, dict]]] = {}  # arm key -> seed -> task -> result
     seeding = {}
     for seed in ctx.seeds:

@@ -1,0 +1,127 @@
+"""The benchmark suite: profiles and their stated cuts, the quick profile's cost bound, censoring
+in the efficiency table, and every protocol end to end at profile smoke (real envs, real Prefect
+flows under the harness), checking that its JSON holds every field its README table reads.
+
+All smoke runs share one SFT cache and demo folder (``bench_root``), so the tiny base policy
+(1 demo, 50 steps) is trained once per task set for the whole session.
+"""
+
+import importlib
+import json
+import time
+
+import pytest
+
+from agentic_vla.errors import ConfigError
+from ops.bench.protocols.base import (PROFILES, README_FIELDS, get_profile, missing_readme_fields, plan_hours,
+                                      summarise)
+
+MINE = ("main", "oneshot", "cross_task", "efficiency", "ablation", "controls", "suggestions")
+
+
+# ---------------------------------------------------------------------- no simulation
+def test_profiles_say_what_they_cut():
+    assert get_profile("paper").cuts == []
+    quick = get_profile("quick", protocol="main")
+    text = " ".join(quick.cuts)
+    for what in ("Tasks", "Evaluation episodes per task: 8", "GRPO iterations per adaptation: 5", "Seeds: 2"):
+        assert what in text, (what, quick.cuts)
+    assert get_profile("quick", seeds=3).seeds == (0, 1, 2)
+    assert get_profile("paper", seeds=5, protocol="oneshot").demos_per_task == 1
+    assert get_profile("paper", seeds=5, protocol="oneshot").cuts == []  # 1 demo is the paper's one-shot setting
+    assert "Seeds: 3" in " ".join(get_profile("paper", seeds=3).cuts)
+    with pytest.raises(ConfigError, match="unknown profile"):
+        get_profile("medium")
+    with pytest.raises(ConfigError, match="positive number of seeds"):
+        get_profile("quick", seeds=0)
+    with pytest.raises(ConfigError, match="multiple of"):
+        PROFILES["quick"].__class__(name="quick", batch_size=6, group_size=4)
+
+
+def test_quick_profile_is_sized_for_two_hours_on_two_cores():
+    for name in MINE:
+        module = importlib.import_module(f"ops.bench.protocols.{name}")
+        quick = plan_hours(module.plan(get_profile("quick", protocol=name)))
+        paper = plan_hours(module.plan(get_profile("paper", protocol=name)))
+        assert quick <= 2.1, f"{name}: quick profile bound {quick:.2f} h exceeds about two hours"
+        assert paper > quick, name
+
+
+def test_summarise_and_readme_field_paths():
+    s = summarise([0.2, 0.4, None])
+    assert s["n"] == 2 and s["mean"] == pytest.approx(0.3) and s["std"] == pytest.approx(0.1)
+    assert s["values"] == [0.2, 0.4, None]
+    assert summarise([None])["mean"] is None
+    data = {"results": {"rows": [{"arm": "a", "success": {"mean": 1, "std": 0}}, {"arm": "b"}]}}
+    assert "rows[].success" in missing_readme_fields("ablation", data)
+    assert set(README_FIELDS) >= set(MINE) | {"decomposition"}
+
+
+def test_efficiency_censors_runs_that_never_reach_the_target():
+    from ops.bench.protocols.efficiency import _cell, first_reaching, ratio_vs_binary
+
+    rows = [{"iteration": 0, "rollout/success_rate": 0.2}, {"iteration": 1, "rollout/success_rate": 0.6}]
+    assert first_reaching(rows, 0.5) == 2 and first_reaching(rows, 0.9) is None
+    never, fast = summarise([None, None]), summarise([2, 4])
+    assert _cell(never, 30) == "> 30 (not reached)"
+    assert ratio_vs_binary(summarise([6, 6]), fast, 30) == {"value": 2.0, "bound": "exact"}
+    assert ratio_vs_binary(never, fast, 30) == {"value": 10.0, "bound": "lower"}
+    assert ratio_vs_binary(fast, never, 30) == {"value": 0.1, "bound": "upper"}
+    assert ratio_vs_binary(summarise([None, 6]), fast, 30)["value"] is None
+
+
+def test_paper_numbers_only_where_stated():
+    from ops.bench.paper_numbers import paper_numbers
+
+    assert paper_numbers("main")["libero_10_full_minus_sft_points"] == 12.3
+    assert paper_numbers("oneshot")["full_minus_sft_points"] == 28.5
+    assert paper_numbers("cross_task")["full_success"] == 0.312
+    assert paper_numbers("efficiency")["speedup_vs_binary"] == 2.4
+    for name in ("ablation", "controls", "suggestions"):
+        assert paper_numbers(name) is None
+
+
+def test_cli_parses_bench():
+    from agentic_vla.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "all", "--profile", "smoke", "--seeds", "2", "--out", "o"])
+    assert (args.protocol, args.profile, args.seeds, args.out) == ("all", "smoke", 2, "o")
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["bench", "main", "--profile", "huge"])
+
+
+# ---------------------------------------------------------------------- smoke runs
+@pytest.mark.slow
+@pytest.mark.parametrize("protocol", MINE)
+def test_protocol_smoke_writes_every_readme_field(prefect_harness, make_ctx, protocol):
+    module = importlib.import_module(f"ops.bench.protocols.{protocol}")
+    ctx = make_ctx(protocol)
+    start = time.perf_counter()
+    payload = module.run(ctx)
+    data = json.loads((ctx.out_dir / f"{protocol}.json").read_text())
+    assert missing_readme_fields(protocol, data) == []
+    assert data["results"] == json.loads(json.dumps(payload, default=float))
+    for key in ("command", "versions", "machine", "wall_time_s", "profile", "cuts", "backends", "paper", "plots"):
+        assert key in data, key
+    assert data["profile"]["name"] == "smoke" and data["cuts"], "smoke must say what it cut"
+    assert "stand-in for VLAC" in data["backends"]["progress_critic"]
+    for name in data["plots"].values():
+        assert (ctx.out_dir / name).stat().st_size > 0
+    table = (ctx.out_dir / f"{protocol}.md").read_text()
+    assert "|---" in table and "cut from the paper's settings" in table
+    print(f"{protocol}: {time.perf_counter() - start:.1f} s")
+
+
+@pytest.mark.slow
+def test_rerun_skips_finished_arms(prefect_harness, make_ctx):
+    """Resumable: a second run of a finished protocol reads every arm back instead of running it."""
+    from ops.bench.protocols import efficiency
+
+    ctx = make_ctx("efficiency")
+    first = efficiency.run(ctx)
+    arm_files = sorted(ctx.work_dir.glob("arms/*/*/*/bench_arm.json"))
+    assert len(arm_files) == 3
+    stamps = [p.stat().st_mtime_ns for p in arm_files]
+    second = efficiency.run(make_ctx("efficiency"))
+    assert [p.stat().st_mtime_ns for p in arm_files] == stamps
+    assert [r["iterations_to_target"] for r in second["rows"]] == [r["iterations_to_target"] for r in first["rows"]]
