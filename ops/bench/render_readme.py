@@ -22,6 +22,26 @@ SECTIONS = [
      "Raw robosuite/LIBERO stepping against this project's interface, same process and actions."),
     ("results/memory/memory_bench", "Experience Memory",
      "Retrieval, insert, warm start and prune timings of memory_store."),
+    # Benchmark protocols (`agentic-vla bench PROTOCOL`, docs/benchmarks.md)
+    ("results/main/main", "Table 1: main results per suite",
+     "SFT base vs binary-reward GRPO (SimpleVLA-RL) vs ARS + LGE + EM, per LIBERO suite and the robosuite extra suite; "
+     "mean and std over seeds."),
+    ("results/oneshot/oneshot", "Table 2: one-shot (1 demo per task)",
+     "Table 1's comparison with an SFT base trained on a single demo per task."),
+    ("results/cross_task/cross_task", "Table 3: cross-task transfer",
+     "SFT on LIBERO-Long only, adapted to LIBERO-Object without its demos: success and final progress (state critic)."),
+    ("results/efficiency/efficiency", "Table 4: sample efficiency",
+     "Iterations and rollouts until a target training-rollout success rate on LIBERO-Long; censored runs shown as "
+     "> budget."),
+    ("results/ablation/ablation", "Table 5: ablation of ARS, LGE and EM",
+     "Each component added and removed on LIBERO-Long, same base and rollout budget."),
+    ("results/controls/controls", "Table 6: controls at a matched rollout budget",
+     "ARS vs uniform, fixed-schedule and learning-progress weights; LGE vs RND and ICM; similarity vs random "
+     "retrieval."),
+    ("results/decomposition/decomposition", "Sub-goal decomposition",
+     "Decomposer output against hand-written oracle sub-goals."),
+    ("results/suggestions/suggestions", "Suggestion following",
+     "Share of the policy's next actions that move in a suggested direction, with and without the suggestion."),
 ]
 BEGIN, END = "<!-- RESULTS:BEGIN -->", "<!-- RESULTS:END -->"
 
