@@ -65,7 +65,10 @@ README_FIELDS: dict[str, list[str]] = {
                  "rows[].success.mean", "rows[].success.std", "tasks"],
     "controls": ["rows", "rows[].group", "rows[].arm", "rows[].success", "rows[].success.mean",
                  "rows[].success.std", "rows[].rollouts", "tasks", "memory_seeding"],
-    "decomposition": ["rows"],  # engineer I's protocol fills in its own list
+    # the same list as ops/bench/protocols/decomposition.py's README_FIELDS (its smoke test checks both)
+    "decomposition": ["rows", "rows[].decomposer", "rows[].n_subgoals", "rows[].coverage", "rows[].coverage_ordered",
+                      "rows[].precision", "rows[].exact_sequence", "rows[].success", "rows[].success.mean",
+                      "rows[].success.std", "sft_success", "downstream_tasks", "instructions", "llm"],
     "suggestions": ["rows", "rows[].variant", "rows[].condition", "rows[].value", "rows[].value.mean",
                     "rows[].value.std", "metric", "tasks"],
 }
