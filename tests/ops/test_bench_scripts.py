@@ -1,0 +1,66 @@
+"""The rollout-throughput and orchestration-overhead benchmarks at tiny settings: each writes its
+JSON (+ Markdown) with every field its table reads, measured for real (robosuite/lift, in-process
+env workers, Prefect's harness server)."""
+
+import json
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def prefect_api():
+    """A real temporary Prefect server and database (prefect's own test harness); yields its API URL."""
+    from prefect.settings import get_current_settings
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness(server_startup_timeout=120):
+        yield get_current_settings().api.url
+
+
+def test_rollout_throughput_writes_engine_and_adapt_breakdown(prefect_api, tmp_path):
+    from ops.bench.rollout_throughput import run
+
+    out = tmp_path / "rollout_throughput.json"
+    run(out, tasks=["robosuite/lift"], modes=["lowdim"], raw_steps=10, rounds=1, episodes=2, max_steps=4,
+        adapt_iterations=1, adapt_max_steps=4, worker_counts=(0,), adapt_workers=0,
+        adapt_sizes={"batch_size": 4, "group_size": 2, "eval_episodes": 1}, prefect_api_url=prefect_api)
+    data = json.loads(out.read_text())
+    assert {"command", "machine", "versions", "wall_time_s"} <= set(data)
+    results = data["results"]
+    lift = results["engine"]["lowdim:robosuite/lift"]
+    assert lift["raw"]["raw_steps_per_s"] > 0 and lift["raw"]["interface_steps_per_s"] > 0
+    engine = lift["workers_0"]
+    assert engine["env_steps"] == 8 and engine["steps_per_s"] > 0  # 2 episodes x 4 steps
+    assert 0.0 < engine["policy_share"] < 1.0 and engine["policy_share"] + engine["env_wait_share"] <= 1.0
+    adapt = results["adapt"]
+    assert adapt["env_steps"] == 4 * 4  # one iteration: 4 rollouts of 4 steps, read from the engine's counters
+    names = {r["name"] for r in adapt["task_runs"]}
+    assert {"grpo-update", "compute-rewards", "checkpoint", "evaluate-policy"} <= names
+    seconds = adapt["seconds"]
+    for stage in ("rollouts: policy inference", "rollouts: env (waiting for workers)", "reward", "update",
+                  "checkpointing", "orchestration (remainder)"):
+        assert stage in seconds
+    assert seconds["rollouts: env (waiting for workers)"] > 0 and seconds["update"] > 0
+    # The stages Prefect timed fit inside the flow's wall time: what is left is orchestration.
+    assert seconds["orchestration (remainder)"] > -0.5
+    assert len(results["loadavg_before"]) == 3 and len(results["loadavg_after"]) == 3
+    assert "| robosuite/lift | lowdim |" in out.with_suffix(".md").read_text()
+
+
+def test_orchestration_overhead_compares_prefect_with_plain_functions(prefect_api, tmp_path):
+    from ops.bench.orchestration_overhead import run
+
+    out = tmp_path / "orchestration_overhead.json"
+    run(out, iterations=1, rounds=1, max_steps=4, workers=0, warmup=False, prefect_api_url=prefect_api,
+        sizes={"batch_size": 4, "group_size": 2, "eval_episodes": 1})
+    results = json.loads(out.read_text())["results"]
+    for key in ("overhead_s", "overhead_pct", "overhead_per_iteration_s", "task_runs", "same_metrics",
+                "loadavg_before", "loadavg_after"):
+        assert key in results
+    for mode in ("plain", "prefect"):
+        assert results[mode]["wall_s"] > 0 and len(results[mode]["per_iteration_walls"][0]) == 1
+    assert results["tasks_replaced"] > 5  # the plain run really ran without Prefect tasks
+    assert results["task_runs"] >= 8  # ... and the Prefect run recorded one task run per stage call
+    # Same seed, same code: the learning metrics agree exactly.
+    assert results["same_metrics"], results["differences"]
+    assert "losses/approx_kl" in results["metrics_compared"] or "rollout/reward_mean" in results["metrics_compared"]
