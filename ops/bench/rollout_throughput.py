@@ -238,8 +238,8 @@ def adapt_breakdown(base: str, run_dir: Path, iterations: int, workers: int = 2,
 def markdown(results: dict) -> str:
     lines = ["**Rollout engine against raw stepping** (env steps/s; engine figures include resets and policy "
              "inference)", "",
-             "| task | obs | raw | interface | engine, 1 worker | engine, 2 workers | 2 vs 1 | policy share (1 w) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| task | obs | raw | interface | reset s | engine, 1 worker | engine, 2 workers | 2 vs 1 | "
+             "policy share (1 w) |", "|---|---|---|---|---|---|---|---|---|"]
 
     def cell(r: dict, key: str, field: str, fmt: str = "{}") -> str:
         return fmt.format(r[key][field]) if key in r else "-"
@@ -249,8 +249,14 @@ def markdown(results: dict) -> str:
         speedup = f"{r['speedup_2_vs_1_workers']}x" if "speedup_2_vs_1_workers" in r else "-"
         share = next((f"{100 * r[k]['policy_share']:.1f}%" for k in ("workers_1", "workers_0") if k in r), "-")
         lines.append(f"| {task} | {mode} | {r['raw']['raw_steps_per_s']} | {r['raw']['interface_steps_per_s']} | "
-                     f"{cell(r, 'workers_1', 'steps_per_s')} | {cell(r, 'workers_2', 'steps_per_s')} | "
+                     f"{r['raw']['reset_s']} | {cell(r, 'workers_1', 'steps_per_s')} | {cell(r, 'workers_2', 'steps_per_s')} | "
                      f"{speedup} | {share} |")
+    first = next(iter(results["engine"].values()))
+    episodes = next((first[k]["episodes"] for k in ("workers_1", "workers_0", "workers_2") if k in first), "?")
+    lines += ["", f"Engine runs: {episodes} episodes per measurement (camera: scaled down), short episodes, so a reset "
+                  "per episode weighs heavily (the reset column: one reset of the raw env). Raw and interface: "
+                  "medians of alternating rounds in one process. Single runs on a shared 2-core machine: the "
+                  "2-vs-1-worker ratios in particular move with the other processes' load."]
     adapt = results.get("adapt")
     if adapt:
         lines += ["", f"**Where an adapt run's wall time goes** ({adapt['task']}, {adapt['iterations']} iterations x "
