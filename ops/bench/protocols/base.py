@@ -173,7 +173,7 @@ def tasks_with_expert(suite: str) -> tuple[list[str], list[str]]:
 _PAPER = Profile(name="paper")
 
 _QUICK = Profile(
-    name="quick", tasks_per_suite=2, demos_per_task=10, sft_steps=1000, iterations=5, batch_size=8, group_size=4,
+    name="quick", tasks_per_suite=2, demos_per_task=10, sft_steps=600, iterations=5, batch_size=8, group_size=4,
     max_steps=300, eval_episodes=8, seeds=(0, 1), workers=2,
 )
 
