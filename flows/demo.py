@@ -1,30 +1,285 @@
-"""Flow ``demo``: the README's main job on the embedded default.
+"""Flow ``demo``: the README's main job, the paper's cross-task setting at CPU scale.
 
-Collect scripted-expert demos, pre-train the small VLA on them, and evaluate it on its training
-tasks from fixed initial states, everything recorded in the local Prefect server. Sized to finish
-in minutes on a 2-core CPU machine; the numbers it prints are the embedded stand-in's, not the
-paper's OpenVLA-OFT.
+    collect expert demos + SFT on the pre-training tasks (sub-flow ``sft``)
+      -> adapt the base to a NEW task with the full method (sub-flow ``adapt``: ARS reward,
+         LGE on, Experience Memory on: decompose -> warm start -> GRPO iterations -> evaluate
+         before and after -> insert into the memory)
+      -> summary: success before -> after, memory entry, where to look in the UI
+
+Why these defaults (``DemoConfig``):
+
+* Pre-training on the nine other LIBERO-Object tasks (0-3 and 5-9, 5 expert demos each) and
+  adapting to ``libero_object/4`` ("pick up the ketchup and place it in the basket"), of which the
+  base never saw a demo. Same suite, same pick-and-place-in-the-basket skill, another object: the
+  paper's cross-task setting. The mix matters (probes on this machine, greedy, 1000 SFT steps):
+  after four pre-training tasks (0-3, 10 demos each) the base solved 0/5 episodes of the new task
+  (initial states 0-4, 280-step cap; 0/5 on tasks 5, 6, 7 as well), after nine (5 demos each) 2/10
+  (states 0-9, 240-step cap).
+  TinyVLA scores objects by the similarity of their names to the instruction, and nine
+  instruction-object pairs teach that mapping where four let it memorise; a base at 0% would leave
+  GRPO only ARS's dense progress to climb in a handful of iterations. (With one demo of the new
+  task added to tasks 0-3, the one-shot setting, the base already solved 10/10: nothing left to
+  adapt.)
+* Rollouts are the whole cost on CPU (PLATFORM.md: ~80-90 env steps/s with 2 workers), so the
+  budget goes to few, short episodes: 4 groups x 4 rollouts per iteration, 5 iterations, episodes
+  capped at ``max_steps=240`` of LIBERO's 280 (the expert needs ~140 steps on this task, the base's
+  successes took 171 and 230), and 20 evaluation episodes before and after. About 10-11 minutes on
+  a 2-core machine by step count; results/demo/demo_job.md has a measured run.
+
+Evaluation protocol (what the success numbers mean): the environment's own success check, greedy
+decoding, the new task's fixed LIBERO initial states ``0..eval_episodes-1``, the same states
+before and after. The pre-training demos come from other tasks, so no demo shares a scene with the
+evaluation. The GRPO groups draw their initial states from all 50 of the task's states (the
+``adapt`` flow's protocol, as in the paper's online setting), so some training groups start from
+evaluation states; the summary lists which (``train_init_states``, ``train_eval_overlap``).
+
+The memory is a fresh store in ``run_dir/memory`` by default, so that one demo does not warm-start
+from another and "before" is the base policy's success; the retrieval is then a cold start, and
+the adapted policy is inserted when it reaches ``insert_threshold``. Pass ``memory`` (CLI
+``--memory``) to share a store between runs: a later run on a similar instruction warm-starts from
+this one's entry. The base is not registered with ``MemoryStore.register_base``: the ``adapt``
+flow stores whole state dicts (no ``base=``), so a registered base would only be an unreferenced
+blob.
+
+Embedded stand-ins throughout, labelled as such: TinyVLA (not OpenVLA-OFT), the rule decomposer
+(not an LLM), the privileged-state progress critic (stand-in for VLAC) and the scene critic
+(stand-in for a VLM). The numbers are the stand-ins', not the paper's.
 """
 
 from __future__ import annotations
 
+import json
+import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from prefect import flow
+import numpy as np
+from prefect import flow, task
+from prefect.cache_policies import NO_CACHE
 
+from agentic_vla.critics.exploration import ExplorationConfig
+from agentic_vla.envs import EnvConfig, get_task
+from agentic_vla.errors import ConfigError
 from agentic_vla.policy.training import TrainConfig
-from flows.config import EvalRunConfig, SFTRunConfig
-from flows.evaluate import evaluate_flow
+from flows.adapt import adapt_flow, iteration_seed
+from flows.adapt_config import AdaptRunConfig
+from flows.config import SFTRunConfig, default_run_dir
 from flows.sft import sft_flow
+from tasks.artifacts import publish_markdown
+from tasks.evaluate import evaluation_init_states
+from tasks.reward import RewardConfig
+from tasks.update import GRPOConfig
 
-DEMO_TASKS = ["libero_object/0", "robosuite/lift"]
+PRETRAIN_TASKS = [f"libero_object/{i}" for i in (0, 1, 2, 3, 5, 6, 7, 8, 9)]
+NEW_TASK = "libero_object/4"
+DEFAULT_UI_URL = "http://127.0.0.1:4200"
+# What to open in the UI's Artifacts tab, in reading order (keys the sub-flows publish).
+UI_ARTIFACTS = {
+    "adapt-subgoals": "sub-goals the ARS reward scores (rule decomposer)",
+    "retrieved-neighbours": "Experience Memory retrieval: neighbours and mixing weights, or the cold start",
+    "capability-curves": "capabilities c_k and weights w_k per sub-goal over the iterations",
+    "training-curves": "reward and success of the training rollouts per iteration",
+    "suggestions-sample": "language-guided exploration: suggestions the policy acted on",
+    "adapt-metrics": "per iteration: reward, success, GRPO losses, entropy",
+    "memory-insertion": "what was stored in the memory, or why not",
+    "demo-summary": "this summary",
+}
+
+
+@dataclass
+class DemoConfig:
+    """Pre-train on ``pretrain_tasks``, then adapt to the new ``task`` with the full method."""
+
+    pretrain_tasks: list[str] = field(default_factory=lambda: list(PRETRAIN_TASKS))
+    task: str = NEW_TASK  # the new task: no demos of it are collected
+    demos_per_task: int = 5
+    sft_steps: int = 1000
+    iterations: int = 5  # GRPO iterations on the new task
+    group_size: int = 4  # rollouts per initial state (GRPO group)
+    batch_size: int = 16  # rollouts per iteration: batch_size / group_size groups
+    eval_episodes: int = 20  # before and after, on initial states 0..eval_episodes-1
+    max_steps: int | None = 240  # episode cap for rollouts and evaluation (None: the task's own)
+    workers: int = 2  # environment worker processes (0: in-process)
+    insert_threshold: float = 0.1  # store the adapted policy only at this success rate or more
+    memory: str | None = None  # Experience Memory store (None: run_dir/memory, a fresh one)
+    run_dir: str = field(default_factory=lambda: default_run_dir("demo"))
+    data_dir: str = "data/demos"  # demo cache shared with `agentic-vla collect`
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.pretrain_tasks:
+            raise ConfigError("DemoConfig.pretrain_tasks is empty: name at least one task to pre-train on")
+        self.pretrain_tasks = [get_task(t).name for t in self.pretrain_tasks]  # UnknownTaskError lists them
+        self.task = get_task(self.task).name
+        if self.task in self.pretrain_tasks:
+            raise ConfigError(f"DemoConfig.task={self.task} is also a pre-training task: the demo adapts to a task "
+                              "the base has no demos of; drop it from pretrain_tasks or pick another task")
+        for name in ("demos_per_task", "sft_steps", "iterations", "group_size", "batch_size", "eval_episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"DemoConfig.{name} must be a positive integer, got {value!r}")
+        if self.workers < 0:
+            raise ConfigError("DemoConfig.workers must be >= 0 (0 runs the environments in-process)")
+        if not 0.0 <= self.insert_threshold <= 1.0:
+            raise ConfigError(f"DemoConfig.insert_threshold is a success rate in [0, 1], got {self.insert_threshold}")
+        self.grpo_config()  # group_size >= 2, batch_size a multiple of it
+        EnvConfig(max_steps=self.max_steps)  # validates the cap
+
+    @classmethod
+    def quick(cls, **overrides) -> "DemoConfig":
+        """The CI smoke: every stage runs, in about a minute; the numbers mean nothing. The insertion
+        threshold is 0 so that the memory write runs too (16-step episodes never succeed)."""
+        settings = dict(pretrain_tasks=["libero_object/0"], demos_per_task=2, sft_steps=20, iterations=1,
+                        group_size=2, batch_size=4, max_steps=16, eval_episodes=2, insert_threshold=0.0)
+        return cls(**{**settings, **overrides})
+
+    @property
+    def memory_path(self) -> str:
+        return self.memory or str(Path(self.run_dir) / "memory")
+
+    def grpo_config(self) -> GRPOConfig:
+        return GRPOConfig(group_size=self.group_size, batch_size=self.batch_size)
+
+    def sft_config(self) -> SFTRunConfig:
+        return SFTRunConfig(tasks=self.pretrain_tasks, demos_per_task=self.demos_per_task, seeds=[self.seed],
+                            run_dir=str(Path(self.run_dir) / "sft"), data_dir=self.data_dir,
+                            train=TrainConfig(steps=self.sft_steps, seed=self.seed),
+                            collect_workers=self.workers or None)
+
+    def adapt_config(self, base_checkpoint: str) -> AdaptRunConfig:
+        """The full method: ARS reward, scene-critic LGE, Experience Memory retrieval and insertion."""
+        return AdaptRunConfig(task=self.task, base_checkpoint=base_checkpoint, run_dir=str(Path(self.run_dir) / "adapt"),
+                              memory=self.memory_path, iterations=self.iterations, grpo=self.grpo_config(),
+                              reward=RewardConfig(kind="ars"), explorer=ExplorationConfig(kind="scene"),
+                              use_memory=True, eval_episodes=self.eval_episodes, eval_before=True,
+                              insert_threshold=self.insert_threshold, workers=self.workers,
+                              max_steps=self.max_steps, seed=self.seed)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# ---------------------------------------------------------------------- plain functions
+def training_init_states(config: AdaptRunConfig) -> list[list[int]]:
+    """The initial state of each GRPO group, per iteration, as ``flows.adapt.group_requests`` draws
+    them (the same seeded generator), so the summary can say which evaluation states training saw."""
+    n_states = get_task(config.task).n_init_states
+    if n_states is None:  # robosuite: training seeds lie below the evaluation seeds, never shared
+        return []
+    n_groups = config.grpo.n_groups
+    return [np.random.default_rng(iteration_seed(config.seed, i)).choice(
+                n_states, size=n_groups, replace=n_groups > n_states).tolist() for i in range(config.iterations)]
+
+
+def ui_pointers(ui_url: str, flow_runs: dict[str, str]) -> dict:
+    return {"url": ui_url, "flow_runs": flow_runs, "artifacts": dict(UI_ARTIFACTS)}
+
+
+def build_summary(config: DemoConfig, sft: dict, adapt: dict, stages: dict[str, float], ui: dict) -> dict:
+    """The job's result in one dict: what was learnt from what, success before -> after, the memory."""
+    adapt_config = config.adapt_config(sft["checkpoints"][0])
+    train_states = training_init_states(adapt_config)
+    eval_states = evaluation_init_states(config.task, config.eval_episodes)
+    overlap = sorted({s for states in train_states for s in states} & set(eval_states))
+    return {
+        "pretrain_tasks": config.pretrain_tasks,
+        "demos_per_task": config.demos_per_task,
+        "task": config.task,
+        "instruction": get_task(config.task).instruction,
+        "base_checkpoint": sft["checkpoints"][0],
+        "success_before": adapt.get("success_before"),
+        "success_after": adapt["success_after"],
+        "eval_episodes": config.eval_episodes,
+        "eval_init_states": eval_states,
+        "train_init_states": train_states,
+        "train_eval_overlap": overlap,
+        "iterations": config.iterations,
+        "rollouts_per_iteration": config.batch_size,
+        "max_steps": config.max_steps,
+        "subgoals": [s["text"] for s in adapt["subgoals"]],
+        "retrieval": adapt.get("retrieval"),
+        "memory_entry": adapt["memory_entry"],
+        "memory": adapt["memory"],  # the insertion's reason: stored as entry N, or why not
+        "memory_store": str(Path(config.memory_path).resolve()),
+        "run_dir": str(Path(config.run_dir).resolve()),
+        "stages_s": {k: round(v, 1) for k, v in stages.items()},
+        "ui": ui,
+        "stand_ins": "TinyVLA policy (not OpenVLA-OFT), rule decomposer (not an LLM), privileged-state progress "
+                     "critic (stand-in for VLAC), scene critic (stand-in for a VLM)",
+    }
+
+
+def format_summary(summary: dict) -> str:
+    """The lines the CLI prints at the end (also the ``demo-summary`` artifact)."""
+    before = summary["success_before"]
+    n = summary["eval_episodes"]
+    lines = [
+        f"pre-trained on {', '.join(summary['pretrain_tasks'])} ({summary['demos_per_task']} expert demos each)",
+        f"adapted to the new task {summary['task']}: \"{summary['instruction']}\" "
+        f"({summary['iterations']} GRPO iterations x {summary['rollouts_per_iteration']} rollouts, "
+        f"episodes capped at {summary['max_steps'] or 'the task length'} steps)",
+        f"success on {n} fixed initial states (0..{n - 1}), environment's own check: "
+        f"{'not evaluated' if before is None else f'{before:.2f}'} before -> {summary['success_after']:.2f} after"
+        + (f"  [training groups also started from evaluation states {summary['train_eval_overlap']}]"
+           if summary["train_eval_overlap"] else ""),
+        f"memory: {summary['memory']}" + (f" (entry id {summary['memory_entry']})"
+                                          if summary["memory_entry"] is not None else ""),
+        f"memory store: {summary['memory_store']}",
+        f"run folder: {summary['run_dir']}",
+        f"Prefect UI: {summary['ui']['url']}",
+        "  flow runs: " + ", ".join(f"{name} ({kind})" for kind, name in summary["ui"]["flow_runs"].items()),
+        "  artifacts: " + ", ".join(summary["ui"]["artifacts"]),
+        f"stages (s): " + ", ".join(f"{k} {v:.0f}" for k, v in summary["stages_s"].items()),
+        f"embedded stand-ins: {summary['stand_ins']}",
+    ]
+    return "\n".join(lines)
+
+
+def current_ui_url() -> str:
+    """The UI of the server this process reports to (the test harness runs its own)."""
+    from prefect.settings import get_current_settings
+
+    from ops.prefect_server import ui_url
+
+    api_url = get_current_settings().api.url
+    return ui_url(api_url.rstrip("/")) if api_url else DEFAULT_UI_URL
+
+
+# ---------------------------------------------------------------------- flow
+@task(name="demo-summary", cache_policy=NO_CACHE)
+def publish_summary_task(summary: dict, path: str) -> None:
+    Path(path).write_text(json.dumps(summary, indent=2))
+    publish_markdown("```\n" + format_summary(summary) + "\n```", "demo-summary",
+                     "demo: success before -> after on the new task, memory entry, where to look")
 
 
 @flow(name="demo", log_prints=True)
-def demo_flow(run_dir: str, tasks: list[str] = DEMO_TASKS, demos_per_task: int = 20, sft_steps: int = 1500,
-              eval_episodes: int = 20, workers: int = 2) -> dict:
-    sft = sft_flow(SFTRunConfig(tasks=tasks, demos_per_task=demos_per_task, seeds=[0],
-                                run_dir=str(Path(run_dir) / "sft"), train=TrainConfig(steps=sft_steps)))
-    evaluation = evaluate_flow(EvalRunConfig(checkpoints=sft["checkpoints"], tasks=tasks, episodes=eval_episodes,
-                                             workers=workers, run_dir=str(Path(run_dir) / "eval")))
-    return {"sft": sft, "evaluation": evaluation}
+def demo_flow(config: DemoConfig) -> dict:
+    from prefect.runtime import flow_run
+
+    run_dir = Path(config.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "demo_config.json").write_text(json.dumps(config.to_dict(), indent=2))
+    demo_run = flow_run.name or "demo"
+    # Named sub-flow runs, so that the summary can say which runs to open in the UI.
+    names = {"demo": demo_run, "sft": f"{demo_run}-sft", "adapt": f"{demo_run}-adapt"}
+    stages: dict[str, float] = {}
+
+    start = time.perf_counter()
+    sft = sft_flow.with_options(flow_run_name=names["sft"])(config.sft_config())
+    stages["sft_flow"] = time.perf_counter() - start  # demo collection (or the cache) + behaviour cloning
+    stages["sft_training"] = sft["training"][0]["wall_time_s"]
+    print(f"pre-trained the base on {len(config.pretrain_tasks)} task(s): {sft['checkpoints'][0]}")
+
+    start = time.perf_counter()
+    adapt = adapt_flow.with_options(flow_run_name=names["adapt"])(config.adapt_config(sft["checkpoints"][0]))
+    stages["adapt_flow"] = time.perf_counter() - start  # evaluations, iterations, insertion
+    for when in ("before", "after"):
+        path = Path(adapt["run_dir"]) / f"eval_{when}.json"
+        if path.is_file():
+            stages[f"eval_{when}"] = json.loads(path.read_text())["wall_time_s"]
+
+    summary = build_summary(config, sft, adapt, stages, ui_pointers(current_ui_url(), names))
+    publish_summary_task(summary, str(run_dir / "demo_result.json"))
+    print(format_summary(summary))
+    return summary

@@ -1,4 +1,8 @@
-"""``agentic-vla demo``: the main job on the embedded default (see flows/demo.py)."""
+"""``agentic-vla demo``: the main job on the embedded default (see flows/demo.py).
+
+Pre-train on a few LIBERO-Object tasks, adapt to a new one with the full method (ARS, LGE,
+Experience Memory, GRPO), and print success before -> after and where to look in the Prefect UI.
+"""
 
 from __future__ import annotations
 
@@ -6,35 +10,51 @@ from __future__ import annotations
 def register(subparsers) -> None:
     from agentic_vla.cli._common import add_server_options
 
-    p = subparsers.add_parser("demo", help="the main job: demos -> SFT -> evaluation, on the embedded default",
-                              description="Collect expert demos, pre-train the small VLA and evaluate it, "
-                                          "recorded in the local Prefect server.")
+    p = subparsers.add_parser("demo", help="the main job: pre-train, then adapt to a new task with the full method",
+                              description="Collect expert demos and pre-train the small VLA on a few tasks, then "
+                                          "adapt it to a new task with ARS rewards, language-guided exploration and "
+                                          "the Experience Memory (GRPO), evaluating before and after; recorded in "
+                                          "the local Prefect server. About 10-11 minutes on 2 cores.")
     p.add_argument("--run-dir", default=None, help="output folder (default runs/demo-<time>)")
-    p.add_argument("--task", action="append", dest="tasks", default=None, help="task (repeatable)")
-    p.add_argument("--demos", type=int, default=20, help="demos per task")
-    p.add_argument("--steps", type=int, default=1500, help="SFT gradient steps")
-    p.add_argument("--episodes", type=int, default=20, help="evaluation episodes per task")
-    p.add_argument("--workers", type=int, default=2, help="environment worker processes")
+    p.add_argument("--pretrain-task", action="append", dest="pretrain_tasks", default=None,
+                   help="pre-training task (repeatable; default libero_object/0-3 and 5-9)")
+    p.add_argument("--task", default=None, help="the new task to adapt to (default libero_object/4)")
+    p.add_argument("--demos", type=int, default=None, help="expert demos per pre-training task")
+    p.add_argument("--sft-steps", type=int, default=None, help="SFT gradient steps")
+    p.add_argument("--iterations", type=int, default=None, help="GRPO iterations on the new task")
+    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes before and after")
+    p.add_argument("--max-steps", type=int, default=None, help="episode cap for rollouts and evaluation")
+    p.add_argument("--workers", type=int, default=None, help="environment worker processes")
+    p.add_argument("--memory", default=None, help="Experience Memory store (default: a fresh one in the run folder)")
+    p.add_argument("--data-dir", default=None, help="expert demo cache (default data/demos, shared with `collect`)")
+    p.add_argument("--quick", action="store_true",
+                   help="CI smoke: 1 pre-training task, 2 demos, 1 iteration, 16-step episodes (about a minute; "
+                        "the numbers mean nothing)")
     add_server_options(p)
     p.set_defaults(func=run)
 
 
+def config_from_args(args):
+    from flows.demo import DemoConfig
+
+    overrides = {name: value for name, value in (
+        ("run_dir", args.run_dir), ("pretrain_tasks", args.pretrain_tasks), ("task", args.task),
+        ("demos_per_task", args.demos), ("sft_steps", args.sft_steps), ("iterations", args.iterations),
+        ("eval_episodes", args.eval_episodes), ("max_steps", args.max_steps), ("workers", args.workers),
+        ("memory", args.memory), ("data_dir", args.data_dir)) if value is not None}
+    return DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
+
+
 def run(args) -> int:
     from agentic_vla.cli._common import connect_prefect, prepare_process
-    from flows.config import default_run_dir
 
     prepare_process()
-    api_url = connect_prefect(args)
-    from flows.demo import DEMO_TASKS, demo_flow
+    config = config_from_args(args)  # a bad flag fails here, before the server starts
+    connect_prefect(args)
+    from flows.demo import demo_flow
 
-    run_dir = args.run_dir or default_run_dir("demo")
-    result = demo_flow(run_dir=run_dir, tasks=args.tasks or DEMO_TASKS, demos_per_task=args.demos,
-                       sft_steps=args.steps, eval_episodes=args.episodes, workers=args.workers)
-    print("\n== demo finished (embedded default: TinyVLA + scripted-expert demos; not the paper's OpenVLA-OFT) ==")
-    for row in result["evaluation"]["summary"]:
-        print(f"  {row['task']:<20} SFT success {row['success_rate_mean']:.2f} over {row['episodes_per_seed']} episodes"
-              f"  ({row['instruction']})")
-    print(f"run folder: {run_dir}")
-    print(f"Prefect UI: {api_url[:-4]}  -> Runs: flow run 'demo' and its sub-flows 'sft' and 'evaluate'; "
-          "Artifacts: sft-curve-seed-0, eval-summary")
+    print(f"demo: pre-train on {', '.join(config.pretrain_tasks)}, then adapt to {config.task}; "
+          f"run folder {config.run_dir}")
+    demo_flow(config)
+    print("\n== demo finished (embedded stand-ins, not the paper's models: see the last line above) ==")
     return 0
