@@ -44,15 +44,24 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work-dir", default="runs/bench-demo")
     parser.add_argument("--out", default="results/demo/demo_job.json")
+    parser.add_argument("--reuse-demos", action="store_true",
+                        help="use the shared demo cache (data/demos) instead of a fresh one: demo collection "
+                             "is then not part of the time")
     parser.add_argument("extra", nargs="*", help="extra `agentic-vla demo` flags (after --)")
     args = parser.parse_args()
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
     work = Path(args.work_dir) / stamp
     cli = Path(sys.executable).with_name("agentic-vla")
-    command = [str(cli), "demo", "--run-dir", str(work / "run"), "--data-dir", str(work / "demos"), *args.extra]
+    command = [str(cli), "demo", "--run-dir", str(work / "run"), *args.extra]
+    if not args.reuse_demos:
+        command += ["--data-dir", str(work / "demos")]
     record = BenchmarkRecord("demo_job", notes=STAND_INS)
-    record.settings = {"demo_command": " ".join(command), "fresh_demo_cache": True}
+    record.settings = {"demo_command": " ".join(command), "fresh_demo_cache": not args.reuse_demos}
+    if args.reuse_demos:
+        record.notes += ("; the expert demos came from the shared cache (data/demos), so the sft_flow stage "
+                         "holds no demo collection: a first run collects them too (PLATFORM.md: ~4 s per demo "
+                         "per core unloaded)")
 
     load_before = os.getloadavg()
     busy0, ours0, t0 = busy_cpu_seconds(), children_cpu_seconds(), time.perf_counter()
