@@ -241,7 +241,8 @@ class TinyVLAPolicy(nn.Module):
         if words is not None:
             first_word = tokens.shape[1] - c.chunk_size - W  # just before the queries
             slots = torch.arange(W, device=device).unsqueeze(0)
-            ignore[:, first_word : first_word + W] = slots >= torch.tensor([len(w) for w in words], device=device)[:, None]
+            counts = torch.tensor([len(w) for w in words], device=device)
+            ignore[:, first_word : first_word + W] = slots >= counts.unsqueeze(1)
         return tokens, ignore
 
     # ------------------------------------------------------------------ outputs
