@@ -49,9 +49,12 @@ def run(args) -> int:
     from agentic_vla.cli._common import connect_prefect, prepare_process
 
     prepare_process()
-    config = config_from_args(args)  # a bad flag fails here, before the server starts
+    # The server first: Prefect reads PREFECT_API_URL once, when it is first imported, and
+    # flows.demo imports it; imported earlier, the flows would run on a throw-away server.
     connect_prefect(args)
     from flows.demo import demo_flow
+
+    config = config_from_args(args)
 
     print(f"demo: pre-train on {', '.join(config.pretrain_tasks)}, then adapt to {config.task}; "
           f"run folder {config.run_dir}")
