@@ -357,6 +357,14 @@ def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed:
     return str(checkpoint)
 
 
+# Where and how rollouts run, not what is measured: a cached arm stays valid on another machine.
+_NOT_IN_HASH = ("workers", "rollout_backend", "dask_address")
+
+
+def _result_settings(config: dict) -> dict:
+    return {k: v for k, v in config.items() if k not in _NOT_IN_HASH}
+
+
 def _adapt_config(ctx: BenchContext, arm: str, task: str, base: str, seed: int, overrides: dict):
     from flows.adapt_config import AdaptRunConfig
     from tasks.reward import RewardConfig
@@ -395,7 +403,7 @@ def adapt_arm(ctx: BenchContext, arm: str, task: str, base: str, seed: int, **ad
     """
     config = _adapt_config(ctx, arm, task, base, seed, adapt_overrides)
     run_dir = Path(config.run_dir)
-    key = settings_hash(config.to_dict())
+    key = settings_hash(_result_settings(config.to_dict()))
     cached = _read_json(run_dir / "bench_arm.json")
     if cached is not None and cached.get("settings_hash") == key:
         return cached
@@ -430,7 +438,7 @@ def evaluate_arm(ctx: BenchContext, arm: str, checkpoint: str, tasks: Sequence[s
         config = EvalRunConfig(checkpoints=[checkpoint], tasks=[task], episodes=ctx.profile.eval_episodes,
                                run_dir=str(run_dir), workers=ctx.profile.resolved_workers(),
                                max_steps=ctx.profile.step_cap(task))
-        key = settings_hash(config.to_dict() | {"seed": seed})
+        key = settings_hash(_result_settings(config.to_dict()) | {"seed": seed})
         cached = _read_json(run_dir / "bench_eval.json")
         if cached is None or cached.get("settings_hash") != key:
             result = evaluate_flow(config)

@@ -28,7 +28,7 @@ from pathlib import Path
 from prefect import flow
 
 from ops.bench.protocols.base import (ARMS, SUITE_LABELS, BenchContext, adapt_arm, fmt, sft_base, summarise,
-                                      write_results)
+                                      warm_started, write_results)
 
 TARGET_SUCCESS = 0.5
 EFFICIENCY_ARMS = ("binary", "progress", "full")
@@ -79,6 +79,7 @@ def measure(ctx: BenchContext) -> dict:
                 result = adapt_arm(ctx, arm, task, base, seed, **ARMS[arm], **extra)
                 reached = first_reaching(result["metrics"], TARGET_SUCCESS)
                 runs[arm].append({"seed": seed, "task": task, "iterations_to_target": reached,
+                                  "warm_started": warm_started(result),
                                   "success_after": result["success_after"],
                                   "curve": [row.get("rollout/success_rate") for row in result["metrics"]]})
     budget = profile.iterations
@@ -93,7 +94,10 @@ def measure(ctx: BenchContext) -> dict:
                      "success_after": summarise(r["success_after"] for r in runs[arm]), "runs": runs[arm]})
     return {"rows": rows, "target_success": TARGET_SUCCESS, "criterion": CRITERION, "budget_iterations": budget,
             "budget_rollouts": budget * profile.batch_size, "batch_size": profile.batch_size, "tasks": tasks,
-            "suite": profile.long_suite}
+            "suite": profile.long_suite,
+            "full_warm_starts": {"warm": sum(r["warm_started"] for r in runs["full"]), "runs": len(runs["full"])},
+            "curriculum": "full arm: the tasks in registry order, one memory per seed growing as it goes (task i "
+                          "warm-starts from tasks < i; with a single task the memory stays empty)"}
 
 
 def _cell(summary: dict, budget: int) -> str:
@@ -119,7 +123,9 @@ def markdown(payload: dict) -> str:
                      f"{ratio_text} | {fmt(r['success_after'])} |")
     lines += ["", f"Target: {payload['criterion']}. Budget {budget} iterations x {payload['batch_size']} rollouts; runs "
               "that never reach the target are censored (\"> budget\"), and means are over the runs that reached it. "
-              f"Tasks: {', '.join(payload['tasks'])}. Success after budget: instruction-only evaluation, percent."]
+              f"Tasks: {', '.join(payload['tasks'])}. Success after budget: instruction-only evaluation, percent.",
+              f"EM curriculum: {payload['curriculum']}; full-method runs that warm-started: "
+              f"{payload['full_warm_starts']['warm']}/{payload['full_warm_starts']['runs']}."]
     return "\n".join(lines) + "\n"
 
 
