@@ -1,6 +1,8 @@
 # A short curriculum over four libero_object tasks (pick an object, place it in the basket).
 # Each task adapts from the SFT base, warm-started from what the tasks before it stored in the
-# memory. About 15-25 min on 2 CPU cores at these settings (rollouts dominate).
+# memory. Not timed here: about 40k environment steps in all (evaluations included), which at the
+# 40-90 steps/s PLATFORM.md measured with 2 workers on 2 cores is roughly 8-20 min (at most;
+# successful episodes end early).
 #
 #   agentic-vla sft --task libero_object/0 --task libero_object/1 --demos 20 --run-dir runs/sft-libero-object
 #   agentic-vla curriculum ops/curricula/libero_object_quick.yaml        # once, now
