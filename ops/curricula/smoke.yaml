@@ -1,6 +1,6 @@
 # The smallest curriculum that exercises everything (two tasks, one GRPO iteration each, tiny
 # episodes): a check that the stack works, not an experiment. Measured here (2 shared cores): the
-# three commands below took 2 min 11 s in all, the curriculum flow itself 55 s.
+# first two commands below took 2 min 11 s together, the curriculum flow itself 55 s.
 #
 #   agentic-vla sft --task robosuite/lift --demos 2 --steps 200 --run-dir runs/sft-smoke
 #   agentic-vla curriculum ops/curricula/smoke.yaml
