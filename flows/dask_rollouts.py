@@ -109,7 +109,8 @@ def rollout_group_task(policy_dir: str, requests: list[EpisodeRequest], config, 
 
 def submit_rollout_groups(policy_dir: str, requests: list[EpisodeRequest], config,
                           previous_rewards: list[float] | None, iteration: int) -> list[GroupRollout]:
-    """Submit one task per group to the current flow's task runner; the groups in request order."""
+    """Submit one task per group to the current flow's task runner (or, for a ``rollout_backend="dask"``
+    config in a flow not on Dask, to a Dask runner opened here); the groups in request order."""
     groups = split_groups(requests, config.grpo.group_size)
     parameters = [{"policy_dir": str(policy_dir), "requests": [_untagged(r) for r in g], "config": config,
                    "previous_rewards": previous_rewards, "iteration": iteration, "group": k}
@@ -119,9 +120,7 @@ def submit_rollout_groups(policy_dir: str, requests: list[EpisodeRequest], confi
         # cluster for this iteration's groups. Cheap with a dask_address; without one this starts
         # (and stops) a local cluster every iteration, hence the warning.
         if not getattr(config, "dask_address", None):
-            from prefect.logging import get_run_logger
-
-            get_run_logger().warning("rollout_backend='dask' without dask_address in a flow not started by "
+            _logger().warning("rollout_backend='dask' without dask_address in a flow not started by "
                                      "flows.dask_rollouts.run_adapt: starting a local Dask cluster for this "
                                      "iteration only; run the flow with run_adapt(config) to keep one")
         with dask_task_runner(getattr(config, "dask_address", None)) as runner:
@@ -159,6 +158,19 @@ def submit_rollouts(policy_dir: str, requests: list[EpisodeRequest], config, pre
         publish_table(suggestion_rows(episodes), f"suggestions-{iteration}",
                       f"iteration {iteration}: suggestions acted on (p = {p:.2f})")
     return episodes
+
+
+def _logger():
+    """The run's logger (its lines show in the UI), or this module's outside a run."""
+    import logging
+
+    from prefect.exceptions import MissingContextError
+    from prefect.logging import get_run_logger
+
+    try:
+        return get_run_logger()
+    except MissingContextError:
+        return logging.getLogger(__name__)
 
 
 def _flow_runs_on_dask() -> bool:

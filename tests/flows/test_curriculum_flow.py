@@ -72,10 +72,10 @@ def test_a_curriculum_file_is_checked_before_anything_runs(base_checkpoint, tmp_
 
 def test_the_shipped_curricula_parse(base_checkpoint):
     """ops/curricula/*.yaml are valid once their base checkpoint exists."""
-    import yaml as _yaml
-
-    for path in sorted(Path("ops/curricula").glob("*.yaml")):
-        data = _yaml.safe_load(path.read_text())
+    paths = sorted((Path(__file__).resolve().parents[2] / "ops" / "curricula").glob("*.yaml"))
+    assert {p.name for p in paths} >= {"libero_object_quick.yaml", "smoke.yaml"}
+    for path in paths:
+        data = yaml.safe_load(path.read_text())
         config = CurriculumConfig.from_dict({**data, "base_checkpoint": base_checkpoint})
         assert config.plan(), path
 
