@@ -125,3 +125,23 @@ def test_rerun_skips_finished_arms(prefect_harness, make_ctx):
     second = efficiency.run(make_ctx("efficiency"))
     assert [p.stat().st_mtime_ns for p in arm_files] == stamps
     assert [r["iterations_to_target"] for r in second["rows"]] == [r["iterations_to_target"] for r in first["rows"]]
+
+
+def test_tasks_whose_expert_cannot_supply_the_demos_are_left_out_and_named():
+    from agentic_vla.envs import get_task
+    from ops.bench.protocols.base import EXPERT_MARGIN, SUITES, measured_expert_success
+
+    rates = measured_expert_success()
+    assert rates, "results/experts/*.json should hold the measured expert success rates"
+    paper = get_profile("paper", protocol="main")
+    left_out = paper.tasks_left_out()
+    for suite in SUITES:
+        for task in paper.tasks(suite):
+            assert task not in left_out
+            spec = get_task(task)
+            if spec.n_init_states is not None and task in rates:
+                assert rates[task] * spec.n_init_states >= EXPERT_MARGIN * paper.demos_per_task, task
+    for task, why in left_out.items():
+        assert why and task not in paper.tasks(get_task(task).suite)
+    for why in get_profile("smoke").tasks_left_out().values():  # 1 demo: only a useless expert leaves a task out
+        assert "no scripted expert" in why or "never succeeded" in why

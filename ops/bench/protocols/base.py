@@ -86,7 +86,9 @@ class Profile:
     long_suite: str = "libero_10"  # where the LIBERO-Long protocols run (efficiency, ablation, controls)
     # cross_task: (SFT source tasks, adaptation target tasks); None: LIBERO-Long -> LIBERO-Object tasks
     cross_tasks: tuple[tuple[str, ...], tuple[str, ...]] | None = None
-    demos_per_task: int = 50
+    # Not stated by the paper; 30 because demos come from the scripted experts' successful episodes
+    # on LIBERO's 50 initial states, and 50 would need a flawless expert on every task.
+    demos_per_task: int = 30
     sft_steps: int = 2000
     iterations: int = 50
     batch_size: int = 32
@@ -129,8 +131,16 @@ class Profile:
         ``tasks_per_suite`` tasks that have a scripted expert (a task without one has no demos)."""
         if suite in self.task_lists:
             return list(self.task_lists[suite])
-        with_expert, _ = tasks_with_expert(suite)
+        with_expert, _ = tasks_with_expert(suite, self.demos_per_task)
         return with_expert if self.tasks_per_suite is None else with_expert[: self.tasks_per_suite]
+
+    def tasks_left_out(self) -> dict[str, str]:
+        """{task: why} for the tasks of every suite this profile does not run for want of a
+        working scripted expert (see ``tasks_with_expert``)."""
+        out: dict[str, str] = {}
+        for suite in SUITES:
+            out.update(tasks_with_expert(suite, self.demos_per_task)[1])
+        return out
 
     def step_cap(self, task: str) -> int | None:
         """The ``max_steps`` override for ``task``: the cap where it shortens the task, else None."""
@@ -159,14 +169,46 @@ class Profile:
         return data
 
 
-def tasks_with_expert(suite: str) -> tuple[list[str], list[str]]:
-    """(tasks of ``suite`` with a scripted expert, tasks without one), in registry order."""
+# Measured scripted-expert success (ops.bench.expert_success), read to leave out tasks whose
+# expert cannot supply a profile's demos: LIBERO has 50 fixed initial states and only successful
+# expert episodes become demos, so a task needs success x 50 >= demos per task (with a margin).
+EXPERT_RESULTS = ("results/experts/expert_success.json", "results/experts/expert_success_long_goal.json")
+EXPERT_MARGIN = 1.1
+
+
+def measured_expert_success() -> dict[str, float]:
+    root = Path(__file__).resolve().parents[3]
+    rates: dict[str, float] = {}
+    for name in EXPERT_RESULTS:
+        data = _read_json(root / name)
+        for task, row in ((data or {}).get("results") or {}).items():
+            if isinstance(row, dict) and "success_rate" in row:
+                rates[task] = float(row["success_rate"])
+    return rates
+
+
+def tasks_with_expert(suite: str, demos_per_task: int = 1) -> tuple[list[str], dict[str, str]]:
+    """(tasks of ``suite`` whose scripted expert can supply ``demos_per_task`` demos, {task left
+    out: why}), in registry order. Robosuite placements are unbounded, so only a missing expert
+    or a measured success of 0 leaves a robosuite task out."""
     from agentic_vla.envs import list_tasks
     from agentic_vla.experts import has_expert
 
-    have, lack = [], []
+    rates = measured_expert_success()
+    have, lack = [], {}
     for spec in list_tasks(suite):
-        (have if has_expert(spec) else lack).append(spec.name)
+        rate = rates.get(spec.name)
+        if not has_expert(spec):
+            lack[spec.name] = "no scripted expert"
+        elif rate is not None and rate == 0.0:
+            lack[spec.name] = "its scripted expert never succeeded (results/experts)"
+        elif (rate is not None and spec.n_init_states is not None
+              and rate * spec.n_init_states < EXPERT_MARGIN * demos_per_task):
+            lack[spec.name] = (f"its scripted expert succeeded on {rate:.0%} of the measured initial states: about "
+                               f"{rate * spec.n_init_states:.0f} of LIBERO's {spec.n_init_states}, fewer than "
+                               f"{demos_per_task} demos per task with a margin")
+        else:
+            have.append(spec.name)
     return have, lack
 
 
@@ -511,7 +553,9 @@ def write_results(ctx: BenchContext, payload: dict, markdown: str, plots: dict[s
     data = ctx.record.to_dict()
     if ctx.command:
         data["command"] = ctx.command
+    left_out = ctx.profile.tasks_left_out()
     data.update({"protocol": ctx.protocol, "profile": ctx.profile.to_dict(), "cuts": list(ctx.profile.cuts),
+                 "tasks_without_working_expert": left_out,
                  "backends": dict(BACKENDS), "paper": paper_numbers(ctx.protocol), "plots": plot_files})
     path = out_dir / f"{ctx.protocol}.json"
     _write_json(path, data)
@@ -520,6 +564,9 @@ def write_results(ctx: BenchContext, payload: dict, markdown: str, plots: dict[s
     cuts = ("\n\nProfile `" + ctx.profile.name + "`; cut from the paper's settings: " + " ".join(ctx.profile.cuts)
             if ctx.profile.cuts else f"\n\nProfile `{ctx.profile.name}` (the paper's settings).")
     backends = " Embedded stand-ins: " + "; ".join(BACKENDS.values()) + "."
+    if left_out:
+        backends += (" Tasks left out for want of a working scripted expert: "
+                     + "; ".join(f"{t} ({why})" for t, why in left_out.items()) + ".")
     path.with_suffix(".md").write_text(header + markdown.rstrip() + cuts + backends + "\n")
     return path
 
