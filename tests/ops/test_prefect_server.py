@@ -26,6 +26,18 @@ def test_ensure_server_starts_a_loopback_server_and_stops_it(tmp_path, monkeypat
         # A second call reuses the running server instead of starting another.
         monkeypatch.delenv("PREFECT_API_URL")
         assert prefect_server.ensure_server(port=port) == api_url
+        # The CLI's connect step points an already imported Prefect at it (settings are read at import).
+        from types import SimpleNamespace
+
+        from prefect.settings import get_current_settings
+
+        from agentic_vla.cli._common import connect_prefect, disconnect_prefect
+        monkeypatch.delenv("PREFECT_API_URL")
+        try:
+            assert connect_prefect(SimpleNamespace(port=port)) == api_url
+            assert str(get_current_settings().api.url) == api_url
+        finally:
+            disconnect_prefect()
     finally:
         stopped = prefect_server.stop_server()
     assert stopped
