@@ -138,13 +138,19 @@ def markdown(results: dict) -> str:
              f"{results['eval_episodes']} evaluation episodes, {results['workers']} env workers; "
              f"median of {results['rounds']} round(s), order alternated)", "",
              "| mode | total wall s | per-iteration wall s |", "|---|---|---|",
-             f"| plain functions | {p['wall_s']:.2f} | {p['per_iteration_s']:.2f} |",
-             f"| Prefect flow (local server) | {q['wall_s']:.2f} | {q['per_iteration_s']:.2f} |", "",
+             f"| plain functions | {p['wall_s']:.2f} (rounds: {', '.join(f'{w:.1f}' for w in p['walls'])}) | "
+             f"{p['per_iteration_s']:.2f} |",
+             f"| Prefect flow (local server) | {q['wall_s']:.2f} (rounds: {', '.join(f'{w:.1f}' for w in q['walls'])}) | "
+             f"{q['per_iteration_s']:.2f} |", "",
              f"Overhead: {results['overhead_s']:+.2f} s ({results['overhead_pct']:+.1f}%) in total, "
              f"{results['overhead_per_iteration_s']:+.2f} s per iteration; {results['task_runs']} task runs per "
-             f"Prefect run. Same metrics in both modes: **{'yes' if results['same_metrics'] else 'no'}**"
+             f"Prefect run ({results['overhead_per_task_run_s']:+.3f} s per task run if all of it is charged to "
+             f"them). Same metrics in both modes: **{'yes' if results['same_metrics'] else 'no'}**"
              + ("" if results["same_metrics"] else f" ({len(results['differences'])} differences, first: "
                 f"{results['differences'][0]})") + ".",
+             "The overhead covers creating the flow run and its task runs, the state and log traffic to the "
+             "server, and the artifacts (tables, embedded plots) that only the Prefect mode publishes; the stage "
+             "code, plots written to the run folder included, runs in both modes.",
              f"Load average before/after: {results['loadavg_before']} / {results['loadavg_after']} "
              "(2 cores shared with other processes)."]
     return "\n".join(lines) + "\n"
