@@ -96,9 +96,9 @@ def run(args) -> int:
                             intrinsic_coef=args.intrinsic_coef, rollout_backend=args.rollout_backend,
                             dask_address=args.dask_address, **kwargs)
     connect_prefect(args)
-    from flows.adapt import adapt_flow
+    from flows.dask_rollouts import run_adapt
 
-    result = adapt_flow(config)
+    result = run_adapt(config)  # on a Dask task runner (one cluster for the run) with --rollout-backend dask
     before = result.get("success_before")
     print(f"success {'-' if before is None else f'{before:.2f}'} -> {result['success_after']:.2f}; "
           f"memory: {result['memory']}; details in {result['run_dir']}/adapt_result.json")
