@@ -38,9 +38,11 @@ def run(args) -> int:
 
     from agentic_vla.cli._common import connect_prefect, prepare_process
     from agentic_vla.errors import ConfigError
-    from ops.bench.protocols.base import BenchContext, get_profile
 
     prepare_process()
+    connect_prefect(args)  # before the flows are imported: Prefect reads its API URL at import
+    from ops.bench.protocols.base import BenchContext, get_profile
+
     protocols = list(ORDER) if args.protocol == "all" else [args.protocol]
     modules = {}
     for name in protocols:
@@ -50,7 +52,6 @@ def run(args) -> int:
             if exc.name != f"ops.bench.protocols.{name}":
                 raise
             raise ConfigError(f"protocol {name!r} is not available (ops/bench/protocols/{name}.py is missing)") from None
-    connect_prefect(args)
     command = "agentic-vla " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     work_root = Path(args.work_dir)
     for name, module in modules.items():
