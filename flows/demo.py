@@ -21,10 +21,10 @@ Why these defaults (``DemoConfig``):
   task added to tasks 0-3, the one-shot setting, the base already solved 10/10: nothing left to
   adapt.)
 * Rollouts are the whole cost on CPU (PLATFORM.md: ~80-90 env steps/s with 2 workers), so the
-  budget goes to few, short episodes: 4 groups x 4 rollouts per iteration, 5 iterations, episodes
+  budget goes to few, short episodes: 4 groups x 4 rollouts per iteration, 8 iterations, episodes
   capped at ``max_steps=240`` of LIBERO's 280 (the expert needs ~140 steps on this task, the base's
-  successes took 171 and 230), and 20 evaluation episodes before and after. About 10-11 minutes on
-  a 2-core machine by step count; results/demo/demo_job.md has a measured run.
+  successes took 171 and 230), and 20 evaluation episodes before and after. About 11-12 minutes
+  on an otherwise idle 2-core machine by step count; results/demo/demo_job.md has a measured run.
 
 Evaluation protocol (what the success numbers mean): the environment's own success check, greedy
 decoding, the new task's fixed LIBERO initial states ``0..eval_episodes-1``, the same states
@@ -94,7 +94,7 @@ class DemoConfig:
     task: str = NEW_TASK  # the new task: no demos of it are collected
     demos_per_task: int = 5
     sft_steps: int = 1000
-    iterations: int = 5  # GRPO iterations on the new task
+    iterations: int = 8  # GRPO iterations on the new task
     group_size: int = 4  # rollouts per initial state (GRPO group)
     batch_size: int = 16  # rollouts per iteration: batch_size / group_size groups
     eval_episodes: int = 20  # before and after, on initial states 0..eval_episodes-1

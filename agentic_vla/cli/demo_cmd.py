@@ -14,7 +14,7 @@ def register(subparsers) -> None:
                               description="Collect expert demos and pre-train the small VLA on a few tasks, then "
                                           "adapt it to a new task with ARS rewards, language-guided exploration and "
                                           "the Experience Memory (GRPO), evaluating before and after; recorded in "
-                                          "the local Prefect server. About 10-11 minutes on 2 cores.")
+                                          "the local Prefect server. About 11-12 minutes on 2 otherwise idle cores.")
     p.add_argument("--run-dir", default=None, help="output folder (default runs/demo-<time>)")
     p.add_argument("--pretrain-task", action="append", dest="pretrain_tasks", default=None,
                    help="pre-training task (repeatable; default libero_object/0-3 and 5-9)")
