@@ -221,6 +221,13 @@ class SimEnv:
         self.raw.sim.forward()
         if self._after_state_restore is not None:
             self._after_state_restore(self.raw)
+        # robosuite's OSC controller keeps the pose and goal of the state it was in before: after a
+        # mid-episode restore, zero actions drifted the gripper 12 cm toward that stale goal (Lift).
+        for robot in getattr(self.raw, "robots", ()):
+            controller = getattr(robot, "controller", None)
+            if controller is not None:
+                controller.update(force=True)
+                controller.reset_goal()
         self.raw._update_observables(force=True)
         self._raw_obs = self.raw._get_observations(force_update=True)
 

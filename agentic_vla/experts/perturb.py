@@ -261,8 +261,7 @@ def counterfactual_branches(env, episode: ExpertEpisode, config: PerturbationCon
     for t in points:
         grip = float(np.sign(episode.actions[t - 1][6])) if t > 0 else OPEN
         for direction in config.directions:
-            obs, _ = env.reset(init_state=episode.states[t])  # exact restore, no settling steps
-            _refresh_controllers(env)
+            obs, _ = env.reset(init_state=episode.states[t])  # exact restore (controller refreshed), no settling
             action = np.zeros(7, dtype=np.float32)
             action[:3] = speed * np.asarray(DIRECTIONS[direction])
             action[6] = grip or OPEN
@@ -285,16 +284,3 @@ def counterfactual_branches(env, episode: ExpertEpisode, config: PerturbationCon
                        "branch_step": int(t)},
             ))
     return segments
-
-
-def _refresh_controllers(env) -> None:
-    """After a mid-episode state restore, robosuite's OSC controller still holds the pose and goal
-    of the reset it came from: measured on Lift, eight zero actions then drifted the gripper 12 cm
-    (toward that stale goal), and every branch ran the same way whatever its direction. Refreshing
-    the controller's state and resetting its goal to the restored pose brought that to < 1 cm."""
-    raw = getattr(env, "raw", None)
-    for robot in getattr(raw, "robots", ()):
-        controller = getattr(robot, "controller", None)
-        if controller is not None:
-            controller.update(force=True)
-            controller.reset_goal()
