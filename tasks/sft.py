@@ -20,14 +20,20 @@ from agentic_vla.policy.training import TrainConfig, train_supervised
 from tasks.artifacts import publish_media, publish_table
 
 
-def load_training_demos(demo_files: dict[str, str], demos_per_task: int) -> list:
-    """The first ``demos_per_task`` demos of each task's file."""
+def load_training_demos(demo_files: dict[str, str], demos_per_task: int,
+                        branch_files: dict[str, str] | None = None) -> list:
+    """The first ``demos_per_task`` demos of each task's file, plus, from ``branch_files`` (perturbed
+    collection, ``agentic_vla.experts.perturb``), the counterfactual branch segments cut from those
+    demos: the samples that teach the policy to follow a suggestion (docs/lge.md)."""
     demos = []
     for task_name, path in demo_files.items():
         loaded = read_demos(path, limit=demos_per_task)
         if len(loaded) < demos_per_task:
             raise ValueError(f"{path} holds {len(loaded)} demos of {task_name}; {demos_per_task} were asked for")
         demos.extend(loaded)
+        if branch_files and branch_files.get(task_name):
+            used = {d.attrs.get("init_state_index") for d in loaded}
+            demos.extend(s for s in read_demos(branch_files[task_name]) if s.attrs.get("branch_of") in used)
     return demos
 
 
@@ -54,12 +60,13 @@ def plot_training_curve(history: list[dict], path: Path, title: str) -> Path:
 
 
 def train_base_policy(demo_files: dict[str, str], demos_per_task: int, policy_config: dict,
-                      train_config: TrainConfig, checkpoint_dir: str | Path, progress: bool = True) -> dict:
+                      train_config: TrainConfig, checkpoint_dir: str | Path, progress: bool = True,
+                      branch_files: dict[str, str] | None = None) -> dict:
     """Train one policy and save it (safetensors + config.json) with its training history."""
     torch.set_num_threads(1)
     torch.manual_seed(train_config.seed)
     checkpoint_dir = Path(checkpoint_dir)
-    demos = load_training_demos(demo_files, demos_per_task)
+    demos = load_training_demos(demo_files, demos_per_task, branch_files)
     policy = make_policy(policy_config)
     start = time.perf_counter()
     history = train_supervised(policy, demos, train_config, progress=progress)
@@ -85,8 +92,10 @@ def train_base_policy(demo_files: dict[str, str], demos_per_task: int, policy_co
 
 @task(name="train-base-policy", cache_policy=NO_CACHE, task_run_name="sft seed {train_config.seed}")
 def train_base_policy_task(demo_files: dict[str, str], demos_per_task: int, policy_config: dict,
-                           train_config: TrainConfig, checkpoint_dir: str) -> dict:
-    summary = train_base_policy(demo_files, demos_per_task, policy_config, train_config, checkpoint_dir)
+                           train_config: TrainConfig, checkpoint_dir: str,
+                           branch_files: dict[str, str] | None = None) -> dict:
+    summary = train_base_policy(demo_files, demos_per_task, policy_config, train_config, checkpoint_dir,
+                                branch_files=branch_files)
     seed = train_config.seed
     publish_media(Path(checkpoint_dir) / "training_curve.png", f"sft-curve-seed-{seed}", f"SFT training curve (seed {seed})")
     publish_table([{k: h[k] for k in ("step", "loss", "token_accuracy")} for h in summary["history"]][-20:],

@@ -96,3 +96,23 @@ def test_bad_inputs(tmp_path):
         read_demos(tmp_path / "missing.hdf5")
     with pytest.raises(ValueError, match="shape"):
         Demo("t", "lift the cube", np.zeros((3, 6)), {})
+
+
+def test_sft_takes_the_branch_segments_of_the_demos_it_uses(tmp_path):
+    """Perturbed collection writes counterfactual branches beside the demos; SFT on the first N
+    demos must train on those demos' branches only (tasks/sft.py)."""
+    from tasks.sft import load_training_demos
+
+    rng = np.random.default_rng(0)
+    demos = [_demo(rng, images=False) for _ in range(2)]
+    for index, demo in enumerate(demos):
+        demo.attrs["init_state_index"] = index
+    branches = [_demo(rng, T=8, images=False) for _ in range(3)]
+    for parent, branch in zip([0, 1, 1], branches):
+        branch.attrs.update(branch_of=parent, source="counterfactual_branch")
+    demo_file, branch_file = write_demos(tmp_path / "d.hdf5", demos), write_demos(tmp_path / "b.hdf5", branches)
+
+    one = load_training_demos({"libero_object/0": str(demo_file)}, 1, {"libero_object/0": str(branch_file)})
+    assert [d.attrs.get("source") for d in one] == [None, "counterfactual_branch"] and len(one[1]) == 8
+    assert len(load_training_demos({"libero_object/0": str(demo_file)}, 2, {"libero_object/0": str(branch_file)})) == 5
+    assert len(load_training_demos({"libero_object/0": str(demo_file)}, 2)) == 2
