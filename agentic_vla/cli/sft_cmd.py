@@ -18,6 +18,12 @@ def register(subparsers) -> None:
     p.add_argument("--obs-mode", choices=["lowdim", "camera"], default="lowdim")
     p.add_argument("--run-dir", default=None, help="output folder (default runs/sft-<time>)")
     p.add_argument("--data-dir", default="data/demos")
+    p.add_argument("--suggestions", action="store_true",
+                   help="learn to follow LGE suggestions: perturbed demos with counterfactual branches, hindsight "
+                        "relabelled (docs/lge.md); without it the policy ignores suggestions")
+    p.add_argument("--branches", type=int, default=2, help="with --suggestions: branch points per demo")
+    p.add_argument("--suggestion-fraction", type=float, default=0.5,
+                   help="with --suggestions: share of samples given their hindsight suggestion")
     add_server_options(p)
     p.set_defaults(func=run)
 
@@ -29,9 +35,13 @@ def run(args) -> int:
 
     prepare_process()
     kwargs = {"run_dir": args.run_dir} if args.run_dir else {}
+    if args.suggestions:
+        kwargs["perturbation"] = {"branches": args.branches}
+    fraction = args.suggestion_fraction if args.suggestions else 0.0
     config = SFTRunConfig(tasks=args.tasks, demos_per_task=args.demos, seeds=args.seeds, data_dir=args.data_dir,
                           obs_mode=args.obs_mode, train=TrainConfig(steps=args.steps, batch_size=args.batch_size,
-                                                                    lr=args.lr), **kwargs)
+                                                                    lr=args.lr, suggestion_fraction=fraction),
+                          **kwargs)
     connect_prefect(args)
     from flows.sft import sft_flow
 
