@@ -38,6 +38,18 @@ def register(subparsers) -> None:
                    help="ars: the method; binary: SimpleVLA-RL (ablation); progress: no sub-goal weights "
                         "(ablation); sub-goal weighting controls: uniform (equal weights), fixed_schedule "
                         "(hand-set curriculum over the iterations), learning_progress (learning-progress sampling)")
+    p.add_argument("--decomposer", choices=["rule", "llm", "none", "fixed3"], default="rule",
+                   help="ARS sub-goals: rule (embedded parser), llm (OpenAI-compatible server, falls back to rule "
+                        "with a warning), none / fixed3 (the paper's baselines)")
+    p.add_argument("--llm-url", default="http://127.0.0.1:8000/v1", help="OpenAI-compatible base URL (--decomposer llm)")
+    p.add_argument("--llm-model", default="", help="model name as the LLM server knows it")
+    p.add_argument("--explorer", choices=["scene", "vlm"], default="scene",
+                   help="LGE critic: scene (embedded, privileged state; stand-in for a VLM) or vlm (OpenAI-compatible "
+                        "vision server, e.g. Qwen3-VL, falling back to scene)")
+    p.add_argument("--vlm-url", default="http://127.0.0.1:8000/v1", help="OpenAI-compatible base URL (--explorer vlm)")
+    p.add_argument("--vlm-model", default="", help="model name as the VLM server knows it")
+    p.add_argument("--api-key-env", default="",
+                   help="NAME of the environment variable holding the model servers' API key (never the key itself)")
     p.add_argument("--no-lge", action="store_true", help="no language-guided exploration (ablation)")
     p.add_argument("--intrinsic", choices=["none", "rnd", "icm"], default="none",
                    help="exploration control in place of LGE: an RND or ICM bonus added to the trajectory "
@@ -73,28 +85,42 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
-    from agentic_vla.cli._common import connect_prefect, prepare_process
-    from agentic_vla.critics import CriticConfig
+def config_from_args(args):
+    """The ``AdaptRunConfig`` the command line asks for (validated: a bad switch fails here)."""
+    from agentic_vla.clients import ChatClientConfig
+    from agentic_vla.critics import CriticConfig, ExplorationConfig
+    from agentic_vla.decomposers import DecomposerConfig
     from agentic_vla.rollout import default_workers
     from flows.adapt_config import AdaptRunConfig
     from tasks.reward import RewardConfig
     from tasks.update import GRPOConfig
 
-    prepare_process()
     kwargs = {"run_dir": args.run_dir} if args.run_dir else {}
     if args.no_lge:
         kwargs["explorer"] = None
-    config = AdaptRunConfig(task=args.task, base_checkpoint=args.base, memory=args.memory, iterations=args.iterations,
-                            grpo=GRPOConfig(group_size=args.group_size, batch_size=args.batch_size),
-                            reward=RewardConfig(kind=args.reward), use_memory=not args.no_em,
-                            retrieval=args.retrieval, eval_episodes=args.eval_episodes,
-                            eval_before=not args.no_eval_before, insert_threshold=args.insert_threshold,
-                            workers=default_workers() if args.workers is None else args.workers,
-                            max_steps=args.max_steps, seed=args.seed,
-                            critic=CriticConfig(args.critic, dict(args.critic_option)), intrinsic=args.intrinsic,
-                            intrinsic_coef=args.intrinsic_coef, rollout_backend=args.rollout_backend,
-                            dask_address=args.dask_address, **kwargs)
+    elif args.explorer == "vlm":
+        # A short timeout: the query blocks one environment worker.
+        kwargs["explorer"] = ExplorationConfig(kind="vlm", client=ChatClientConfig(
+            base_url=args.vlm_url, model=args.vlm_model, timeout_s=5.0, api_key_env=args.api_key_env))
+    return AdaptRunConfig(task=args.task, base_checkpoint=args.base, memory=args.memory, iterations=args.iterations,
+                          grpo=GRPOConfig(group_size=args.group_size, batch_size=args.batch_size),
+                          reward=RewardConfig(kind=args.reward), use_memory=not args.no_em,
+                          decomposer=DecomposerConfig(backend=args.decomposer, url=args.llm_url, model=args.llm_model,
+                                                      api_key_env=args.api_key_env),
+                          retrieval=args.retrieval, eval_episodes=args.eval_episodes,
+                          eval_before=not args.no_eval_before, insert_threshold=args.insert_threshold,
+                          workers=default_workers() if args.workers is None else args.workers,
+                          max_steps=args.max_steps, seed=args.seed,
+                          critic=CriticConfig(args.critic, dict(args.critic_option)), intrinsic=args.intrinsic,
+                          intrinsic_coef=args.intrinsic_coef, rollout_backend=args.rollout_backend,
+                          dask_address=args.dask_address, **kwargs)
+
+
+def run(args) -> int:
+    from agentic_vla.cli._common import connect_prefect, prepare_process
+
+    prepare_process()
+    config = config_from_args(args)
     connect_prefect(args)
     from flows.dask_rollouts import run_adapt
 

@@ -130,3 +130,23 @@ def test_cli_switches(base_checkpoint, tmp_path, capsys):
     assert "unknown critic kind 'vlac'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["adapt", "--task", TASK, "--base", base_checkpoint, "--critic-option", "no-equals-sign"])
+
+
+def test_cli_picks_the_decomposer_and_exploration_backends(base_checkpoint, monkeypatch):
+    from agentic_vla.cli import build_parser
+    from agentic_vla.cli.adapt_cmd import config_from_args
+
+    def parse(*extra):
+        return config_from_args(build_parser().parse_args(["adapt", "--task", TASK, "--base", base_checkpoint,
+                                                           "--workers", "0", *extra]))
+
+    default = parse()
+    assert default.decomposer.backend == "rule" and default.explorer.kind == "scene"
+    served = parse("--decomposer", "llm", "--llm-url", "http://127.0.0.1:9/v1", "--llm-model", "qwen3:8b",
+                   "--explorer", "vlm", "--vlm-url", "http://127.0.0.1:9/v1", "--vlm-model", "qwen3-vl",
+                   "--api-key-env", "MY_KEY")
+    assert (served.decomposer.backend, served.decomposer.url, served.decomposer.model) == (
+        "llm", "http://127.0.0.1:9/v1", "qwen3:8b")
+    assert served.explorer.kind == "vlm" and served.explorer.client.model == "qwen3-vl"
+    assert served.decomposer.api_key_env == served.explorer.client.api_key_env == "MY_KEY"
+    assert parse("--decomposer", "fixed3", "--no-lge").explorer is None
