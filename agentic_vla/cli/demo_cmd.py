@@ -52,12 +52,14 @@ def run(args) -> int:
     # The server first: Prefect reads PREFECT_API_URL once, when it is first imported, and
     # flows.demo imports it; imported earlier, the flows would run on a throw-away server.
     connect_prefect(args)
-    from flows.demo import demo_flow
+    from flows.demo import demo_flow, format_summary
 
     config = config_from_args(args)
-
     print(f"demo: pre-train on {', '.join(config.pretrain_tasks)}, then adapt to {config.task}; "
           f"run folder {config.run_dir}")
-    demo_flow(config)
-    print("\n== demo finished (embedded stand-ins, not the paper's models: see the last line above) ==")
+    summary = demo_flow(config)
+    # Printed here as well as logged by the flow: the flow's prints are Prefect INFO logs, which the
+    # quiet console settings (ops.prefect_server) keep off the terminal; the UI shows them.
+    print("\n== demo finished (embedded stand-ins, not the paper's models) ==")
+    print(format_summary(summary))
     return 0
