@@ -45,7 +45,7 @@ from agentic_vla.rollout import Episode, EpisodeRequest, RolloutEngine
 from flows.adapt_config import AdaptRunConfig
 from tasks.artifacts import publish_media, publish_progress, publish_table
 from tasks.decompose import decompose_task, subgoal_rows
-from tasks.evaluate import ROBOSUITE_EVAL_SEED_OFFSET, evaluate_policy_task
+from tasks.evaluate import ROBOSUITE_EVAL_SEED_OFFSET, evaluate_policy_task, evaluation_init_states
 from tasks.explore import explore_rollouts_task, suggestion_rows
 from tasks.intrinsic import CHECKPOINT_FILE as INTRINSIC_FILE
 from tasks.intrinsic import intrinsic_config, intrinsic_rewards_task, load_intrinsic
@@ -177,12 +177,25 @@ def success_filter(config: AdaptRunConfig) -> bool:
 
 def group_requests(config: AdaptRunConfig, tracker: CapabilityTracker, iteration: int, seed: int) -> list[EpisodeRequest]:
     """``batch_size / group_size`` groups, each ``group_size`` episodes from one initial state (its
-    group id). Robosuite placements are drawn below the evaluation seeds, LIBERO's among its 50."""
-    n_states = get_task(config.task).n_init_states or ROBOSUITE_EVAL_SEED_OFFSET
+    group id)."""
+    return [EpisodeRequest(config.task, s, record=True, tag=s, subgoals=list(tracker.subgoals))
+            for s in group_init_states(config, seed) for _ in range(config.grpo.group_size)]
+
+
+def group_init_states(config: AdaptRunConfig, seed: int) -> list[int]:
+    """The initial state of each GRPO group of one iteration. Robosuite placements are drawn below
+    the evaluation seeds (never shared with evaluation); LIBERO's among its 50 fixed states, all of
+    them (``train_states="all"``, as in SimpleVLA-RL, where the 50 evaluation trials use every
+    state) or those the evaluation does not use (``"held_out"``)."""
+    spec = get_task(config.task)
+    if spec.n_init_states is None:
+        pool = np.arange(ROBOSUITE_EVAL_SEED_OFFSET)
+    elif config.train_states == "held_out":
+        pool = np.setdiff1d(np.arange(spec.n_init_states), evaluation_init_states(config.task, config.eval_episodes))
+    else:
+        pool = np.arange(spec.n_init_states)
     n_groups = config.grpo.n_groups
-    states = np.random.default_rng(seed).choice(n_states, size=n_groups, replace=n_groups > n_states)
-    return [EpisodeRequest(config.task, int(s), record=True, tag=int(s), subgoals=list(tracker.subgoals))
-            for s in states for _ in range(config.grpo.group_size)]
+    return [int(s) for s in np.random.default_rng(seed).choice(pool, size=n_groups, replace=n_groups > len(pool))]
 
 
 def rollouts(engine: RolloutEngine, config: AdaptRunConfig, run_dir: Path, requests: list[EpisodeRequest],

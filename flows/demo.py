@@ -29,9 +29,14 @@ Why these defaults (``DemoConfig``):
 Evaluation protocol (what the success numbers mean): the environment's own success check, greedy
 decoding, the new task's fixed LIBERO initial states ``0..eval_episodes-1``, the same states
 before and after. The pre-training demos come from other tasks, so no demo shares a scene with the
-evaluation. The GRPO groups draw their initial states from all 50 of the task's states (the
-``adapt`` flow's protocol, as in the paper's online setting), so some training groups start from
-evaluation states; the summary lists which (``train_init_states``, ``train_eval_overlap``).
+evaluation, and the GRPO groups start only from the other 30 states (``train_states="held_out"``),
+so success after adaptation is measured on scenes training never started from; the summary
+lists the training states and their overlap with evaluation (``train_init_states``,
+``train_eval_overlap``: empty unless ``train_states="all"``).
+
+The base is pre-trained to follow suggestions (``suggestions=True``: perturbed expert demos with
+counterfactual branches and hindsight relabelling, docs/lge.md), so that Language-Guided
+Exploration changes what the policy does.
 
 The memory is a fresh store in ``run_dir/memory`` by default, so that one demo does not warm-start
 from another and "before" is the base policy's success; the retrieval is then a cold start, and
@@ -53,7 +58,6 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
@@ -61,7 +65,7 @@ from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.training import TrainConfig
-from flows.adapt import adapt_flow, iteration_seed
+from flows.adapt import adapt_flow, group_init_states, iteration_seed
 from flows.adapt_config import AdaptRunConfig
 from flows.config import SFTRunConfig, default_run_dir
 from flows.sft import sft_flow
@@ -104,6 +108,10 @@ class DemoConfig:
     memory: str | None = None  # Experience Memory store (None: run_dir/memory, a fresh one)
     run_dir: str = field(default_factory=lambda: default_run_dir("demo"))
     data_dir: str = "data/demos"  # demo cache shared with `agentic-vla collect`
+    # SFT learns to follow LGE's suggestions: perturbed demos with counterfactual branches, hindsight
+    # relabelled (docs/lge.md); without it the policy ignores suggestions and LGE changes nothing.
+    suggestions: bool = True
+    train_states: str = "held_out"  # GRPO groups never start from an evaluation state (AdaptRunConfig)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -143,7 +151,9 @@ class DemoConfig:
     def sft_config(self) -> SFTRunConfig:
         return SFTRunConfig(tasks=self.pretrain_tasks, demos_per_task=self.demos_per_task, seeds=[self.seed],
                             run_dir=str(Path(self.run_dir) / "sft"), data_dir=self.data_dir,
-                            train=TrainConfig(steps=self.sft_steps, seed=self.seed),
+                            train=TrainConfig(steps=self.sft_steps, seed=self.seed,
+                                              suggestion_fraction=0.5 if self.suggestions else 0.0),
+                            perturbation={"branches": 2} if self.suggestions else None,
                             collect_workers=self.workers or None)
 
     def adapt_config(self, base_checkpoint: str) -> AdaptRunConfig:
@@ -153,7 +163,7 @@ class DemoConfig:
                               reward=RewardConfig(kind="ars"), explorer=ExplorationConfig(kind="scene"),
                               use_memory=True, eval_episodes=self.eval_episodes, eval_before=True,
                               insert_threshold=self.insert_threshold, workers=self.workers,
-                              max_steps=self.max_steps, seed=self.seed)
+                              max_steps=self.max_steps, train_states=self.train_states, seed=self.seed)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -161,14 +171,11 @@ class DemoConfig:
 
 # ---------------------------------------------------------------------- plain functions
 def training_init_states(config: AdaptRunConfig) -> list[list[int]]:
-    """The initial state of each GRPO group, per iteration, as ``flows.adapt.group_requests`` draws
-    them (the same seeded generator), so the summary can say which evaluation states training saw."""
-    n_states = get_task(config.task).n_init_states
-    if n_states is None:  # robosuite: training seeds lie below the evaluation seeds, never shared
+    """The initial state of each GRPO group, per iteration, as the adapt flow draws them (the same
+    seeded draw), so the summary can say which evaluation states training saw (robosuite: none)."""
+    if get_task(config.task).n_init_states is None:
         return []
-    n_groups = config.grpo.n_groups
-    return [np.random.default_rng(iteration_seed(config.seed, i)).choice(
-                n_states, size=n_groups, replace=n_groups > n_states).tolist() for i in range(config.iterations)]
+    return [group_init_states(config, iteration_seed(config.seed, i)) for i in range(config.iterations)]
 
 
 def ui_pointers(ui_url: str, flow_runs: dict[str, str]) -> dict:
