@@ -18,9 +18,10 @@ done). The rollout engine calls the critic inside each environment worker every
 * is cheap: one call per 16 environment steps must cost far less than those steps (~0.1 s).
 
 Implementations: ``StateProgressCritic`` (kind ``"state"``, privileged simulator state, the
-embedded stand-in for VLAC). A learned critic reads ``obs["proprio"]``, ``obs["object_poses"]``
-and ``object_names``; an HTTP critic posts ``obs["agentview_image"]`` (camera mode) with each
-``SubGoal.text`` and validates the reply with ``check_progress``.
+embedded stand-in for VLAC), ``LearnedProgressCritic`` (kind ``"learned"``, trained on demos,
+reads ``obs["proprio"]`` and ``obs["object_poses"]`` only) and ``HTTPProgressCritic`` (kind
+``"http"``, posts the camera frames and sub-goal texts to a VLAC-style server and validates the
+reply with ``check_progress``); docs/critics.md has the HTTP contract.
 """
 
 from __future__ import annotations
