@@ -133,7 +133,9 @@ def run_expert_episode(env, expert: ScriptedExpert, init_state_index: int | None
     """Reset ``env`` to an initial state and let ``expert`` act until success or truncation.
 
     Success is the environment's own check (``terminated``); the episode stops on the step it
-    becomes true, so a recorded demo ends on its first successful step.
+    becomes true, so a recorded demo ends on its first successful step. An expert with a ``label``
+    attribute records that instead of the action it executed (``experts.perturb``: DART noise is
+    executed, the expert's own action recorded).
     """
     obs, _ = env.reset(init_state_index=init_state_index)
     expert.reset(env, obs)
@@ -149,7 +151,8 @@ def run_expert_episode(env, expert: ScriptedExpert, init_state_index: int | None
         obs, reward, terminated, truncated, _ = env.step(action)
         episode.steps += 1
         if record:
-            episode.actions.append(action)
+            label = getattr(expert, "label", None)
+            episode.actions.append(action if label is None else np.asarray(label, dtype=np.float32))
             episode.rewards.append(reward)
             episode.dones.append(terminated)
         if terminated or truncated:

@@ -42,7 +42,7 @@ import numpy as np
 
 from agentic_vla.data.demo import Demo
 from agentic_vla.errors import ConfigError
-from agentic_vla.experts.base import ExpertEpisode, ScriptedExpert
+from agentic_vla.experts.base import ExpertEpisode, ScriptedExpert, run_expert_episode
 
 # World-frame unit vectors of the scene critic's direction words (agentic_vla.critics.exploration).
 DIRECTIONS: dict[str, tuple[float, float, float]] = {
@@ -198,29 +198,11 @@ def run_perturbed_episode(env, expert: PerturbedExpert, init_state_index: int | 
     Success is the environment's own check, as for any expert episode; the episode stops on the
     step it becomes true.
     """
-    obs, _ = env.reset(init_state_index=init_state_index)
-    expert.reset(env, obs)
-    episode = ExpertEpisode(env.task.name, env.task.instruction, init_state_index, False, 0,
-                            list(env.object_names))
-    while True:
-        if record:
-            episode.obs.append(obs)
-            episode.states.append(env.get_state())
-        action = np.clip(np.asarray(expert.act(env, obs), dtype=np.float32), -1.0, 1.0)
-        if record:
-            episode.phases.append(expert.phase)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        episode.steps += 1
-        if record:
-            episode.actions.append(np.asarray(expert.label, dtype=np.float32))
-            episode.rewards.append(reward)
-            episode.dones.append(terminated)
-        if terminated or truncated:
-            episode.success = bool(terminated)
-            # A detour cut short by the episode's end lasted only as long as the episode.
-            detours = [Detour(d.start, min(d.steps, episode.steps - d.start), d.direction)
-                       for d in expert.detours if d.start < episode.steps]
-            return episode, detours
+    episode = run_expert_episode(env, expert, init_state_index, record=record)
+    # A detour cut short by the episode's end lasted only as long as the episode.
+    detours = [Detour(d.start, min(d.steps, episode.steps - d.start), d.direction)
+               for d in expert.detours if d.start < episode.steps]
+    return episode, detours
 
 
 def perturbed_demo(episode: ExpertEpisode, detours: list[Detour], config: PerturbationConfig) -> Demo:

@@ -35,18 +35,6 @@ class RampCritic:
         return values
 
 
-@pytest.fixture(scope="module")
-def base_checkpoint(tmp_path_factory):
-    import torch
-
-    from agentic_vla.policy import TinyVLAConfig, make_policy
-
-    torch.manual_seed(0)
-    directory = tmp_path_factory.mktemp("base") / "policy"
-    make_policy(TinyVLAConfig()).save(directory)
-    return str(directory)
-
-
 def tiny_config(base: str, run_dir, iterations: int = 1, **overrides) -> AdaptRunConfig:
     settings = dict(task=TASK, base_checkpoint=base, run_dir=str(run_dir), memory=str(run_dir / "memory"),
                     iterations=iterations, grpo=GRPOConfig(group_size=2, batch_size=4, epochs=1),

@@ -15,19 +15,6 @@ from tasks.update import GRPOConfig
 TASK = "robosuite/lift"
 
 
-@pytest.fixture(scope="module")
-def base_checkpoint(tmp_path_factory):
-    """A freshly initialised TinyVLA: the flow needs a checkpoint, not a trained one."""
-    import torch
-
-    from agentic_vla.policy import TinyVLAConfig, make_policy
-
-    torch.manual_seed(0)
-    directory = tmp_path_factory.mktemp("base") / "policy"
-    make_policy(TinyVLAConfig()).save(directory)
-    return str(directory)
-
-
 def tiny_config(base: str, run_dir: Path, memory: Path, iterations: int = 2, **overrides) -> AdaptRunConfig:
     settings = dict(task=TASK, base_checkpoint=base, run_dir=str(run_dir), memory=str(memory), iterations=iterations,
                     grpo=GRPOConfig(group_size=2, batch_size=4, epochs=1), reward=RewardConfig(kind="ars"),

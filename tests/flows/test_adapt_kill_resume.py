@@ -8,21 +8,8 @@ import subprocess
 import sys
 import time
 
-import pytest
 
 TASK = "robosuite/lift"
-
-
-@pytest.fixture(scope="module")
-def base_checkpoint(tmp_path_factory):
-    import torch
-
-    from agentic_vla.policy import TinyVLAConfig, make_policy
-
-    torch.manual_seed(0)
-    directory = tmp_path_factory.mktemp("base") / "policy"
-    make_policy(TinyVLAConfig()).save(directory)
-    return str(directory)
 
 
 def _command(base: str, run_dir) -> list[str]:

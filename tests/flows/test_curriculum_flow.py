@@ -15,18 +15,6 @@ TINY = {"iterations": 1, "grpo": {"group_size": 2, "batch_size": 2, "epochs": 1}
         "insert_threshold": 0.0, "max_steps": 8, "workers": 0, "explorer": None}
 
 
-@pytest.fixture(scope="module")
-def base_checkpoint(tmp_path_factory):
-    import torch
-
-    from agentic_vla.policy import TinyVLAConfig, make_policy
-
-    torch.manual_seed(0)
-    directory = tmp_path_factory.mktemp("base") / "policy"
-    make_policy(TinyVLAConfig()).save(directory)
-    return str(directory)
-
-
 def write_curriculum(path: Path, **data) -> Path:
     path.write_text(yaml.safe_dump(data))
     return path

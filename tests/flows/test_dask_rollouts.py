@@ -18,18 +18,6 @@ TASK = "robosuite/lift"
 
 
 @pytest.fixture(scope="module")
-def base_checkpoint(tmp_path_factory):
-    import torch
-
-    from agentic_vla.policy import TinyVLAConfig, make_policy
-
-    torch.manual_seed(0)
-    directory = tmp_path_factory.mktemp("base") / "policy"
-    make_policy(TinyVLAConfig()).save(directory)
-    return str(directory)
-
-
-@pytest.fixture(scope="module")
 def cluster():
     """2 worker processes, 1 thread each, on 127.0.0.1; closed after the module."""
     from distributed import Client, LocalCluster
