@@ -34,9 +34,10 @@ so success after adaptation is measured on scenes training never started from; t
 lists the training states and their overlap with evaluation (``train_init_states``,
 ``train_eval_overlap``: empty unless ``train_states="all"``).
 
-The base is pre-trained to follow suggestions (``suggestions=True``: perturbed expert demos with
-counterfactual branches and hindsight relabelling, docs/lge.md), so that Language-Guided
-Exploration changes what the policy does.
+LGE runs (the scene critic's suggestions are sampled and acted on), but a base pre-trained on plain
+demos ignores suggestions (results/suggestions: 0.50, no effect); ``suggestions=True`` (CLI
+``--suggestions``) pre-trains with the recipe that makes it follow them, at the cost described at
+the field.
 
 The memory is a fresh store in ``run_dir/memory`` by default, so that one demo does not warm-start
 from another and "before" is the base policy's success; the retrieval is then a cold start, and
@@ -108,9 +109,11 @@ class DemoConfig:
     memory: str | None = None  # Experience Memory store (None: run_dir/memory, a fresh one)
     run_dir: str = field(default_factory=lambda: default_run_dir("demo"))
     data_dir: str = "data/demos"  # demo cache shared with `agentic-vla collect`
-    # SFT learns to follow LGE's suggestions: perturbed demos with counterfactual branches, hindsight
-    # relabelled (docs/lge.md); without it the policy ignores suggestions and LGE changes nothing.
-    suggestions: bool = True
+    # SFT learns to follow LGE's suggestions (perturbed demos with counterfactual branches, hindsight
+    # relabelled; docs/lge.md). Off by default: measured here it doubled demo collection (the job
+    # took 928 s) and, at this SFT budget, left the base at 0.00 on the new task instead of 0.15
+    # (results/demo/demo_job_suggestions.md). Without it the policy ignores the suggestions LGE gives.
+    suggestions: bool = False
     train_states: str = "held_out"  # GRPO groups never start from an evaluation state (AdaptRunConfig)
     seed: int = 0
 

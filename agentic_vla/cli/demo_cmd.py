@@ -27,6 +27,9 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=int, default=None, help="environment worker processes")
     p.add_argument("--memory", default=None, help="Experience Memory store (default: a fresh one in the run folder)")
     p.add_argument("--data-dir", default=None, help="expert demo cache (default data/demos, shared with `collect`)")
+    p.add_argument("--suggestions", action="store_true", default=None,
+                   help="pre-train with the suggestion recipe (perturbed demos + relabelling, docs/lge.md) so that "
+                        "LGE's suggestions change the policy's actions; slower collection")
     p.add_argument("--quick", action="store_true",
                    help="CI smoke: 1 pre-training task, 2 demos, 1 iteration, 16-step episodes (about a minute; "
                         "the numbers mean nothing)")
@@ -41,7 +44,7 @@ def config_from_args(args):
         ("run_dir", args.run_dir), ("pretrain_tasks", args.pretrain_tasks), ("task", args.task),
         ("demos_per_task", args.demos), ("sft_steps", args.sft_steps), ("iterations", args.iterations),
         ("eval_episodes", args.eval_episodes), ("max_steps", args.max_steps), ("workers", args.workers),
-        ("memory", args.memory), ("data_dir", args.data_dir)) if value is not None}
+        ("memory", args.memory), ("data_dir", args.data_dir), ("suggestions", args.suggestions)) if value is not None}
     return DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
 
 

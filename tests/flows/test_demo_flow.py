@@ -41,8 +41,12 @@ def test_demo_pretrains_adapts_to_a_new_task_and_writes_the_memory(prefect_harne
     from memory_store import MemoryStore
 
     config = DemoConfig.quick(run_dir=str(tmp_path / "demo"), data_dir=str(tmp_path / "demos"), workers=0,
-                              batch_size=4, group_size=2)
+                              batch_size=4, group_size=2, suggestions=True)
     summary = demo_flow(config)
+    # The suggestion recipe reached SFT: perturbed demos plus their counterfactual branch segments.
+    training, = json.loads((tmp_path / "demo" / "sft" / "sft_result.json").read_text())["training"]
+    assert training["demos_per_task"] == 2 and training["n_demos"] > 2
+    assert training["train_config"]["suggestion_fraction"] == 0.5
 
     assert summary["task"] == "libero_object/4" and summary["pretrain_tasks"] == ["libero_object/0"]
     assert 0.0 <= summary["success_before"] <= 1.0 and 0.0 <= summary["success_after"] <= 1.0
