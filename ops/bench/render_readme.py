@@ -22,6 +22,8 @@ SECTIONS = [
      "Raw robosuite/LIBERO stepping against this project's interface, same process and actions."),
     ("results/demo/demo_job", "Main job: pre-train, then adapt to a new task (`agentic-vla demo`)",
      "The README's first command as a user runs it, timed per stage; success from the environment's own check."),
+    ("results/demo/demo_job_suggestions", "Main job with the suggestion recipe (`agentic-vla demo --suggestions`)",
+     "The same job with the base pre-trained to follow suggestions (then the default; now opt-in)."),
     ("results/memory/memory_bench", "Experience Memory",
      "Retrieval, insert, warm start and prune timings of memory_store."),
     ("results/critics/critic_agreement", "Learned progress critic vs the state critic",
@@ -63,7 +65,10 @@ def render(root: Path = Path(".")) -> str:
     for stem, heading, what in SECTIONS:
         md, js = root / f"{stem}.md", root / f"{stem}.json"
         if not md.exists() or not js.exists():
-            parts.append(f"### {heading}\n\nNot measured yet (`{stem}.json` is missing).\n")
+            protocol = Path(stem).name
+            how = (f": `agentic-vla bench {protocol} --profile quick` writes it" if protocol == Path(stem).parent.name
+                   else "")
+            parts.append(f"### {heading}\n\nNot measured yet (`{stem}.json` is missing){how}.\n")
             continue
         meta = json.loads(js.read_text())
         body = re.sub(r"^<!--.*?-->\n", "", md.read_text(), flags=re.S)
