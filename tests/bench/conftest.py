@@ -4,16 +4,6 @@ import pytest
 
 
 @pytest.fixture(scope="session")
-def prefect_harness():
-    """A real temporary Prefect server and database for the session (prefect's own test harness);
-    the same fixture as tests/flows/conftest.py, which a sibling folder cannot import."""
-    from prefect.testing.utilities import prefect_test_harness
-
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
-
-
-@pytest.fixture(scope="session")
 def bench_root(tmp_path_factory):
     """One folder for the session: a shared SFT cache and demo folder, so that every protocol's
     smoke run reuses the same tiny base policy (1 demo, 50 steps) instead of training its own."""

@@ -120,7 +120,8 @@ def test_adapt_with_the_dask_backend_runs_its_rollout_tasks_on_the_workers(prefe
             return await client.read_flow_runs(), await client.read_task_runs(), await client.read_artifacts()
 
     flow_runs, task_runs, artifacts = asyncio.run(records())
-    flow_run_id, = [r.id for r in flow_runs if r.parameters.get("config", {}).get("run_dir") == config.run_dir]
+    flow_run_id, = [r.id for r in flow_runs if isinstance(r.parameters.get("config"), dict)
+                    and r.parameters["config"].get("run_dir") == config.run_dir]
     groups = [t for t in task_runs if t.name.startswith("rollout group ") and t.flow_run_id == flow_run_id]
     assert sorted(t.name for t in groups) == ["rollout group 0 (0)", "rollout group 1 (0)"]
     assert all(t.state_type.value == "COMPLETED" for t in groups)

@@ -7,14 +7,10 @@ import json
 import pytest
 
 
-@pytest.fixture(scope="module")
-def prefect_api():
-    """A real temporary Prefect server and database (prefect's own test harness); yields its API URL."""
-    from prefect.settings import get_current_settings
-    from prefect.testing.utilities import prefect_test_harness
-
-    with prefect_test_harness(server_startup_timeout=120):
-        yield get_current_settings().api.url
+@pytest.fixture
+def prefect_api(prefect_harness):
+    """The API URL of the session's Prefect harness server (tests/conftest.py)."""
+    return prefect_harness
 
 
 def test_rollout_throughput_writes_engine_and_adapt_breakdown(prefect_api, tmp_path):

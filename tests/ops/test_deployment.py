@@ -19,15 +19,6 @@ TINY = {"iterations": 1, "grpo": {"group_size": 2, "batch_size": 2, "epochs": 1}
 
 
 @pytest.fixture(scope="module")
-def prefect_harness():
-    """A real temporary Prefect server and database (prefect's own test harness), for this module."""
-    from prefect.testing.utilities import prefect_test_harness
-
-    with prefect_test_harness(server_startup_timeout=120):
-        yield
-
-
-@pytest.fixture(scope="module")
 def curriculum_file(tmp_path_factory):
     import torch
 
