@@ -5,6 +5,9 @@ import tempfile
 
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+# One Prefect server serves the whole session, so its tables grow past the API's default page of
+# 200 rows; tests read everything and filter their own runs.
+os.environ.setdefault("PREFECT_SERVER_API_DEFAULT_LIMIT", "100000")
 os.environ.setdefault("LIBERO_CONFIG_PATH", tempfile.mkdtemp(prefix="libero-config-"))
 
 import pytest  # noqa: E402
