@@ -27,15 +27,10 @@ def run(args) -> int:
 
     prepare_process()
     config = CurriculumConfig.from_yaml(args.file, run_dir=args.run_dir)  # a bad file fails before the server starts
-    api_url = connect_prefect(args)
-    from prefect.settings import PREFECT_API_URL, temporary_settings
-
+    connect_prefect(args)  # points the already imported Prefect at the server
     from flows.dask_rollouts import run_curriculum
 
-    # Prefect read its settings when the config's modules imported it, before the server was
-    # ensured: bind the run to that server explicitly (else it reports to a throw-away one).
-    with temporary_settings({PREFECT_API_URL: api_url}):
-        summary = run_curriculum(config)
+    summary = run_curriculum(config)
     for row in summary["tasks"]:
         before, after = row["success_before"], row["success_after"]
         print(f"  {row['position']:02d} {row['task']:<24} {'-' if before is None else f'{before:.2f}'} -> "

@@ -35,12 +35,8 @@ def run(args) -> int:
     if args.name and len(args.files) > 1:
         raise ConfigError("--name names one deployment: pass one FILE, or drop --name to name each after its file")
     deployments = [build_deployment(f, cron=args.cron, name=args.name, run_dir=args.run_dir) for f in args.files]
-    api_url = connect_prefect(args)
-    from prefect.settings import PREFECT_API_URL, temporary_settings
-
+    connect_prefect(args)  # points the already imported Prefect at the server
     for deployment in deployments:
         print(f"serving {deployment_full_name(deployment)} on cron {args.cron!r}")
-    # Prefect read its settings at import, before the server was ensured (see curriculum_cmd).
-    with temporary_settings({PREFECT_API_URL: api_url}):
-        serve_curricula(deployments, run_now=args.run_now)
+    serve_curricula(deployments, run_now=args.run_now)
     return 0
