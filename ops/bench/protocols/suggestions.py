@@ -4,16 +4,20 @@
 
 LGE only helps if the policy acts on the exploration critic's words. This protocol wraps
 ``ops.bench.suggestion_direction.measure_suggestion_following`` (see its docstring for the probe):
-per seed, two SFT bases that differ only in hindsight relabelling of their demos (``plain``:
-``suggestion_fraction=0``; ``relabel``: ``RELABEL_FRACTION`` of the samples carry a hindsight
-suggestion) are probed on held-out initial states of the protocol's tasks (LIBERO-Long) and on the
-states their own greedy instruction-only rollouts reach. The metric is the share of first actions
-whose translation has a positive projection on the suggested direction, under four prompts
-(instruction only, the suggestion, the opposite suggestion, perpendicular ones), pooled over the
+per seed, three SFT bases that differ only in how their demos teach suggestions (``plain``: no
+suggestion ever; ``relabel``: ``RELABEL_FRACTION`` of the samples carry a hindsight suggestion;
+``recipe``: the same relabelling over perturbed demos with counterfactual branches, the recipe of
+docs/lge.md and ``agentic-vla sft --suggestions``) are probed on held-out initial states of the
+protocol's tasks (LIBERO-Long) and on the states their own greedy instruction-only rollouts reach.
+The metric is the share of first actions whose translation has a positive projection on the
+suggested direction, under four prompts (instruction only, the suggestion, the opposite
+suggestion, perpendicular ones), pooled over the
 six directions; ``gain`` = suggested - instruction only. Mean and std over seeds.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
@@ -21,8 +25,23 @@ from prefect.cache_policies import NO_CACHE
 from ops.bench.protocols.base import (SUITE_LABELS, BenchContext, _read_json, _write_json, bar_plot, sft_base,
                                       summarise, write_results)
 
-VARIANTS = {"plain": 0.0, "relabel": 0.5}
-RELABEL_FRACTION = VARIANTS["relabel"]
+RELABEL_FRACTION = 0.5
+RECIPE_BRANCHES = 2  # branch points per perturbed demo, as `agentic-vla sft --suggestions` uses
+
+
+@dataclass(frozen=True)
+class Variant:
+    """How an SFT base learns (or not) to follow suggestions."""
+    suggestion_fraction: float
+    perturbation: dict | None = None  # PerturbationConfig fields; None: the plain expert's demos
+
+    def describe(self) -> dict:
+        return {"suggestion_fraction": self.suggestion_fraction, "perturbation": self.perturbation}
+
+
+VARIANTS = {"plain": Variant(0.0),
+            "relabel": Variant(RELABEL_FRACTION),
+            "recipe": Variant(RELABEL_FRACTION, {"branches": RECIPE_BRANCHES})}
 CONDITIONS = ("instruction_only", "suggested", "opposite", "orthogonal", "gain")
 METRIC = "follow_first"
 ROLLOUT_STEPS = (8, 24)
@@ -32,7 +51,8 @@ def plan(profile) -> int:
     tasks = profile.tasks(profile.long_suite)
     probe = profile.eval_episodes * max(ROLLOUT_STEPS) * len(tasks)  # instruction-only probe rollouts
     demos = profile.demos_per_task * sum(profile.episode_steps(t) for t in tasks)
-    return probe * len(VARIANTS) * len(profile.seeds) + demos
+    # the recipe's perturbed demos: the expert's episode plus RECIPE_BRANCHES counterfactual branches each
+    return probe * len(VARIANTS) * len(profile.seeds) + demos * (2 + RECIPE_BRANCHES)
 
 
 def rollout_steps(max_steps: int | None) -> tuple[int, ...]:
@@ -59,9 +79,10 @@ def measure(ctx: BenchContext) -> dict:
     cap = min((c for c in (profile.step_cap(t) for t in tasks) if c is not None), default=None)
     overall: dict[str, list[dict]] = {v: [] for v in VARIANTS}
     for seed in ctx.seeds:
-        for variant, fraction in VARIANTS.items():
+        for variant, spec in VARIANTS.items():
             base = sft_base(ctx, tasks, profile.demos_per_task, seed,
-                            train={"suggestion_fraction": fraction} if fraction else None)
+                            train={"suggestion_fraction": spec.suggestion_fraction} if spec.suggestion_fraction else None,
+                            perturbation=spec.perturbation)
             path = ctx.work_dir / "following" / variant / f"seed{seed}.json"
             settings = {"checkpoint": base, "tasks": tasks, "n_states": profile.eval_episodes, "max_steps": cap}
             cached = _read_json(path)
@@ -73,7 +94,7 @@ def measure(ctx: BenchContext) -> dict:
     rows = []
     for variant in VARIANTS:
         for condition in CONDITIONS:
-            rows.append({"variant": variant, "suggestion_fraction": VARIANTS[variant], "condition": condition,
+            rows.append({"variant": variant, **VARIANTS[variant].describe(), "condition": condition,
                          "value": summarise(o[condition][METRIC] for o in overall[variant])})
     return {"rows": rows, "metric": f"{METRIC}: share of first actions whose translation has a positive projection "
                                     "on the suggested direction (gain: suggested - instruction only)",
@@ -90,8 +111,10 @@ def markdown(payload: dict) -> str:
             if c == "gain" else f"{cells[c]['mean']:.2f} ± {cells[c]['std']:.2f}" for c in CONDITIONS) + " |")
     lines += ["", f"Metric: {payload['metric']}; mean ± std over seeds, pooled over six directions, held-out initial "
               f"states and the states the policy's own rollout reaches after {payload['rollout_steps']} steps, on "
-              f"{', '.join(payload['tasks'])}. relabel: SFT with {RELABEL_FRACTION} of the samples carrying a "
-              "hindsight suggestion; plain: none. 0.5 is chance for a policy that ignores the suggestion's direction."]
+              f"{', '.join(payload['tasks'])}. plain: SFT on the expert's demos, no suggestion; relabel: the same demos with "
+              f"{RELABEL_FRACTION} of the samples carrying a hindsight suggestion; recipe: relabelled perturbed demos "
+              f"with {RECIPE_BRANCHES} counterfactual branch points each (docs/lge.md). 0.5 is chance for a policy that "
+              "ignores the suggestion's direction."]
     return "\n".join(lines) + "\n"
 
 
