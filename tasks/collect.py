@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -84,6 +84,26 @@ def candidate_init_states(task_name: str, n: int, offset: int = 0) -> list[int]:
     return list(range(offset, limit))
 
 
+class _InProcess:
+    """The executor for one worker: runs each episode at ``submit`` in this process. Spawning a pool
+    would cost a fresh interpreter and its robosuite/LIBERO imports (10-20 s) for nothing."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    @staticmethod
+    def submit(fn, *args) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(fn(*args))
+        except Exception as error:  # surfaces at future.result(), as from a pool
+            future.set_exception(error)
+        return future
+
+
 def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "data/demos",
                   obs_mode: str = "lowdim", image_size: int = 84, workers: int | None = None,
                   init_state_offset: int = 0, progress: bool = True, overwrite: bool = False,
@@ -124,7 +144,9 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
     failed: list[int] = []
     attempted = 0
     bar = tqdm(total=n_demos, desc=f"collect {spec.name}", disable=not progress, leave=False)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    executor = (_InProcess() if workers == 1
+                else ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")))
+    with executor as pool:
         queue = iter(candidates)
         running = {pool.submit(_expert_episode, spec.name, env_config, i, perturbation): i
                    for i in (next(queue) for _ in range(min(workers, len(candidates))))}

@@ -260,3 +260,14 @@ def test_collect_writes_perturbed_demos_and_their_branches_apart(tmp_path):
     assert all(s.attrs["source"] == "counterfactual_branch" and len(s) == 4 for s in segments)
     plain = collect_demos("robosuite/lift", 1, tmp_path, workers=1, progress=False)
     assert plain.path != report.path and plain.branches_path is None
+
+
+def test_single_worker_collection_runs_in_process_and_keeps_errors_for_result():
+    """One worker needs no spawned pool; an episode's error still surfaces where a pool's would."""
+    from tasks.collect import _InProcess
+
+    with _InProcess() as pool:
+        ok, bad = pool.submit(divmod, 7, 2), pool.submit(divmod, 1, 0)
+    assert ok.result() == (3, 1)
+    with pytest.raises(ZeroDivisionError):
+        bad.result()
