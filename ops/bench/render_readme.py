@@ -60,8 +60,23 @@ SECTIONS = [
 BEGIN, END = "<!-- RESULTS:BEGIN -->", "<!-- RESULTS:END -->"
 
 
+def claims_section(root: Path = Path(".")) -> str:
+    """The paper's stated numbers next to this project's, and what ran where the paper used big models."""
+    from ops.bench.claims import claims_table
+    from ops.bench.protocols.base import BACKENDS
+
+    return ("### The paper's claims against these measurements\n\n"
+            "Every number below comes from the embedded stand-ins, not the paper's models: "
+            + "; ".join(f"{role.replace('_', ' ')}: {name}" for role, name in BACKENDS.items())
+            + ". Success is always the environment's own check. The paper's policy is OpenVLA-OFT, with Llama-3 "
+            "decomposing, VLAC scoring progress and Qwen3-VL suggesting corrections, at full scale; here the profiles "
+            "are cut (each results file "
+            "lists its cuts), so only the direction of an effect is compared (`ops/bench/claims.py` defines the "
+            "verdicts).\n\n" + claims_table(root))
+
+
 def render(root: Path = Path(".")) -> str:
-    parts = []
+    parts = [claims_section(root)]
     for stem, heading, what in SECTIONS:
         md, js = root / f"{stem}.md", root / f"{stem}.json"
         if not md.exists() or not js.exists():

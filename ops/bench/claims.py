@@ -1,0 +1,142 @@
+"""The paper's stated claims next to what this project measured, read from ``results/``.
+
+    python -m ops.bench.claims          # prints the Markdown table
+
+One row per number the paper states (``ops.bench.paper_numbers``). The measured side is computed
+from the protocol's results JSON, never typed: a missing file reads "not measured yet" with the
+command that writes it. The verdict compares directions, not magnitudes, because the measurements
+here run on embedded stand-ins at reduced profiles and only the direction of an effect can carry
+over to the paper's setting:
+
+- a gain (points, a speed-up) is "reproduced" when its per-seed values are all on the paper's side
+  (> 0 points, > 1x), "not reproduced" when all are on the other side or zero, "mixed" otherwise;
+- cross-task transfer is "reproduced" when the full method's success exceeds direct transfer's.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from ops.bench.paper_numbers import paper_numbers
+
+
+@dataclass(frozen=True)
+class Measured:
+    text: str  # what the table shows
+    verdict: str  # reproduced | not reproduced | mixed | not measured yet | undetermined
+
+
+@dataclass(frozen=True)
+class Claim:
+    protocol: str
+    statement: str
+    paper: Callable[[dict], str]  # paper_numbers(protocol) -> the paper's side, so the two cannot drift
+    measure: Callable[[dict], Measured]  # results JSON ("results" payload) -> the measured side
+
+
+def _gain_verdict(per_seed: list[float], neutral: float) -> str:
+    if not per_seed:
+        return "undetermined"
+    if all(v > neutral for v in per_seed):
+        return "reproduced"
+    if all(v <= neutral for v in per_seed):
+        return "not reproduced"
+    return "mixed"
+
+
+def _paired_points(rows: list[dict], suite: str | None, arm: str, base: str = "sft") -> list[float]:
+    """Per-seed success differences arm - base in points (seeds paired by position), for one suite
+    or, with ``suite=None``, averaged over the suites in ``rows``."""
+    by = {(r.get("suite"), r["arm"]): r["success"]["values"] for r in rows}
+    suites = sorted({r.get("suite") for r in rows}) if suite is None else [suite]
+    per_suite = []
+    for s in suites:
+        if (s, arm) not in by or (s, base) not in by:
+            continue
+        per_suite.append([100.0 * (a - b) for a, b in zip(by[(s, arm)], by[(s, base)]) if a is not None and b is not None])
+    if not per_suite:
+        return []
+    return [statistics.fmean(vals) for vals in zip(*per_suite)]
+
+
+def _points_text(per_seed: list[float], where: str) -> str:
+    mean = statistics.fmean(per_seed)
+    std = statistics.pstdev(per_seed) if len(per_seed) > 1 else 0.0
+    return f"{mean:+.1f} ± {std:.1f} points ({where}; {len(per_seed)} seed(s))"
+
+
+def _main(results: dict) -> Measured:
+    if "libero_10" not in results.get("suites", []):
+        return Measured("LIBERO-Long not in this run", "undetermined")
+    gains = _paired_points(results["rows"], "libero_10", "full")
+    return Measured(_points_text(gains, "LIBERO-Long"), _gain_verdict(gains, 0.0)) if gains else \
+        Measured("n/a", "undetermined")
+
+
+def _oneshot(results: dict) -> Measured:
+    gains = _paired_points(results["rows"], None, "full")
+    where = "mean over " + ", ".join(results.get("suites", []))
+    return Measured(_points_text(gains, where), _gain_verdict(gains, 0.0)) if gains else Measured("n/a", "undetermined")
+
+
+def _cross_task(results: dict) -> Measured:
+    by = {r["arm"]: r["success"] for r in results["rows"]}
+    direct, full = by.get("direct"), by.get("full")
+    if not direct or not full or direct["mean"] is None or full["mean"] is None:
+        return Measured("n/a", "undetermined")
+    pairs = [(d, f) for d, f in zip(direct["values"], full["values"]) if d is not None and f is not None]
+    verdict = _gain_verdict([f - d for d, f in pairs], 0.0)
+    return Measured(f"{100 * direct['mean']:.1f}% -> {100 * full['mean']:.1f}% ({len(pairs)} seed(s))", verdict)
+
+
+def _efficiency(results: dict) -> Measured:
+    full = next((r for r in results["rows"] if r["arm"] == "full"), None)
+    if full is None or full["ratio_vs_binary"]["value"] is None:
+        return Measured("n/a (neither or only one arm reached the target)", "undetermined")
+    ratio = full["ratio_vs_binary"]
+    bound = {"exact": "", "lower": " (lower bound: binary never reached the target)",
+             "upper": " (upper bound: the full method never reached the target)"}.get(ratio["bound"], "")
+    value = ratio["value"]
+    if ratio["bound"] == "upper" or value <= 1.0:
+        verdict = "not reproduced"
+    else:
+        verdict = "reproduced"
+    return Measured(f"{value:.2f}x{bound}", verdict)
+
+
+CLAIMS = (
+    Claim("main", "LIBERO-Long: full method over the SFT base",
+          lambda n: f"{n['libero_10_full_minus_sft_points']:+.1f} points", _main),
+    Claim("oneshot", "One-shot SFT (1 demo per task): full method over its SFT base",
+          lambda n: f"{n['full_minus_sft_points']:+.1f} points", _oneshot),
+    Claim("cross_task", "SFT on LIBERO-Long, adapted to LIBERO-Object without its demos: direct -> full",
+          lambda n: f"{100 * n['direct_transfer_success']:.1f}% -> {100 * n['full_success']:.1f}%", _cross_task),
+    Claim("efficiency", "Convergence speed-up of the full method over binary-reward GRPO",
+          lambda n: f"{n['speedup_vs_binary']}x", _efficiency),
+)
+
+
+def measured(claim: Claim, root: Path = Path(".")) -> tuple[Measured, dict | None]:
+    path = root / "results" / claim.protocol / f"{claim.protocol}.json"
+    if not path.is_file():
+        return Measured(f"not measured yet: `agentic-vla bench {claim.protocol} --profile quick` writes it",
+                        "not measured yet"), None
+    data = json.loads(path.read_text())
+    return claim.measure(data["results"]), data
+
+
+def claims_table(root: Path = Path(".")) -> str:
+    lines = ["| claim | paper | this project (embedded stand-ins) | direction | profile |", "|---|---|---|---|---|"]
+    for claim in CLAIMS:
+        result, data = measured(claim, root)
+        profile = data["profile"]["name"] if data else "-"
+        lines.append(f"| {claim.statement} | {claim.paper(paper_numbers(claim.protocol))} | {result.text} | {result.verdict} | {profile} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    print(claims_table(), end="")

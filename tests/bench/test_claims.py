@@ -1,0 +1,63 @@
+"""The claims table: the paper's side comes from paper_numbers, the measured side from results JSON,
+and the verdict follows the per-seed direction of the effect."""
+
+import json
+
+from ops.bench.claims import CLAIMS, claims_table, measured
+from ops.bench.protocols.base import summarise
+
+
+def _write(root, protocol, results, profile="quick"):
+    path = root / "results" / protocol / f"{protocol}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"results": results, "profile": {"name": profile}}))
+
+
+def _suite_rows(suite, sft, full):
+    return [{"suite": suite, "arm": "sft", "success": summarise(sft)},
+            {"suite": suite, "arm": "full", "success": summarise(full)}]
+
+
+def _claim(protocol):
+    return next(c for c in CLAIMS if c.protocol == protocol)
+
+
+def test_missing_results_say_how_to_make_them(tmp_path):
+    table = claims_table(tmp_path)
+    assert table.count("not measured yet") == 2 * len(CLAIMS)
+    assert "+12.3 points" in table and "0.0% -> 31.2%" in table and "2.4x" in table
+    assert "`agentic-vla bench efficiency --profile quick`" in table
+
+
+def test_main_gain_is_paired_by_seed_and_judged_by_direction(tmp_path):
+    _write(tmp_path, "main", {"suites": ["libero_10"], "rows": _suite_rows("libero_10", [0.2, 0.4], [0.3, 0.5])})
+    result, data = measured(_claim("main"), tmp_path)
+    assert result.verdict == "reproduced" and "+10.0 ± 0.0 points" in result.text and data["profile"]["name"] == "quick"
+    _write(tmp_path, "main", {"suites": ["libero_10"], "rows": _suite_rows("libero_10", [0.2, 0.4], [0.3, 0.3])})
+    assert measured(_claim("main"), tmp_path)[0].verdict == "mixed"
+    _write(tmp_path, "main", {"suites": ["libero_10"], "rows": _suite_rows("libero_10", [0.2, 0.4], [0.2, 0.1])})
+    assert measured(_claim("main"), tmp_path)[0].verdict == "not reproduced"
+    _write(tmp_path, "main", {"suites": ["robosuite"], "rows": _suite_rows("robosuite", [0.2], [0.9])})
+    assert measured(_claim("main"), tmp_path)[0].verdict == "undetermined"  # no LIBERO-Long in the run
+
+
+def test_oneshot_averages_suites_and_cross_task_compares_arms(tmp_path):
+    rows = _suite_rows("libero_10", [0.0, 0.0], [0.2, 0.0]) + _suite_rows("libero_object", [0.1, 0.1], [0.1, 0.3])
+    _write(tmp_path, "oneshot", {"suites": ["libero_10", "libero_object"], "rows": rows})
+    result = measured(_claim("oneshot"), tmp_path)[0]
+    assert result.verdict == "reproduced" and "+10.0 ± 0.0 points" in result.text
+    _write(tmp_path, "cross_task", {"rows": [{"arm": "direct", "success": summarise([0.0, 0.1])},
+                                             {"arm": "full", "success": summarise([0.0, 0.1])}]})
+    result = measured(_claim("cross_task"), tmp_path)[0]
+    assert result.verdict == "not reproduced" and result.text.startswith("5.0% -> 5.0%")
+
+
+def test_efficiency_bounds_decide_the_verdict(tmp_path):
+    def write(value, bound):
+        _write(tmp_path, "efficiency", {"rows": [{"arm": "full", "ratio_vs_binary": {"value": value, "bound": bound}}]})
+        return measured(_claim("efficiency"), tmp_path)[0]
+
+    assert write(2.0, "exact").verdict == "reproduced"
+    assert write(0.8, "exact").verdict == "not reproduced"
+    assert write(0.5, "upper").verdict == "not reproduced" and "upper bound" in write(0.5, "upper").text
+    assert write(None, "unknown").verdict == "undetermined"
