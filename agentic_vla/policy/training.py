@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from agentic_vla.data.demo import Demo
+from agentic_vla.errors import ConfigError
 from agentic_vla.policy.batch import PolicyInput, collate
 from agentic_vla.policy.relabel import attach_suggestions, detour_mask, hindsight_suggestions
 from agentic_vla.policy.tokenizer import ActionTokenizer
@@ -49,11 +50,13 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.log_every < 1:
-            raise ValueError("TrainConfig: steps, batch_size and log_every must be positive")
+            raise ConfigError(f"TrainConfig: steps, batch_size and log_every must be positive integers; got "
+                              f"steps={self.steps}, batch_size={self.batch_size}, log_every={self.log_every}")
         if not 0.0 <= self.suggestion_fraction <= 1.0:
-            raise ValueError(f"TrainConfig: suggestion_fraction is a share, in [0, 1]; got {self.suggestion_fraction}")
+            raise ConfigError(f"TrainConfig: suggestion_fraction is a share, in [0, 1]; got {self.suggestion_fraction}")
         if self.lr <= 0 or self.position_noise < 0:
-            raise ValueError("TrainConfig: lr must be positive and position_noise non-negative")
+            raise ConfigError(f"TrainConfig: lr must be positive and position_noise non-negative; got lr={self.lr}, "
+                              f"position_noise={self.position_noise}")
 
 
 @dataclass
@@ -111,9 +114,11 @@ def bc_loss(policy, batch: PolicyInput, targets: torch.Tensor, valid: torch.Tens
     logits = policy(batch)  # (B, H, A, K)
     ce = F.cross_entropy(logits.flatten(0, 2), targets.flatten(), reduction="none").view(targets.shape)
     weight = valid.unsqueeze(-1).expand_as(ce).float()
-    loss = (ce * weight).sum() / weight.sum()
+    # clamped: a batch of short branch segments can be fully masked; its loss is then 0, not NaN
+    count = weight.sum().clamp(min=1.0)
+    loss = (ce * weight).sum() / count
     with torch.no_grad():
-        accuracy = ((logits.argmax(-1) == targets).float() * weight).sum() / weight.sum()
+        accuracy = ((logits.argmax(-1) == targets).float() * weight).sum() / count
     return loss, {"loss": loss.item(), "token_accuracy": accuracy.item()}
 
 

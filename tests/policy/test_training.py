@@ -59,3 +59,19 @@ def test_sft_is_deterministic_given_the_seed():
         runs.append(([(r["loss"], r["token_accuracy"]) for r in history], policy.state_dict()))
     assert runs[0][0] == runs[1][0] != runs[2][0]
     assert all(torch.equal(v, runs[1][1][k]) for k, v in runs[0][1].items())
+
+
+def test_config_errors_say_what_to_change_and_a_fully_masked_batch_has_zero_loss():
+    import pytest
+
+    from agentic_vla.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="suggestion_fraction is a share"):
+        TrainConfig(suggestion_fraction=1.5)
+    with pytest.raises(ConfigError, match="steps=0"):
+        TrainConfig(steps=0)
+    demo = reach_demo(np.random.default_rng(0), T=6)
+    policy = TinyVLAPolicy(TinyVLAConfig(chunk_size=4, n_action_steps=4))
+    data = build_chunk_dataset([demo], 4, policy.tokenizer)
+    loss, metrics = bc_loss(policy, data.inputs, data.targets, torch.zeros_like(data.valid))
+    assert loss.item() == 0.0 and metrics["token_accuracy"] == 0.0  # not NaN
