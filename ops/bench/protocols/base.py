@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import shutil
 import statistics
 import time
@@ -94,6 +95,10 @@ class Profile:
     batch_size: int = 32
     group_size: int = 8
     max_steps: int | None = None  # cap on the episode length; None: each task's own
+    # The cap never cuts a task below this multiple of its scripted expert's mean successful episode
+    # length (results/experts): a cap the expert itself cannot finish within makes every arm fail
+    # (quick once capped libero_10/0, whose expert needs ~311 steps, at 300). None: the cap as given.
+    expert_step_margin: float | None = None
     eval_episodes: int = 50
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     workers: int | None = None  # environment worker processes; None: one per core; 0: in-process
@@ -147,7 +152,13 @@ class Profile:
         from agentic_vla.envs import get_task
 
         own = get_task(task).max_steps
-        return self.max_steps if self.max_steps is not None and self.max_steps < own else None
+        if self.max_steps is None:
+            return None
+        cap = self.max_steps
+        expert = measured_expert_steps().get(task) if self.expert_step_margin is not None else None
+        if expert:
+            cap = max(cap, math.ceil(self.expert_step_margin * expert))
+        return cap if cap < own else None
 
     def episode_steps(self, task: str) -> int:
         """Upper bound of one episode's length (failing episodes run to the cap)."""
@@ -187,6 +198,18 @@ def measured_expert_success() -> dict[str, float]:
     return rates
 
 
+def measured_expert_steps() -> dict[str, float]:
+    """Mean length of the scripted experts' successful episodes per task (results/experts)."""
+    root = Path(__file__).resolve().parents[3]
+    steps: dict[str, float] = {}
+    for name in EXPERT_RESULTS:
+        data = _read_json(root / name)
+        for task, row in ((data or {}).get("results") or {}).items():
+            if isinstance(row, dict) and row.get("mean_steps_successful"):
+                steps[task] = float(row["mean_steps_successful"])
+    return steps
+
+
 def tasks_with_expert(suite: str, demos_per_task: int = 1) -> tuple[list[str], dict[str, str]]:
     """(tasks of ``suite`` whose scripted expert can supply ``demos_per_task`` demos, {task left
     out: why}), in registry order. Robosuite placements are unbounded, so only a missing expert
@@ -216,7 +239,7 @@ _PAPER = Profile(name="paper")
 
 _QUICK = Profile(
     name="quick", tasks_per_suite=2, demos_per_task=10, sft_steps=600, iterations=5, batch_size=8, group_size=4,
-    max_steps=300, eval_episodes=8, seeds=(0, 1), workers=2,
+    max_steps=300, expert_step_margin=1.5, eval_episodes=8, seeds=(0, 1), workers=2,
 )
 
 # One task, one seed, one iteration, tiny episodes: checks that every protocol runs end to end and
@@ -236,9 +259,9 @@ QUICK_OVERRIDES: dict[str, dict] = {
     "main": {},
     "oneshot": {"demos_per_task": 1},
     "cross_task": {"iterations": 20},
-    "efficiency": {"tasks_per_suite": 1, "iterations": 30},
-    "ablation": {"iterations": 8},
-    "controls": {"tasks_per_suite": 1, "iterations": 8},
+    "efficiency": {"tasks_per_suite": 1, "iterations": 25},
+    "ablation": {"iterations": 6},
+    "controls": {"tasks_per_suite": 1, "iterations": 6},
     "decomposition": {},
     "suggestions": {},
 }
@@ -288,7 +311,10 @@ def describe_cuts(profile: Profile, paper: Profile = _PAPER) -> list[str]:
         if getattr(profile, name) != getattr(paper, name):
             cuts.append(f"{what[0].upper() + what[1:]}: {getattr(profile, name)} (paper: {getattr(paper, name)}).")
     if profile.max_steps != paper.max_steps:
-        cuts.append(f"Episodes are capped at {profile.max_steps} steps where a task allows more "
+        floor = ("" if profile.expert_step_margin is None else
+                 f", but never below {profile.expert_step_margin:g}x the task's scripted expert's mean successful "
+                 "episode length (results/experts; e.g. libero_10/0: 467)")
+        cuts.append(f"Episodes are capped at {profile.max_steps} steps where a task allows more{floor} "
                     "(paper: each task's own limit, e.g. 520 on LIBERO-Long).")
     if len(profile.seeds) != len(paper.seeds):
         cuts.append(f"Seeds: {len(profile.seeds)} ({', '.join(map(str, profile.seeds))}) (paper: {len(paper.seeds)}).")
