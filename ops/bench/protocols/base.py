@@ -187,27 +187,25 @@ EXPERT_RESULTS = ("results/experts/expert_success.json", "results/experts/expert
 EXPERT_MARGIN = 1.1
 
 
-def measured_expert_success() -> dict[str, float]:
+def _measured_expert(field: str) -> dict[str, float]:
+    """``field`` of every task's row in the expert benchmarks (results/experts), where present."""
     root = Path(__file__).resolve().parents[3]
-    rates: dict[str, float] = {}
+    values: dict[str, float] = {}
     for name in EXPERT_RESULTS:
         data = _read_json(root / name)
         for task, row in ((data or {}).get("results") or {}).items():
-            if isinstance(row, dict) and "success_rate" in row:
-                rates[task] = float(row["success_rate"])
-    return rates
+            if isinstance(row, dict) and row.get(field) is not None:
+                values[task] = float(row[field])
+    return values
+
+
+def measured_expert_success() -> dict[str, float]:
+    return _measured_expert("success_rate")
 
 
 def measured_expert_steps() -> dict[str, float]:
-    """Mean length of the scripted experts' successful episodes per task (results/experts)."""
-    root = Path(__file__).resolve().parents[3]
-    steps: dict[str, float] = {}
-    for name in EXPERT_RESULTS:
-        data = _read_json(root / name)
-        for task, row in ((data or {}).get("results") or {}).items():
-            if isinstance(row, dict) and row.get("mean_steps_successful"):
-                steps[task] = float(row["mean_steps_successful"])
-    return steps
+    """Mean length of the scripted experts' successful episodes per task (0 where none succeeded)."""
+    return _measured_expert("mean_steps_successful")
 
 
 def tasks_with_expert(suite: str, demos_per_task: int = 1) -> tuple[list[str], dict[str, str]]:
