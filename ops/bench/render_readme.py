@@ -92,7 +92,8 @@ def render(root: Path = Path(".")) -> str:
         parts.append(
             f"### {heading}\n\n{what}\n\n{body.strip()}\n\n"
             f"<sub>`{meta.get('command', '?')}`, {meta.get('started_utc', '?')}, wall time "
-            f"{meta.get('wall_time_s', '?')} s, {machine.get('cores', '?')} cores ({machine.get('cpu', '?')}); "
+            f"{meta.get('wall_time_s', '?')} s{' (' + meta['resumed'] + ')' if meta.get('resumed') else ''}, "
+            f"{machine.get('cores', '?')} cores ({machine.get('cpu', '?')}); "
             f"source: `{js}`</sub>\n"
         )
     return "\n".join(parts)

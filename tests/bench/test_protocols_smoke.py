@@ -121,7 +121,8 @@ def test_protocol_smoke_writes_every_readme_field(prefect_harness, make_ctx, pro
     if protocol == "suggestions":  # the recipe that works (docs/lge.md) is measured next to the two that do not
         assert [r["variant"] for r in data["results"]["rows"][::5]] == ["plain", "relabel", "recipe"]
     assert data["results"] == json.loads(json.dumps(payload, default=float))
-    for key in ("command", "versions", "machine", "wall_time_s", "profile", "cuts", "backends", "paper", "plots"):
+    for key in ("command", "versions", "machine", "wall_time_s", "profile", "cuts", "backends", "paper", "plots",
+                "runs", "resumed"):
         assert key in data, key
     assert data["profile"]["name"] == "smoke" and data["cuts"], "smoke must say what it cut"
     assert "stand-in for VLAC" in data["backends"]["progress_critic"]
@@ -142,8 +143,13 @@ def test_rerun_skips_finished_arms(prefect_harness, make_ctx):
     arm_files = sorted(ctx.work_dir.glob("arms/*/*/*/bench_arm.json"))
     assert len(arm_files) == 3
     stamps = [p.stat().st_mtime_ns for p in arm_files]
-    second = efficiency.run(make_ctx("efficiency"))
+    ctx = make_ctx("efficiency")
+    second = efficiency.run(ctx)
     assert [p.stat().st_mtime_ns for p in arm_files] == stamps
+    data = json.loads((ctx.out_dir / "efficiency.json").read_text())
+    assert data["runs"]["adapt_ran"] == 0 and data["runs"]["adapt_reused"] == 3  # and the results say so
+    assert data["resumed"].startswith("resumed: 3 of 3 adaptation runs") and data["runs"]["adapt_wall_s"] > 0
+    assert "resumed: 3 of 3" in (ctx.out_dir / "efficiency.md").read_text()
     assert [r["iterations_to_target"] for r in second["rows"]] == [r["iterations_to_target"] for r in first["rows"]]
 
 
