@@ -76,6 +76,7 @@ def suite_table(ctx: BenchContext, demos_per_task: int) -> dict:
     return {"rows": rows, "delta_vs_sft": delta, "curriculum": CURRICULUM, "demos_per_task": demos_per_task,
             "suites": list(profile.suites), "tasks": {s: profile.tasks(s) for s in profile.suites},
             "full_warm_starts": {s: {"warm": w, "runs": n} for s, (w, n) in warm.items()},
+            "eval_episodes_per_task": profile.eval_episodes,
             "success_source": "environment check on evaluation initial states (greedy decoding)"}
 
 
@@ -92,6 +93,11 @@ def suite_markdown(payload: dict, title: str) -> str:
               f"({payload['demos_per_task']} demo(s) per task for SFT). Tasks: "
               + "; ".join(f"{SUITE_LABELS.get(s, s)}: {', '.join(t)}" for s, t in payload["tasks"].items()) + ".",
               f"EM curriculum: {payload['curriculum']}. Full-method runs that warm-started from the memory: {warm}."]
+    if payload.get("eval_episodes_per_task"):  # how coarse a cell is: one episode's share of a suite's score
+        per = payload["eval_episodes_per_task"]
+        steps = sorted({100.0 / (per * len(t)) for t in payload["tasks"].values()})
+        lines.append(f"Resolution: {per} evaluation episodes per task, so one episode moves a suite's score by "
+                     + " or ".join(f"{x:.1f}" for x in steps) + " points (per seed).")
     return "\n".join(lines) + "\n"
 
 
