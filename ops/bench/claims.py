@@ -63,24 +63,24 @@ def _paired_points(rows: list[dict], suite: str | None, arm: str, base: str = "s
     return [statistics.fmean(vals) for vals in zip(*per_suite)]
 
 
-def _points_text(per_seed: list[float], where: str) -> str:
+def _points_measured(per_seed: list[float], where: str) -> Measured:
+    """Per-seed gains in points as the table shows them, judged against 0."""
+    if not per_seed:
+        return Measured("n/a", "undetermined")
     mean = statistics.fmean(per_seed)
     std = statistics.pstdev(per_seed) if len(per_seed) > 1 else 0.0
-    return f"{mean:+.1f} ± {std:.1f} points ({where}; {len(per_seed)} seed(s))"
+    return Measured(f"{mean:+.1f} ± {std:.1f} points ({where}; {len(per_seed)} seed(s))", _gain_verdict(per_seed, 0.0))
 
 
 def _main(results: dict) -> Measured:
     if "libero_10" not in results.get("suites", []):
         return Measured("LIBERO-Long not in this run", "undetermined")
-    gains = _paired_points(results["rows"], "libero_10", "full")
-    return Measured(_points_text(gains, "LIBERO-Long"), _gain_verdict(gains, 0.0)) if gains else \
-        Measured("n/a", "undetermined")
+    return _points_measured(_paired_points(results["rows"], "libero_10", "full"), "LIBERO-Long")
 
 
 def _oneshot(results: dict) -> Measured:
     gains = _paired_points(results["rows"], None, "full")
-    where = "mean over " + ", ".join(results.get("suites", []))
-    return Measured(_points_text(gains, where), _gain_verdict(gains, 0.0)) if gains else Measured("n/a", "undetermined")
+    return _points_measured(gains, "mean over " + ", ".join(results.get("suites", [])))
 
 
 def _cross_task(results: dict) -> Measured:
@@ -100,12 +100,8 @@ def _efficiency(results: dict) -> Measured:
     ratio = full["ratio_vs_binary"]
     bound = {"exact": "", "lower": " (lower bound: binary never reached the target)",
              "upper": " (upper bound: the full method never reached the target)"}.get(ratio["bound"], "")
-    value = ratio["value"]
-    if ratio["bound"] == "upper" or value <= 1.0:
-        verdict = "not reproduced"
-    else:
-        verdict = "reproduced"
-    return Measured(f"{value:.2f}x{bound}", verdict)
+    faster = ratio["bound"] != "upper" and ratio["value"] > 1.0
+    return Measured(f"{ratio['value']:.2f}x{bound}", "reproduced" if faster else "not reproduced")
 
 
 CLAIMS = (

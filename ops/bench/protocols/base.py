@@ -24,6 +24,7 @@ profile is sized so that each protocol's bound is about two hours.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -187,8 +188,10 @@ EXPERT_RESULTS = ("results/experts/expert_success.json", "results/experts/expert
 EXPERT_MARGIN = 1.1
 
 
-def _measured_expert(field: str) -> dict[str, float]:
-    """``field`` of every task's row in the expert benchmarks (results/experts), where present."""
+@functools.lru_cache(maxsize=None)
+def _measured_expert(field: str) -> tuple[tuple[str, float], ...]:
+    """``field`` of every task's row in the expert benchmarks (results/experts), where present.
+    Read once per process: ``step_cap`` asks for every task of every arm and plan."""
     root = Path(__file__).resolve().parents[3]
     values: dict[str, float] = {}
     for name in EXPERT_RESULTS:
@@ -196,16 +199,16 @@ def _measured_expert(field: str) -> dict[str, float]:
         for task, row in ((data or {}).get("results") or {}).items():
             if isinstance(row, dict) and row.get(field) is not None:
                 values[task] = float(row[field])
-    return values
+    return tuple(values.items())  # immutable: the cached value cannot be changed by a caller
 
 
 def measured_expert_success() -> dict[str, float]:
-    return _measured_expert("success_rate")
+    return dict(_measured_expert("success_rate"))
 
 
 def measured_expert_steps() -> dict[str, float]:
-    """Mean length of the scripted experts' successful episodes per task (0 where none succeeded)."""
-    return _measured_expert("mean_steps_successful")
+    """Mean length of the scripted experts' successful episodes per task, where measured."""
+    return dict(_measured_expert("mean_steps_successful"))
 
 
 def tasks_with_expert(suite: str, demos_per_task: int = 1) -> tuple[list[str], dict[str, str]]:

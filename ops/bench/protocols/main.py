@@ -95,9 +95,9 @@ def suite_markdown(payload: dict, title: str) -> str:
               f"EM curriculum: {payload['curriculum']}. Full-method runs that warm-started from the memory: {warm}."]
     if payload.get("eval_episodes_per_task"):  # how coarse a cell is: one episode's share of a suite's score
         per = payload["eval_episodes_per_task"]
-        steps = sorted({100.0 / (per * len(t)) for t in payload["tasks"].values()})
+        points = sorted({100.0 / (per * len(t)) for t in payload["tasks"].values()})
         lines.append(f"Resolution: {per} evaluation episodes per task, so one episode moves a suite's score by "
-                     + " or ".join(f"{x:.1f}" for x in steps) + " points (per seed).")
+                     + " or ".join(f"{x:.1f}" for x in points) + " points (per seed).")
     return "\n".join(lines) + "\n"
 
 

@@ -17,7 +17,7 @@ six directions; ``gain`` = suggested - instruction only. Mean and std over seeds
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
@@ -34,9 +34,6 @@ class Variant:
     """How an SFT base learns (or not) to follow suggestions."""
     suggestion_fraction: float
     perturbation: dict | None = None  # PerturbationConfig fields; None: the plain expert's demos
-
-    def describe(self) -> dict:
-        return {"suggestion_fraction": self.suggestion_fraction, "perturbation": self.perturbation}
 
 
 VARIANTS = {"plain": Variant(0.0),
@@ -94,7 +91,7 @@ def measure(ctx: BenchContext) -> dict:
     rows = []
     for variant in VARIANTS:
         for condition in CONDITIONS:
-            rows.append({"variant": variant, **VARIANTS[variant].describe(), "condition": condition,
+            rows.append({"variant": variant, **asdict(VARIANTS[variant]), "condition": condition,
                          "value": summarise(o[condition][METRIC] for o in overall[variant])})
     return {"rows": rows, "metric": f"{METRIC}: share of first actions whose translation has a positive projection "
                                     "on the suggested direction (gain: suggested - instruction only)",
