@@ -26,6 +26,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="results", help="results root: writes <out>/<protocol>/<protocol>.json")
     p.add_argument("--work-dir", default="runs/bench",
                    help="work root: checkpoints under <work-dir>/<protocol>/<profile>/, SFT cache in <work-dir>/_sft")
+    p.add_argument("--render-only", action="store_true",
+                   help="measure nothing: rewrite <out>/<protocol>/<protocol>.md from its JSON with the protocol's "
+                        "current table code (after a change of presentation only)")
     add_server_options(p)
     p.set_defaults(func=run)
 
@@ -40,7 +43,8 @@ def run(args) -> int:
     from agentic_vla.errors import ConfigError
 
     prepare_process()
-    connect_prefect(args)  # before the flows are imported: Prefect reads its API URL at import
+    if not args.render_only:  # rendering runs no flow, so it needs no server
+        connect_prefect(args)  # before the flows are imported: Prefect reads its API URL at import
     from ops.bench.protocols.base import BenchContext, get_profile
 
     protocols = list(ORDER) if args.protocol == "all" else [args.protocol]
@@ -52,6 +56,16 @@ def run(args) -> int:
             if exc.name != f"ops.bench.protocols.{name}":
                 raise
             raise ConfigError(f"protocol {name!r} is not available (ops/bench/protocols/{name}.py is missing)") from None
+    if args.render_only:
+        from ops.bench.protocols.base import rerender_markdown
+
+        for name, module in modules.items():
+            path = Path(args.out) / name / f"{name}.json"
+            if args.protocol == "all" and not path.exists():
+                print(f"bench {name}: skipped, {path} is missing (not measured yet)")
+                continue
+            print(f"bench {name}: rewrote {rerender_markdown(path, module.markdown)}")
+        return 0
     command = "agentic-vla " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     work_root = Path(args.work_dir)
     for name, module in modules.items():

@@ -14,7 +14,7 @@ import pytest
 
 from agentic_vla.errors import ConfigError
 from ops.bench.protocols.base import (PROFILES, README_FIELDS, get_profile, missing_readme_fields, plan_hours,
-                                      summarise)
+                                      rerender_markdown, summarise)
 
 MINE = ("main", "oneshot", "cross_task", "efficiency", "ablation", "controls", "suggestions")
 
@@ -106,6 +106,17 @@ def test_cli_parses_bench():
     assert (args.protocol, args.profile, args.seeds, args.out) == ("all", "smoke", 2, "o")
     with pytest.raises(SystemExit):
         build_parser().parse_args(["bench", "main", "--profile", "huge"])
+    assert build_parser().parse_args(["bench", "main", "--render-only"]).render_only
+
+
+def test_render_only_needs_a_results_file(tmp_path):
+    from ops.bench.protocols import main
+
+    with pytest.raises(ConfigError, match="does not exist: run the protocol first"):
+        rerender_markdown(tmp_path / "main" / "main.json", main.markdown)
+    (tmp_path / "main.json").write_text("{\"rows\": []}")  # JSON, but not a results file
+    with pytest.raises(ConfigError, match="not a benchmark results file"):
+        rerender_markdown(tmp_path / "main.json", main.markdown)
 
 
 # ---------------------------------------------------------------------- smoke runs
@@ -130,6 +141,10 @@ def test_protocol_smoke_writes_every_readme_field(prefect_harness, make_ctx, pro
         assert (ctx.out_dir / name).stat().st_size > 0
     table = (ctx.out_dir / f"{protocol}.md").read_text()
     assert "|---" in table and "cut from the paper's settings" in table
+    # --render-only rebuilds the same Markdown from the JSON alone (presentation changes re-measure nothing)
+    (ctx.out_dir / f"{protocol}.md").write_text("stale")
+    rerender_markdown(ctx.out_dir / f"{protocol}.json", module.markdown)
+    assert (ctx.out_dir / f"{protocol}.md").read_text() == table
     print(f"{protocol}: {time.perf_counter() - start:.1f} s")
 
 

@@ -143,7 +143,9 @@ def markdown(payload: dict) -> str:
     lines += ["", f"Mean ± std over seeds of the mean over the target tasks ({', '.join(payload['target_tasks'])}); "
               f"SFT on {', '.join(payload['source_tasks'])} only. Final progress: "
               f"{payload['final_progress_definition']} (state critic, the stand-in for VLAC). The full method's "
-              f"memory starts empty and grows over the targets in order; warm starts: {w['warm']}/{w['runs']}."]
+              "memory starts empty and grows over the targets in order: target i warm-starts from the adapted "
+              "policies of targets < i that passed the memory's insertion threshold (a minimum success rate), the "
+              f"first starts cold; warm starts: {w['warm']}/{w['runs']}."]
     return "\n".join(lines) + "\n"
 
 
