@@ -14,7 +14,7 @@ import pytest
 
 from agentic_vla.errors import ConfigError
 from ops.bench.protocols.base import (PROFILES, README_FIELDS, get_profile, missing_readme_fields, plan_hours,
-                                      rerender_markdown, summarise)
+                                      rerender_markdown, resumed_note, summarise)
 
 MINE = ("main", "oneshot", "cross_task", "efficiency", "ablation", "controls", "suggestions")
 
@@ -107,6 +107,19 @@ def test_cli_parses_bench():
     with pytest.raises(SystemExit):
         build_parser().parse_args(["bench", "main", "--profile", "huge"])
     assert build_parser().parse_args(["bench", "main", "--render-only"]).render_only
+
+
+def test_resumed_note_names_what_was_read_back():
+    fresh = {"adapt_ran": 2, "adapt_reused": 0, "eval_ran": 1, "eval_reused": 0, "sft_ran": 1, "sft_reused": 0,
+             "adapt_wall_s": 50.0}
+    assert resumed_note(fresh) == ""
+    note = resumed_note({**fresh, "adapt_reused": 2, "sft_reused": 1, "adapt_wall_s": 120.0})
+    assert note.startswith("resumed: 2 of 4 adaptation runs, 1 of 2 SFT bases read back") and "120 s in all" in note
+    probe_only = resumed_note({"adapt_ran": 0, "adapt_reused": 0, "sft_ran": 0, "sft_reused": 3, "adapt_wall_s": 0.0})
+    assert probe_only == "resumed: 3 of 3 SFT bases read back from earlier invocations, whose time the wall time leaves out"
+    # files written before SFT bases were counted read the same as before
+    assert "sft" not in resumed_note({"adapt_ran": 1, "adapt_reused": 1, "eval_ran": 0, "eval_reused": 0,
+                                      "adapt_wall_s": 9.0})
 
 
 def test_render_only_needs_a_results_file(tmp_path):

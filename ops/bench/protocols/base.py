@@ -349,7 +349,8 @@ class BenchContext:
     # protocol's wall time covers only what it ran, and the results say so.
     # adapt_wall_s: the adaptation runs' own wall time, summed whether run now or read back.
     runs: dict = field(default_factory=lambda: {"adapt_ran": 0, "adapt_reused": 0, "eval_ran": 0, "eval_reused": 0,
-                                                "adapt_wall_s": 0.0})
+                                                "sft_ran": 0, "sft_reused": 0, "adapt_wall_s": 0.0})
+    sft_seen: set = field(default_factory=set)  # SFT bases counted in ``runs`` (a protocol may ask twice)
 
     def __post_init__(self) -> None:
         from ops.bench.common import BenchmarkRecord
@@ -424,7 +425,12 @@ def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed:
     checkpoint = run_dir / "checkpoints" / f"seed{seed}"
     done = _read_json(run_dir / "bench_sft.json")
     if done == settings and (checkpoint / "config.json").is_file():
+        if str(checkpoint) not in ctx.sft_seen:
+            ctx.sft_seen.add(str(checkpoint))
+            ctx.runs["sft_reused"] += 1
         return str(checkpoint)
+    ctx.sft_seen.add(str(checkpoint))
+    ctx.runs["sft_ran"] += 1
     workers = ctx.profile.resolved_workers()
     config = SFTRunConfig(tasks=list(tasks), demos_per_task=demos_per_task, seeds=[seed], run_dir=str(run_dir),
                           data_dir=str(ctx.data_dir), train=TrainConfig(steps=ctx.profile.sft_steps, seed=seed, **(train or {})),
@@ -577,12 +583,15 @@ def _has_path(node, parts: list[str]) -> bool:
 
 def resumed_note(runs: dict) -> str:
     """'' for a run that ran everything, else what it read back from earlier invocations."""
-    reused = [f"{runs[k + '_reused']} of {runs[k + '_ran'] + runs[k + '_reused']} {what}"
-              for k, what in (("adapt", "adaptation runs"), ("eval", "evaluations")) if runs.get(k + "_reused")]
+    kinds = (("adapt", "adaptation runs"), ("eval", "evaluations"), ("sft", "SFT bases"))
+    reused = [f"{runs[k + '_reused']} of {runs.get(k + '_ran', 0) + runs[k + '_reused']} {what}"
+              for k, what in kinds if runs.get(k + "_reused")]
     if not reused:
         return ""
-    return ("resumed: " + " and ".join(reused) + " read back from earlier invocations, whose time the wall time "
-            f"leaves out; the adaptation runs took {runs['adapt_wall_s']:.0f} s in all")
+    note = "resumed: " + ", ".join(reused) + " read back from earlier invocations, whose time the wall time leaves out"
+    if runs.get("adapt_ran", 0) + runs.get("adapt_reused", 0):
+        note += f"; the adaptation runs took {runs['adapt_wall_s']:.0f} s in all"
+    return note
 
 
 def write_results(ctx: BenchContext, payload: dict, markdown: str, plots: dict[str, Path] | None = None) -> Path:
