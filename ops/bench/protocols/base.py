@@ -423,14 +423,12 @@ def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed:
         settings["perturbation"] = dict(sorted(perturbation.items()))
     run_dir = ctx.sft_cache / settings_hash(settings)
     checkpoint = run_dir / "checkpoints" / f"seed{seed}"
-    done = _read_json(run_dir / "bench_sft.json")
-    if done == settings and (checkpoint / "config.json").is_file():
-        if str(checkpoint) not in ctx.sft_seen:
-            ctx.sft_seen.add(str(checkpoint))
-            ctx.runs["sft_reused"] += 1
+    cached = _read_json(run_dir / "bench_sft.json") == settings and (checkpoint / "config.json").is_file()
+    if str(checkpoint) not in ctx.sft_seen:  # each base counted once, however often a protocol asks for it
+        ctx.sft_seen.add(str(checkpoint))
+        ctx.runs["sft_reused" if cached else "sft_ran"] += 1
+    if cached:
         return str(checkpoint)
-    ctx.sft_seen.add(str(checkpoint))
-    ctx.runs["sft_ran"] += 1
     workers = ctx.profile.resolved_workers()
     config = SFTRunConfig(tasks=list(tasks), demos_per_task=demos_per_task, seeds=[seed], run_dir=str(run_dir),
                           data_dir=str(ctx.data_dir), train=TrainConfig(steps=ctx.profile.sft_steps, seed=seed, **(train or {})),
