@@ -88,6 +88,23 @@ def test_efficiency_censors_runs_that_never_reach_the_target():
     assert ratio_vs_binary(summarise([None, 6]), fast, 30)["value"] is None
 
 
+def test_ablation_counts_warm_starts_and_says_when_em_never_acted():
+    from ops.bench.protocols.ablation import markdown
+
+    def row(arm, em, warm, runs=4):
+        return {"arm": arm, "ars": True, "lge": True, "em": em, "same_run_as_above": False,
+                "success": summarise([0.0, 0.1]), "delta_vs_full_points": 0.0,
+                "warm_starts": {"warm": warm, "runs": runs} if em else None}
+
+    payload = {"suite": "libero_10", "tasks": ["libero_10/0", "libero_10/1"], "curriculum": "in order",
+               "rows": [row("full", True, 0), row("full - LGE", True, 2), row("full - EM", False, 0)]}
+    text = markdown(payload)
+    assert "| 0/4 |" in text and "| 2/4 |" in text
+    assert "No run of full warm-started" in text and "full - LGE" not in text.split("No run of")[1]
+    payload["rows"][0]["warm_starts"]["warm"] = 1
+    assert "No run of" not in markdown(payload)
+
+
 def test_paper_numbers_only_where_stated():
     from ops.bench.paper_numbers import paper_numbers
 

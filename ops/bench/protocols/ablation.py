@@ -16,7 +16,10 @@ Rows, all from the same SFT base per seed and the same rollout budget:
 
 "full - EM" is the same configuration as "+ ARS + LGE": it is run once and shown in both rows
 (marked). Arms with EM run the protocol's tasks as a curriculum with one memory per (arm, seed)
-growing as it goes (task i warm-starts from tasks < i; the first starts cold), as in ``main``.
+growing as it goes (task i warm-starts from tasks < i that passed the memory's insertion
+threshold; the first starts cold), as in ``main``. Each EM row counts its warm starts: an EM run
+that started cold ran the same computation as its EM-off counterpart (the memory only adds its
+entry at the end), so where none warm-started the EM rows measure run-to-run variation, not EM.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from pathlib import Path
 from prefect import flow
 
 from ops.bench.protocols.base import (SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt, sft_base,
-                                      summarise, write_results)
+                                      summarise, warm_started, write_results)
 
 # row -> (reward kind, LGE, EM); None: the SFT base itself
 ROWS: dict[str, tuple[str, bool, bool] | None] = {
@@ -59,6 +62,7 @@ def measure(ctx: BenchContext) -> dict:
     profile = ctx.profile
     tasks = profile.tasks(profile.long_suite)
     success: dict[str, dict[int, dict[str, float]]] = {}  # arm -> seed -> task -> success
+    warm: dict[str, list[int]] = {}  # EM arm -> [runs that warm-started, runs]
     for seed in ctx.seeds:
         base = sft_base(ctx, tasks, profile.demos_per_task, seed)
         success.setdefault("sft", {})[seed] = evaluate_arm(ctx, "sft", base, tasks, seed)["tasks"]
@@ -69,12 +73,17 @@ def measure(ctx: BenchContext) -> dict:
                     overrides["explorer"] = None
                 result = adapt_arm(ctx, arm, task, base, seed, **overrides)
                 success.setdefault(arm, {}).setdefault(seed, {})[task] = result["success_after"]
+                if em:
+                    counts = warm.setdefault(arm, [0, 0])
+                    counts[0] += int(warm_started(result))
+                    counts[1] += 1
     rows, seen = [], set()
     for label, spec in ROWS.items():
         arm = "sft" if spec is None else arm_name(*spec)
         per_seed = success[arm]
         rows.append({"arm": label, "config": arm, "ars": bool(spec and spec[0] == "ars"), "lge": bool(spec and spec[1]),
                      "em": bool(spec and spec[2]), "same_run_as_above": arm in seen,
+                     "warm_starts": {"warm": warm[arm][0], "runs": warm[arm][1]} if arm in warm else None,
                      "success": summarise(sum(per_seed[s].values()) / len(tasks) for s in ctx.seeds),
                      "tasks": {t: summarise(per_seed[s][t] for s in ctx.seeds) for t in tasks}})
         seen.add(arm)
@@ -87,15 +96,25 @@ def measure(ctx: BenchContext) -> dict:
 
 def markdown(payload: dict) -> str:
     lines = [f"# Ablation (Table 5): {SUITE_LABELS.get(payload['suite'], payload['suite'])}", "",
-             "| configuration | ARS | LGE | EM | success (%) | vs full (points) |", "|---|---|---|---|---|---|"]
+             "| configuration | ARS | LGE | EM | success (%) | vs full (points) | warm starts |",
+             "|---|---|---|---|---|---|---|"]
     tick = {True: "✓", False: "–"}
     for r in payload["rows"]:
         note = " (same run as + ARS + LGE)" if r["same_run_as_above"] else ""
+        w = r.get("warm_starts")  # absent in files written before it was recorded
+        warm = f"{w['warm']}/{w['runs']}" if w else ""
         lines.append(f"| {r['arm']}{note} | {tick[r['ars']]} | {tick[r['lge']]} | {tick[r['em']]} | "
-                     f"{fmt(r['success'])} | {r['delta_vs_full_points']:+.1f} |")
+                     f"{fmt(r['success'])} | {r['delta_vs_full_points']:+.1f} | {warm} |")
     lines += ["", "Success rate in percent, mean ± std over seeds of the mean over the tasks "
               f"({', '.join(payload['tasks'])}); the ARS column off with a reward means the binary reward. "
-              f"EM curriculum: {payload['curriculum']}."]
+              f"EM curriculum: {payload['curriculum']}; warm starts: EM runs that started from memory "
+              "entries rather than the SFT base."]
+    cold = [r["arm"] for r in payload["rows"] if r.get("warm_starts") and r["warm_starts"]["warm"] == 0]
+    if cold:
+        lines.append(f"No run of {', '.join(cold)} warm-started (no earlier task's adapted policy passed the "
+                     "memory's insertion threshold), so these rows ran the same computation as the same "
+                     "configuration without EM: their differences from it are run-to-run variation "
+                     "(same seed, not bit-reproducible on CPU), not an effect of EM.")
     return "\n".join(lines) + "\n"
 
 

@@ -64,7 +64,7 @@ README_FIELDS: dict[str, list[str]] = {
     "efficiency": ["rows", "rows[].arm", "rows[].iterations_to_target", "rows[].rollouts_to_target",
                    "rows[].reached", "rows[].ratio_vs_binary", "target_success", "criterion", "budget_iterations"],
     "ablation": ["rows", "rows[].arm", "rows[].ars", "rows[].lge", "rows[].em", "rows[].success",
-                 "rows[].success.mean", "rows[].success.std", "tasks"],
+                 "rows[].success.mean", "rows[].success.std", "rows[].warm_starts", "tasks"],
     "controls": ["rows", "rows[].group", "rows[].arm", "rows[].success", "rows[].success.mean",
                  "rows[].success.std", "rows[].rollouts", "tasks", "memory_seeding"],
     # the same list as ops/bench/protocols/decomposition.py's README_FIELDS (its smoke test checks both)
