@@ -92,7 +92,7 @@ def test_ablation_counts_warm_starts_and_says_when_em_never_acted():
     from ops.bench.protocols.ablation import markdown
 
     def row(arm, em, warm, runs=4):
-        return {"arm": arm, "ars": True, "lge": True, "em": em, "same_run_as_above": False,
+        return {"arm": arm, "config": arm, "ars": True, "lge": arm != "full - LGE", "em": em, "same_run_as_above": False,
                 "success": summarise([0.0, 0.1]), "delta_vs_full_points": 0.0,
                 "warm_starts": {"warm": warm, "runs": runs} if em else None}
 
@@ -101,6 +101,7 @@ def test_ablation_counts_warm_starts_and_says_when_em_never_acted():
     text = markdown(payload)
     assert "| 0/4 |" in text and "| 2/4 |" in text
     assert "No run of full warm-started" in text and "full - LGE" not in text.split("No run of")[1]
+    assert "(full 5.0 ± 5.0 vs full - EM 5.0 ± 5.0)." in text  # the cold EM row next to its EM-off twin
     payload["rows"][0]["warm_starts"]["warm"] = 1
     assert "No run of" not in markdown(payload)
 

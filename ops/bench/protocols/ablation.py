@@ -109,12 +109,18 @@ def markdown(payload: dict) -> str:
               f"({', '.join(payload['tasks'])}); the ARS column off with a reward means the binary reward. "
               f"EM curriculum: {payload['curriculum']}; warm starts: EM runs that started from memory "
               "entries rather than the SFT base."]
-    cold = [r["arm"] for r in payload["rows"] if r.get("warm_starts") and r["warm_starts"]["warm"] == 0]
+    cold = [r for r in payload["rows"] if r.get("warm_starts") and r["warm_starts"]["warm"] == 0]
     if cold:
-        lines.append(f"No run of {', '.join(cold)} warm-started (no earlier task's adapted policy passed the "
-                     "memory's insertion threshold), so these rows ran the same computation as the same "
-                     "configuration without EM: their differences from it are run-to-run variation "
-                     "(same seed, not bit-reproducible on CPU), not an effect of EM.")
+        # The EM-off twin of a cold EM row: the first row with the same reward and LGE and no EM.
+        twins = [(r, next((t for t in payload["rows"] if not t["em"] and t["config"] != "sft" and
+                           (t["ars"], t["lge"]) == (r["ars"], r["lge"])), None)) for r in cold]
+        pairs = "; ".join(f"{r['arm']} {fmt(r['success'])} vs {t['arm']} {fmt(t['success'])}"
+                          for r, t in twins if t is not None)
+        lines.append(f"No run of {', '.join(r['arm'] for r in cold)} warm-started (no earlier task's adapted "
+                     "policy passed the memory's insertion threshold), so these rows ran the same computation as "
+                     "the same configuration without EM: their differences from it are run-to-run variation "
+                     "(same seed, not bit-reproducible on CPU), not an effect of EM"
+                     + (f" ({pairs})." if pairs else "."))
     return "\n".join(lines) + "\n"
 
 
