@@ -10,7 +10,12 @@ over to the paper's setting:
 
 - a gain (points, a speed-up) is "reproduced" when its per-seed values are all on the paper's side
   (> 0 points, > 1x), "not reproduced" when all are on the other side or zero, "mixed" otherwise;
-- cross-task transfer is "reproduced" when the full method's success exceeds direct transfer's.
+- cross-task transfer is "reproduced" when the full method's success exceeds direct transfer's;
+- an ordering (ablation: the full method above each configuration missing one component;
+  controls: each component above its generic alternatives) is judged per comparison as a gain in
+  points, and is "reproduced" only when every comparison is. A comparison through the Experience
+  Memory is "undetermined" when no run of the EM arm warm-started: it then ran the same
+  computation as its EM-off twin, and the difference is run-to-run variation.
 """
 
 from __future__ import annotations
@@ -104,6 +109,58 @@ def _efficiency(results: dict) -> Measured:
     return Measured(f"{ratio['value']:.2f}x{bound}", "reproduced" if faster else "not reproduced")
 
 
+def _verdict_of_all(verdicts: list[str]) -> str:
+    if verdicts and all(v == verdicts[0] for v in verdicts):
+        return verdicts[0]
+    return "mixed" if verdicts else "undetermined"
+
+
+def _ordering(comparisons: list[tuple[str, dict | None, dict | None, str | None]]) -> Measured:
+    """(label, better row, worse row, why undetermined or None) -> one verdict over all of them."""
+    parts, verdicts = [], []
+    for label, better, worse, undetermined in comparisons:
+        if better is None or worse is None:
+            continue
+        per_seed = [100.0 * (a - b) for a, b in zip(better["success"]["values"], worse["success"]["values"])
+                    if a is not None and b is not None]
+        mean = f"{statistics.fmean(per_seed):+.1f}" if per_seed else "n/a"
+        verdict = "undetermined" if undetermined else _gain_verdict(per_seed, 0.0)
+        parts.append(f"{mean} points {label} ({undetermined or verdict})")
+        verdicts.append(verdict)
+    if not parts:
+        return Measured("n/a", "undetermined")
+    seeds = max(len(c[1]["success"]["values"]) for c in comparisons if c[1] is not None)
+    return Measured(f"{'; '.join(parts)}; {seeds} seed(s)", _verdict_of_all(verdicts))
+
+
+def _ablation(results: dict) -> Measured:
+    rows = {r["arm"]: r for r in results["rows"]}
+    full = rows.get("full")
+    warm = (full or {}).get("warm_starts")
+    no_em = (f"undetermined: no full-method run warm-started ({warm['warm']}/{warm['runs']})"
+             if warm and warm["warm"] == 0 else None)
+    return _ordering([("vs full - ARS", full, rows.get("full - ARS (binary reward)"), None),
+                      ("vs full - LGE", full, rows.get("full - LGE"), None),
+                      ("vs full - EM", full, rows.get("full - EM"), no_em)])
+
+
+def _controls(results: dict) -> Measured:
+    by_group: dict[str, dict[str, dict]] = {}
+    for r in results["rows"]:
+        by_group.setdefault(r["group"], {})[r["arm"]] = r
+    comparisons = []
+    for group, arms in by_group.items():
+        reference = next((r for r in arms.values() if r.get("reference")), None)
+        if reference is None:
+            continue
+        warm = reference.get("warm_starts")
+        cold = (f"undetermined: no {reference['arm']} run warm-started"
+                if warm == 0 and group == "retrieval" else None)
+        comparisons += [(f"{reference['arm']} vs {name}", reference, row, cold)
+                        for name, row in arms.items() if row is not reference]
+    return _ordering(comparisons)
+
+
 CLAIMS = (
     Claim("main", "LIBERO-Long: full method over the SFT base",
           lambda n: f"{n['libero_10_full_minus_sft_points']:+.1f} points", _main),
@@ -113,6 +170,11 @@ CLAIMS = (
           lambda n: f"{100 * n['direct_transfer_success']:.1f}% -> {100 * n['full_success']:.1f}%", _cross_task),
     Claim("efficiency", "Convergence speed-up of the full method over binary-reward GRPO",
           lambda n: f"{n['speedup_vs_binary']}x", _efficiency),
+    # The paper states these orderings, not numbers this project could quote (paper_numbers: None).
+    Claim("ablation", "Ablation: the full method above each configuration missing one of ARS, LGE, EM",
+          lambda n: "each removal lowers success", _ablation),
+    Claim("controls", "Controls at a matched budget: ARS, LGE and similarity retrieval above their alternatives",
+          lambda n: "each component above its alternatives", _controls),
 )
 
 

@@ -61,3 +61,36 @@ def test_efficiency_bounds_decide_the_verdict(tmp_path):
     assert write(0.8, "exact").verdict == "not reproduced"
     assert write(0.5, "upper").verdict == "not reproduced" and "upper bound" in write(0.5, "upper").text
     assert write(None, "unknown").verdict == "undetermined"
+
+
+def test_ablation_ordering_needs_every_removal_to_hurt_and_em_to_have_acted(tmp_path):
+    def write(full, warm, minus_ars=(0.0, 0.0), minus_lge=(0.0, 0.0), minus_em=(0.0, 0.0)):
+        rows = [{"arm": "full", "success": summarise(full), "warm_starts": {"warm": warm, "runs": 4}},
+                {"arm": "full - ARS (binary reward)", "success": summarise(minus_ars)},
+                {"arm": "full - LGE", "success": summarise(minus_lge)},
+                {"arm": "full - EM", "success": summarise(minus_em)}]
+        _write(tmp_path, "ablation", {"rows": rows})
+        return measured(_claim("ablation"), tmp_path)[0]
+
+    assert write([0.2, 0.1], warm=2).verdict == "reproduced"
+    result = write([0.2, 0.1], warm=0)  # EM never acted: its comparison cannot count
+    assert result.verdict == "mixed" and "undetermined: no full-method run warm-started (0/4)" in result.text
+    assert "+15.0 points vs full - ARS (reproduced)" in result.text and result.text.endswith("2 seed(s)")
+    assert write([0.0, 0.0], warm=2).verdict == "not reproduced"
+    assert write([0.2, 0.0], warm=2, minus_lge=(0.1, 0.1)).verdict == "mixed"
+
+
+def test_controls_compare_each_reference_with_its_group(tmp_path):
+    def row(group, arm, values, reference=False, warm=None):
+        return {"group": group, "arm": arm, "reference": reference, "success": summarise(values), "warm_starts": warm}
+
+    rows = [row("reward", "ars", [0.3, 0.3], True), row("reward", "uniform", [0.1, 0.2]),
+            row("exploration", "lge", [0.3, 0.4], True), row("exploration", "rnd", [0.2, 0.2]),
+            row("retrieval", "similarity", [0.5, 0.5], True, warm=4), row("retrieval", "random", [0.4, 0.4], warm=4)]
+    _write(tmp_path, "controls", {"rows": rows})
+    result = measured(_claim("controls"), tmp_path)[0]
+    assert result.verdict == "reproduced" and "ars vs uniform (reproduced)" in result.text
+    rows[4]["warm_starts"] = 0
+    _write(tmp_path, "controls", {"rows": rows})
+    result = measured(_claim("controls"), tmp_path)[0]
+    assert result.verdict == "mixed" and "undetermined: no similarity run warm-started" in result.text
