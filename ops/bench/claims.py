@@ -134,14 +134,16 @@ def _ordering(comparisons: list[tuple[str, dict | None, dict | None, str | None]
 
 
 def _ablation(results: dict) -> Measured:
-    rows = {r["arm"]: r for r in results["rows"]}
-    full = rows.get("full")
+    def row(ars: bool, lge: bool, em: bool) -> dict | None:  # by the components on, not the row's label
+        return next((r for r in results["rows"] if (r["ars"], r["lge"], r["em"]) == (ars, lge, em)), None)
+
+    full = row(True, True, True)
     warm = (full or {}).get("warm_starts")
     no_em = (f"undetermined: no full-method run warm-started ({warm['warm']}/{warm['runs']})"
              if warm and warm["warm"] == 0 else None)
-    return _ordering([("vs full - ARS", full, rows.get("full - ARS (binary reward)"), None),
-                      ("vs full - LGE", full, rows.get("full - LGE"), None),
-                      ("vs full - EM", full, rows.get("full - EM"), no_em)])
+    return _ordering([("vs full - ARS", full, row(False, True, True), None),
+                      ("vs full - LGE", full, row(True, False, True), None),
+                      ("vs full - EM", full, row(True, True, False), no_em)])
 
 
 def _controls(results: dict) -> Measured:
@@ -153,9 +155,8 @@ def _controls(results: dict) -> Measured:
         reference = next((r for r in arms.values() if r.get("reference")), None)
         if reference is None:
             continue
-        warm = reference.get("warm_starts")
-        cold = (f"undetermined: no {reference['arm']} run warm-started"
-                if warm == 0 and group == "retrieval" else None)
+        # warm_starts is a count only in the retrieval group (None elsewhere)
+        cold = f"undetermined: no {reference['arm']} run warm-started" if reference.get("warm_starts") == 0 else None
         comparisons += [(f"{reference['arm']} vs {name}", reference, row, cold)
                         for name, row in arms.items() if row is not reference]
     return _ordering(comparisons)

@@ -65,10 +65,11 @@ def test_efficiency_bounds_decide_the_verdict(tmp_path):
 
 def test_ablation_ordering_needs_every_removal_to_hurt_and_em_to_have_acted(tmp_path):
     def write(full, warm, minus_ars=(0.0, 0.0), minus_lge=(0.0, 0.0), minus_em=(0.0, 0.0)):
-        rows = [{"arm": "full", "success": summarise(full), "warm_starts": {"warm": warm, "runs": 4}},
-                {"arm": "full - ARS (binary reward)", "success": summarise(minus_ars)},
-                {"arm": "full - LGE", "success": summarise(minus_lge)},
-                {"arm": "full - EM", "success": summarise(minus_em)}]
+        rows = [{"arm": "full", "ars": True, "lge": True, "em": True, "success": summarise(full),
+                 "warm_starts": {"warm": warm, "runs": 4}},
+                {"arm": "full - ARS (binary reward)", "ars": False, "lge": True, "em": True, "success": summarise(minus_ars)},
+                {"arm": "full - LGE", "ars": True, "lge": False, "em": True, "success": summarise(minus_lge)},
+                {"arm": "full - EM", "ars": True, "lge": True, "em": False, "success": summarise(minus_em)}]
         _write(tmp_path, "ablation", {"rows": rows})
         return measured(_claim("ablation"), tmp_path)[0]
 

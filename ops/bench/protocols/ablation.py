@@ -62,7 +62,7 @@ def measure(ctx: BenchContext) -> dict:
     profile = ctx.profile
     tasks = profile.tasks(profile.long_suite)
     success: dict[str, dict[int, dict[str, float]]] = {}  # arm -> seed -> task -> success
-    warm: dict[str, list[int]] = {}  # EM arm -> [runs that warm-started, runs]
+    adapted: dict[str, list[dict]] = {}  # arm -> its adapt results (the EM rows count warm starts from them)
     for seed in ctx.seeds:
         base = sft_base(ctx, tasks, profile.demos_per_task, seed)
         success.setdefault("sft", {})[seed] = evaluate_arm(ctx, "sft", base, tasks, seed)["tasks"]
@@ -73,17 +73,15 @@ def measure(ctx: BenchContext) -> dict:
                     overrides["explorer"] = None
                 result = adapt_arm(ctx, arm, task, base, seed, **overrides)
                 success.setdefault(arm, {}).setdefault(seed, {})[task] = result["success_after"]
-                if em:
-                    counts = warm.setdefault(arm, [0, 0])
-                    counts[0] += int(warm_started(result))
-                    counts[1] += 1
+                adapted.setdefault(arm, []).append(result)
     rows, seen = [], set()
     for label, spec in ROWS.items():
         arm = "sft" if spec is None else arm_name(*spec)
         per_seed = success[arm]
         rows.append({"arm": label, "config": arm, "ars": bool(spec and spec[0] == "ars"), "lge": bool(spec and spec[1]),
                      "em": bool(spec and spec[2]), "same_run_as_above": arm in seen,
-                     "warm_starts": {"warm": warm[arm][0], "runs": warm[arm][1]} if arm in warm else None,
+                     "warm_starts": ({"warm": sum(map(warm_started, adapted[arm])), "runs": len(adapted[arm])}
+                                     if spec and spec[2] else None),
                      "success": summarise(sum(per_seed[s].values()) / len(tasks) for s in ctx.seeds),
                      "tasks": {t: summarise(per_seed[s][t] for s in ctx.seeds) for t in tasks}})
         seen.add(arm)
