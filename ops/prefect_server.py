@@ -45,7 +45,8 @@ def is_healthy(api_url: str, timeout: float = 2.0) -> bool:
 def ensure_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, timeout: float = 90.0) -> str:
     """Return the API URL of a healthy Prefect server, starting one in the background if needed.
 
-    The server outlives this process (it is the UI users keep open); ``stop_server`` ends it.
+    The server outlives this process (it is the UI users keep open); ``stop_server`` (``agentic-vla
+    ui --stop``) ends it.
     """
     quiet_prefect_environment()
     configured = os.environ.get("PREFECT_API_URL")
@@ -64,7 +65,7 @@ def ensure_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, timeout: f
             [sys.executable, "-m", "prefect", "server", "start", "--host", host, "--port", str(port)],
             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, start_new_session=True,
         )
-        (home / "server.pid").write_text(str(process.pid))
+        _pid_file(port).write_text(str(process.pid))
         deadline = time.monotonic() + timeout
         while not is_healthy(api_url):
             if process.poll() is not None:
@@ -81,17 +82,47 @@ def ui_url(api_url: str) -> str:
     return api_url[: -len("/api")] if api_url.endswith("/api") else api_url
 
 
-def stop_server() -> bool:
-    """Stop the server ``ensure_server`` started (if any); True if one was stopped."""
+def _pid_file(port: int) -> Path:
+    # One file per port: two commands on different ports (``--port``) each start a server, and a
+    # single shared file would forget the first one, which then could not be stopped.
+    return prefect_home() / f"server-{port}.pid"
+
+
+def _is_prefect_server(pid: int) -> bool:
+    """Whether ``pid`` is still a Prefect server (a stale pid file's number may name another process)."""
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:  # gone, or no /proc (macOS): fall back to "it is ours" only if it exists
+        try:
+            os.kill(pid, 0)
+        except OSError:
+            return False
+        return True
+    return b"prefect" in cmdline and b"server" in cmdline
+
+
+def stop_server(port: int | None = None) -> bool:
+    """Stop the server ``ensure_server`` started on ``port`` (every one it started if None).
+
+    True if at least one was stopped. Only servers this module started are touched: their pids
+    are in ``PREFECT_HOME/server-<port>.pid``; a server started by hand or named by
+    ``PREFECT_API_URL`` is left alone.
+    """
     import signal
 
-    pid_file = prefect_home() / "server.pid"
-    if not pid_file.exists():
-        return False
-    pid = int(pid_file.read_text())
-    pid_file.unlink()
-    try:
-        os.killpg(pid, signal.SIGTERM)
-    except ProcessLookupError:
-        return False
-    return True
+    home = prefect_home()
+    pid_files = [_pid_file(port)] if port is not None else sorted(home.glob("server*.pid"))  # server.pid: older versions' file
+    stopped = False
+    for pid_file in pid_files:
+        if not pid_file.exists():
+            continue
+        pid = int(pid_file.read_text())
+        pid_file.unlink()
+        if not _is_prefect_server(pid):
+            continue
+        try:
+            os.killpg(pid, signal.SIGTERM)
+        except ProcessLookupError:
+            continue
+        stopped = True
+    return stopped

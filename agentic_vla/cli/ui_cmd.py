@@ -9,7 +9,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("ui", help="start or point at the local Prefect server (UI address)",
                               description="Ensure a Prefect server on 127.0.0.1 and print its UI address. "
                                           "Set PREFECT_API_URL to use another server.")
-    p.add_argument("--stop", action="store_true", help="stop the server this tool started")
+    p.add_argument("--stop", action="store_true", help="stop every Prefect server agentic-vla started (servers outlive the commands that start them, so the UI stays up)")
     add_server_options(p)
     p.set_defaults(func=run)
 

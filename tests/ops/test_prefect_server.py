@@ -39,8 +39,26 @@ def test_ensure_server_starts_a_loopback_server_and_stops_it(tmp_path, monkeypat
         finally:
             disconnect_prefect()
     finally:
-        stopped = prefect_server.stop_server()
+        stopped = prefect_server.stop_server(port)
     assert stopped
+    assert not (tmp_path / "prefect" / f"server-{port}.pid").exists()
+
+
+def test_stop_server_leaves_a_process_that_is_not_a_prefect_server_alone(tmp_path, monkeypatch):
+    # A stale pid file whose number the OS gave to another process must not kill that process.
+    import subprocess
+    import sys
+
+    monkeypatch.setenv("PREFECT_HOME", str(tmp_path))
+    bystander = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], start_new_session=True)
+    try:
+        (tmp_path / "server-4999.pid").write_text(str(bystander.pid))
+        assert prefect_server.stop_server() is False
+        assert bystander.poll() is None
+        assert not (tmp_path / "server-4999.pid").exists()
+    finally:
+        bystander.kill()
+        bystander.wait()
 
 
 def test_a_configured_server_that_is_down_is_a_clear_error(monkeypatch):
