@@ -7,7 +7,10 @@ so the engine keeps every core stepping physics:
   ``fork`` is not safe, so workers are started with ``spawn``) and caches one per task;
 * the learner process holds the only copy of the policy and batches the observations of whichever
   workers are ready into one ``policy.act`` call; a worker that is busy resetting never stalls the
-  others (dispatch is asynchronous, not lock-step);
+  others (dispatch is asynchronous, not lock-step). Which episodes share a batch therefore depends
+  on timing, so every episode samples its actions from its own generator, seeded like its
+  environment from (run seed, request index): an episode's draws do not depend on the worker
+  that ran it, on its batch neighbours, or on how many workers there are;
 * a worker runs a whole action chunk (``n_action_steps`` actions) per round trip;
 * critics run where the simulator is: a progress critic (``critic=CriticConfig``) and an
   exploration critic (``explorer=ExplorationConfig``) are built once per worker from their
@@ -332,11 +335,10 @@ class RolloutEngine:
         self.temperature = temperature
         self.greedy = greedy
         self.seed = seed
-        self.generator = torch.Generator().manual_seed(seed)
         self.suggestion_fn = suggestion_fn
         self.critic = critic
         self.explorer = explorer
-        self._runs = 0  # run calls so far: each run's exploration draws differ, and are reproducible
+        self._runs = 0  # run calls so far: without a run seed, each run's draws differ, reproducibly
         self.stats = RolloutStats()  # timing counters, read by ops/bench/rollout_throughput.py
         setup = _WorkerSetup(self.env_config, critic, explorer, check_interval)
         n = max(1, workers)
@@ -354,11 +356,16 @@ class RolloutEngine:
         self.workers = []
 
     def run(self, requests: list[EpisodeRequest], progress: Callable[[Episode], None] | None = None,
-            recent_reward: float | None = None) -> list[Episode]:
+            recent_reward: float | None = None, seed: int | None = None) -> list[Episode]:
         """Run every request; episodes come back in request order.
 
         ``recent_reward`` is R_bar, the mean reward of the previous iteration (None before the
         first): with an explorer, it sets how often suggestions are acted on.
+
+        ``seed`` is this run's seed: request ``i``'s environment, exploration and action draws all
+        derive from (``seed``, ``i``), so the same seed gives the same episodes whatever ran before
+        (a resumed training loop passes its iteration's seed). Without it, the engine's seed and
+        the number of earlier ``run`` calls stand in.
         """
         from agentic_vla.policy import collate
 
@@ -370,7 +377,9 @@ class RolloutEngine:
                                   f"but {len(missing)} request(s) ({missing[0]}, ...) have no subgoals")
         p = self.explorer.probability(recent_reward) if self.explorer is not None else 0.0
         run_id, self._runs = self._runs, self._runs + 1
+        run_key = [seed] if seed is not None else [self.seed, run_id]
         pending = deque(enumerate(requests))
+        generators: dict[int, torch.Generator] = {}  # request index -> its action-sampling generator
         results: list[Episode | None] = [None] * len(requests)
         # worker -> (request index, episode, last obs, suggestion in force) while it runs an episode
         active: dict[int, tuple[int, Episode, dict | None, str | None]] = {}
@@ -380,10 +389,12 @@ class RolloutEngine:
             if not pending:
                 return
             index, request = pending.popleft()
-            # One seed per (engine seed, run, request): draws do not depend on which worker runs it.
-            seed = int(np.random.SeedSequence([self.seed, run_id, index]).generate_state(1)[0])
+            # One seed per (run, request): draws do not depend on which worker runs it.
+            env_seed = int(np.random.SeedSequence([*run_key, index]).generate_state(1)[0])
+            action_seed = int(np.random.SeedSequence([*run_key, index, 1]).generate_state(1)[0])
+            generators[index] = torch.Generator().manual_seed(action_seed)
             # The tag stays here: it is the caller's, and need not be picklable.
-            self._send(w, "reset", replace(request, tag=None), p, seed)
+            self._send(w, "reset", replace(request, tag=None), p, env_seed)
             active[w] = (index, None, None, None)
             awaiting[w] = "reset"
 
@@ -427,7 +438,7 @@ class RolloutEngine:
                         active[w] = (index, episode, obs, suggestion)
                         needs_action.append(w)
             if needs_action:
-                self._act(needs_action, active, awaiting, collate)
+                self._act(needs_action, active, awaiting, collate, generators)
         self.stats.run_s += time.perf_counter() - started
         return results  # type: ignore[return-value]
 
@@ -445,9 +456,10 @@ class RolloutEngine:
         return [conns[c] for c in wait(list(conns))]
 
     @torch.no_grad()
-    def _act(self, worker_ids, active, awaiting, collate) -> None:
+    def _act(self, worker_ids, active, awaiting, collate, generators: dict[int, torch.Generator]) -> None:
         t0 = time.perf_counter()
         episodes = [active[w][1] for w in worker_ids]
+        episode_generators = [generators[active[w][0]] for w in worker_ids]
         observations = [active[w][2] for w in worker_ids]
         suggestions = None
         if self.explorer is not None:  # computed in the worker, next to the scene
@@ -456,7 +468,7 @@ class RolloutEngine:
             suggestions = [self.suggestion_fn(ep, obs) for ep, obs in zip(episodes, observations)]
         batch = collate(observations, [list(ep.object_names) for ep in episodes],
                         [ep.instruction for ep in episodes], suggestions)
-        out = self.policy.act(batch, temperature=self.temperature, greedy=self.greedy, generator=self.generator)
+        out = self.policy.act(batch, temperature=self.temperature, greedy=self.greedy, generator=episode_generators)
         n_steps = int(getattr(self.policy.config, "n_action_steps", out.actions.shape[1]))
         actions = out.actions[:, :n_steps].cpu().numpy()
         tokens = out.tokens.cpu().numpy()

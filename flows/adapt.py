@@ -18,10 +18,9 @@ starting policy, after the warm start):
 A checkpoint is written to a temporary folder and renamed, so the newest complete one is the
 state to resume from: a run killed at iteration k, started again with the same ``run_dir``,
 carries on with iteration k (a ``NNNN.partial`` folder the kill left behind is removed on
-resume). Each iteration draws its initial states, sampling noise and minibatch
-order from a seed derived from (``seed``, iteration), so a resumed iteration starts the groups
-where an uninterrupted one would; the exploration draws also count the engine's runs, which
-restart with the process.
+resume). Each iteration draws its initial states, environment and exploration draws, action
+sampling noise and minibatch order from a seed derived from (``seed``, iteration), so a resumed
+iteration runs the rollouts an uninterrupted one would.
 """
 
 from __future__ import annotations
@@ -92,10 +91,9 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
     with make_engine(policy, config) as engine:
         for i in range(state.iteration, config.iterations):
             seed = iteration_seed(config.seed, i)
-            engine.generator.manual_seed(seed)
             requests = group_requests(config, tracker, i, seed)
             # LGE: suggestions with p = p_max exp(-lambda R_bar) (agentic_vla/critics/exploration.py).
-            episodes = rollouts(engine, config, run_dir, requests, state.rewards, i)
+            episodes = rollouts(engine, config, run_dir, requests, state.rewards, i, seed)
             # ARS: R = sum_k w_k Delta_k, w_k = 1 - c_k, or a control's weights (tasks/reward.py).
             batch = compute_rewards_task([e.success for e in episodes],
                                          [e.progress for e in episodes] if config.reward.needs_critic else None,
@@ -199,7 +197,7 @@ def group_init_states(config: AdaptRunConfig, seed: int) -> list[int]:
 
 
 def rollouts(engine: RolloutEngine, config: AdaptRunConfig, run_dir: Path, requests: list[EpisodeRequest],
-             previous_rewards: list[float] | None, iteration: int) -> list[Episode]:
+             previous_rewards: list[float] | None, iteration: int, seed: int) -> list[Episode]:
     if config.rollout_backend == "dask":
         try:  # imported here: the Dask stack is needed only by runs that ask for it
             from flows.dask_rollouts import submit_rollouts
@@ -210,8 +208,8 @@ def rollouts(engine: RolloutEngine, config: AdaptRunConfig, run_dir: Path, reque
         return submit_rollouts(policy_dir=str(checkpoint_dir(run_dir, iteration) / "policy"), requests=requests,
                                config=config, previous_rewards=previous_rewards, iteration=iteration)
     if engine.explorer is not None:
-        return explore_rollouts_task(engine, requests, previous_rewards, iteration)
-    return rollouts_task(engine, requests, iteration)
+        return explore_rollouts_task(engine, requests, previous_rewards, iteration, seed)
+    return rollouts_task(engine, requests, iteration, seed)
 
 
 def evaluate_checkpoint(config: AdaptRunConfig, run_dir: Path, iteration: int, when: str) -> dict:
@@ -305,8 +303,9 @@ def resume_task(run_dir: Path) -> tuple[object | None, LoopState | None]:
 
 
 @task(name="rollouts", cache_policy=NO_CACHE, task_run_name="rollouts ({iteration})")
-def rollouts_task(engine: RolloutEngine, requests: list[EpisodeRequest], iteration: int = 0) -> list[Episode]:
-    return engine.run(requests)
+def rollouts_task(engine: RolloutEngine, requests: list[EpisodeRequest], iteration: int = 0,
+                  seed: int | None = None) -> list[Episode]:
+    return engine.run(requests, seed=seed)
 
 
 @task(name="checkpoint", cache_policy=NO_CACHE, task_run_name="checkpoint {state.iteration}")

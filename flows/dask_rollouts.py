@@ -92,11 +92,10 @@ def run_group(policy_dir: str, requests: list[EpisodeRequest], config, previous_
     local = copy.copy(config)
     local.workers, local.seed = 0, seed
     with make_engine(policy, local) as engine:
-        engine.generator.manual_seed(seed)
         if engine.explorer is not None:
-            episodes = explore_rollouts(engine, requests, previous_rewards)
+            episodes = explore_rollouts(engine, requests, previous_rewards, seed)
         else:
-            episodes = engine.run(requests)
+            episodes = engine.run(requests, seed=seed)
     worker, host, pid = _where()
     return GroupRollout(group, episodes, worker, host, pid, time.perf_counter() - start, {"group_seed": seed})
 

@@ -40,18 +40,20 @@ def suggestion_rows(episodes: Sequence[Episode], limit: int = 20) -> list[dict]:
 
 
 def explore_rollouts(engine: RolloutEngine, requests: list[EpisodeRequest],
-                     previous_rewards: Sequence[float] | None = None) -> list[Episode]:
-    """Run training rollouts on an engine built with ``explorer=ExplorationConfig(...)``."""
+                     previous_rewards: Sequence[float] | None = None, seed: int | None = None) -> list[Episode]:
+    """Run training rollouts on an engine built with ``explorer=ExplorationConfig(...)``; ``seed``
+    is the run seed ``RolloutEngine.run`` derives every episode's draws from."""
     if engine.explorer is None:
         raise ValueError("explore_rollouts needs an engine built with explorer=ExplorationConfig(...); "
                          "for rollouts without LGE call engine.run directly")
-    return engine.run(requests, recent_reward=recent_reward(previous_rewards))
+    return engine.run(requests, recent_reward=recent_reward(previous_rewards), seed=seed)
 
 
 @task(name="explore", cache_policy=NO_CACHE, task_run_name="rollouts with LGE ({iteration})")
 def explore_rollouts_task(engine: RolloutEngine, requests: list[EpisodeRequest],
-                          previous_rewards: list[float] | None = None, iteration: int = 0) -> list[Episode]:
-    episodes = explore_rollouts(engine, requests, previous_rewards)
+                          previous_rewards: list[float] | None = None, iteration: int = 0,
+                          seed: int | None = None) -> list[Episode]:
+    episodes = explore_rollouts(engine, requests, previous_rewards, seed)
     p = engine.explorer.probability(recent_reward(previous_rewards))
     publish_table(suggestion_rows(episodes), f"suggestions-{iteration}",
                   f"iteration {iteration}: suggestions acted on (p = {p:.2f})")

@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -41,7 +42,7 @@ from torch import nn
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.batch import PolicyInput
 from agentic_vla.policy.configuration_tiny_vla import TinyVLAConfig
-from agentic_vla.policy.protocol import ActOutput
+from agentic_vla.policy.protocol import ActOutput, uniform_noise
 from agentic_vla.policy.tokenizer import ActionTokenizer
 from agentic_vla.text_encoder import TextEncoder, get_text_encoder
 
@@ -261,15 +262,19 @@ class TinyVLAPolicy(nn.Module):
 
     @torch.no_grad()
     def act(self, batch: PolicyInput, temperature: float = 1.0, greedy: bool = False,
-            generator: torch.Generator | None = None) -> ActOutput:
-        """Sample a chunk per sample. Log-probs are under softmax(logits / temperature), greedy or not."""
+            generator: torch.Generator | Sequence[torch.Generator] | None = None) -> ActOutput:
+        """Sample a chunk per sample. Log-probs are under softmax(logits / temperature), greedy or not.
+
+        ``generator``: one for the whole batch, or a sequence of one per sample (what the rollout
+        engine passes, so that a sample's draws do not depend on its batch neighbours).
+        """
         log_probs = self.token_log_probs(batch, temperature)
         if greedy:
             tokens = log_probs.argmax(dim=-1)
         else:
             # Gumbel-max: argmax(log p + Gumbel noise) is an exact categorical sample, and 2-3x faster
             # on CPU than torch.multinomial over B*H*7 rows.
-            uniform = torch.rand(log_probs.shape, generator=generator, device=log_probs.device)
+            uniform = uniform_noise(log_probs.shape, generator, log_probs.device)
             gumbel = -torch.log(-torch.log(uniform.clamp_(min=torch.finfo(uniform.dtype).tiny)))
             tokens = (log_probs + gumbel).argmax(dim=-1)
         return ActOutput(

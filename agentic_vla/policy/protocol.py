@@ -17,7 +17,8 @@ How a larger VLA (e.g. OpenVLA-OFT on a GPU) plugs in, without touching the flow
    model's own tokenizer), the object-centric state, and uint8 camera images (resize and normalise
    them as the vision backbone expects; collate keeps every key in ``image_keys``). Map the
    model's action-token logits to shape (B, H, action_dim, n_bins) and everything else follows:
-   ``act`` samples from ``softmax(logits / temperature)`` (argmax when greedy) and ``log_prob``
+   ``act`` samples from ``softmax(logits / temperature)`` (argmax when greedy; draw the noise with
+   ``uniform_noise``, which takes the rollout engine's one generator per sample) and ``log_prob``
    gathers ``log_softmax(logits / temperature)`` at the given tokens. For OpenVLA the 256 action
    bins are the last 256 entries of the Llama vocabulary: slice those logits before the softmax so
    that log-probabilities are over the action bins only (what SimpleVLA-RL does).
@@ -35,7 +36,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Protocol, runtime_checkable
+from typing import Any, Iterator, Protocol, Sequence, runtime_checkable
 
 import torch
 
@@ -58,9 +59,10 @@ class VLAPolicy(Protocol):
         batch: PolicyInput,
         temperature: float = 1.0,
         greedy: bool = False,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | Sequence[torch.Generator] | None = None,
     ) -> ActOutput:
-        """Sample one action chunk per sample (no gradient)."""
+        """Sample one action chunk per sample (no gradient). ``generator``: one for the batch, or one
+        per sample (the rollout engine's, so that a sample's draws ignore its batch neighbours)."""
 
     def log_prob(self, batch: PolicyInput, tokens: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
         """Differentiable (B, H, action_dim) log-probabilities of ``tokens`` under softmax(logits / T)."""
@@ -82,3 +84,17 @@ class VLAPolicy(Protocol):
 
     @classmethod
     def load(cls, directory: str | Path) -> "VLAPolicy": ...
+
+
+def uniform_noise(shape: torch.Size | tuple[int, ...], generator: torch.Generator | Sequence[torch.Generator] | None,
+                  device: torch.device | str = "cpu") -> torch.Tensor:
+    """U(0, 1) noise of ``shape`` (B, ...): from one generator, or row b from ``generator[b]``.
+
+    With one generator per row, row b's values are the same whatever the other rows are, which
+    is what makes an episode's sampled actions independent of the batch it happened to share.
+    """
+    if generator is None or isinstance(generator, torch.Generator):
+        return torch.rand(shape, generator=generator, device=device)
+    if len(generator) != shape[0]:
+        raise ValueError(f"{len(generator)} generators for a batch of {shape[0]}: pass one per sample")
+    return torch.stack([torch.rand(tuple(shape[1:]), generator=g) for g in generator]).to(device)
