@@ -43,9 +43,12 @@ def test_main_gain_is_paired_by_seed_and_judged_by_direction(tmp_path):
 
 def test_oneshot_averages_suites_and_cross_task_compares_arms(tmp_path):
     rows = _suite_rows("libero_10", [0.0, 0.0], [0.2, 0.0]) + _suite_rows("libero_object", [0.1, 0.1], [0.1, 0.3])
-    _write(tmp_path, "oneshot", {"suites": ["libero_10", "libero_object"], "rows": rows})
+    # The extra robosuite suite is in the table, not in the paper's LIBERO mean.
+    rows += _suite_rows("robosuite", [0.5, 0.5], [0.0, 0.0])
+    _write(tmp_path, "oneshot", {"suites": ["libero_10", "libero_object", "robosuite"], "rows": rows})
     result = measured(_claim("oneshot"), tmp_path)[0]
     assert result.verdict == "reproduced" and "+10.0 ± 0.0 points" in result.text
+    assert "robosuite" not in result.text
     _write(tmp_path, "cross_task", {"rows": [{"arm": "direct", "success": summarise([0.0, 0.1])},
                                              {"arm": "full", "success": summarise([0.0, 0.1])}]})
     result = measured(_claim("cross_task"), tmp_path)[0]
