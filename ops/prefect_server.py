@@ -111,15 +111,17 @@ def stop_server(port: int | None = None) -> bool:
     import signal
 
     home = prefect_home()
-    pid_files = [_pid_file(port)] if port is not None else sorted(home.glob("server*.pid"))  # server.pid: older versions' file
+    # "server*.pid" also matches "server.pid", the single file of earlier versions.
+    pid_files = [_pid_file(port)] if port is not None else sorted(home.glob("server*.pid"))
     stopped = False
     for pid_file in pid_files:
         if not pid_file.exists():
             continue
-        pid = int(pid_file.read_text())
+        text = pid_file.read_text().strip()
         pid_file.unlink()
-        if not _is_prefect_server(pid):
-            continue
+        if not text.isdigit() or not _is_prefect_server(int(text)):
+            continue  # a damaged file or a stale pid: nothing of ours to stop
+        pid = int(text)
         try:
             os.killpg(pid, signal.SIGTERM)
         except ProcessLookupError:

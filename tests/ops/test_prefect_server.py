@@ -53,9 +53,10 @@ def test_stop_server_leaves_a_process_that_is_not_a_prefect_server_alone(tmp_pat
     bystander = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], start_new_session=True)
     try:
         (tmp_path / "server-4999.pid").write_text(str(bystander.pid))
+        (tmp_path / "server-5000.pid").write_text("half a pid")  # a damaged file is dropped, not an error
         assert prefect_server.stop_server() is False
         assert bystander.poll() is None
-        assert not (tmp_path / "server-4999.pid").exists()
+        assert not list(tmp_path.glob("server*.pid"))
     finally:
         bystander.kill()
         bystander.wait()

@@ -76,7 +76,8 @@ def test_sampling_is_reproducible_with_a_generator(policy, batch):
 def test_one_generator_per_sample_makes_a_samples_draws_independent_of_its_batch(policy, batch):
     # The rollout engine batches whichever episodes are ready, so batch membership is timing: with
     # one generator per sample, sample 2 draws the same tokens alone as beside three others.
-    together = policy.act(batch, temperature=1.2, generator=[torch.Generator().manual_seed(s) for s in (10, 11, 12, 13)])
+    generators = [torch.Generator().manual_seed(s) for s in (10, 11, 12, 13)]
+    together = policy.act(batch, temperature=1.2, generator=generators)
     alone = policy.act(batch.select(torch.tensor([2])), temperature=1.2, generator=[torch.Generator().manual_seed(12)])
     assert torch.equal(together.tokens[2:3], alone.tokens)
     assert not torch.equal(together.tokens[1], together.tokens[2])
