@@ -86,9 +86,8 @@ def _main(results: dict) -> Measured:
 def _oneshot(results: dict) -> Measured:
     # The paper's +28.5 is over LIBERO suites: the extra robosuite suite is reported in the table
     # but kept out of the claim's mean.
-    rows = [r for r in results["rows"] if str(r.get("suite", "")).startswith("libero")]
-    gains = _paired_points(rows, None, "full")
     suites = [s for s in results.get("suites", []) if s.startswith("libero")]
+    gains = _paired_points([r for r in results["rows"] if r.get("suite") in suites], None, "full")
     return _points_measured(gains, "mean over " + ", ".join(suites))
 
 

@@ -117,7 +117,8 @@ def markdown(payload: dict) -> str:
         lines.append(f"No run of {', '.join(r['arm'] for r in cold)} warm-started (no earlier task's adapted "
                      "policy passed the memory's insertion threshold), so these rows ran the same computation as "
                      "the same configuration without EM: their differences from it are run-to-run variation "
-                     "(same seed, not bit-reproducible on CPU), not an effect of EM"
+                     "(same seed; docs/benchmarks.md, \"Same seed, same rollouts\", says when a seed repeats a run), "
+                     "not an effect of EM"
                      + (f" ({pairs})." if pairs else "."))
     return "\n".join(lines) + "\n"
 
