@@ -102,9 +102,16 @@ def _cross_task(results: dict) -> Measured:
 
 
 def _efficiency(results: dict) -> Measured:
-    full = next((r for r in results["rows"] if r["arm"] == "full"), None)
+    rows = {r["arm"]: r for r in results["rows"]}
+    full = rows.get("full")
     if full is None or full["ratio_vs_binary"]["value"] is None:
-        return Measured("n/a (neither or only one arm reached the target)", "undetermined")
+        # Say how far each arm got, so "n/a" reads as "nobody reached it" or "one arm did".
+        reached = [f"{arm} {rows[arm]['reached']['runs']}/{rows[arm]['reached']['of']}"
+                   for arm in ("binary", "full") if arm in rows and "reached" in rows[arm]]
+        within = f" within {results['budget_iterations']} iterations" if "budget_iterations" in results else ""
+        detail = (f"runs that reached the target{within}: {', '.join(reached)}" if reached
+                  else "an arm has runs that never reached the target")
+        return Measured(f"n/a ({detail})", "undetermined")
     ratio = full["ratio_vs_binary"]
     bound = {"exact": "", "lower": " (lower bound: binary never reached the target)",
              "upper": " (upper bound: the full method never reached the target)"}.get(ratio["bound"], "")

@@ -64,6 +64,11 @@ def test_efficiency_bounds_decide_the_verdict(tmp_path):
     assert write(0.8, "exact").verdict == "not reproduced"
     assert write(0.5, "upper").verdict == "not reproduced" and "upper bound" in write(0.5, "upper").text
     assert write(None, "unknown").verdict == "undetermined"
+    _write(tmp_path, "efficiency", {"budget_iterations": 25, "rows": [
+        {"arm": "binary", "reached": {"runs": 0, "of": 2}, "ratio_vs_binary": {"value": None, "bound": "unknown"}},
+        {"arm": "full", "reached": {"runs": 1, "of": 2}, "ratio_vs_binary": {"value": None, "bound": "unknown"}}]})
+    result = measured(_claim("efficiency"), tmp_path)[0]
+    assert result.verdict == "undetermined" and "within 25 iterations: binary 0/2, full 1/2" in result.text
 
 
 def test_ablation_ordering_needs_every_removal_to_hurt_and_em_to_have_acted(tmp_path):
