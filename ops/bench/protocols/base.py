@@ -688,7 +688,10 @@ def bar_plot(groups: Sequence[str], series: dict[str, Sequence[dict]], path: Pat
         means = [scale * (v["mean"] or 0.0) if v else 0.0 for v in values]
         stds = [scale * (v["std"] or 0.0) if v else 0.0 for v in values]
         ax.bar(x + (i - (len(series) - 1) / 2) * width, means, width, yerr=stds, capsize=3, label=name)
-    ax.set_xticks(x, groups, rotation=15 if len(groups) > 4 else 0)
+    if len(groups) > 4:  # long labels overlap when centred; anchor them at their bar instead
+        ax.set_xticks(x, groups, rotation=30, ha="right", rotation_mode="anchor")
+    else:
+        ax.set_xticks(x, groups)
     ax.set_ylabel(ylabel)
     if title:
         ax.set_title(title)
