@@ -103,3 +103,13 @@ def test_controls_compare_each_reference_with_its_group(tmp_path):
     _write(tmp_path, "controls", {"rows": rows})
     result = measured(_claim("controls"), tmp_path)[0]
     assert result.verdict == "mixed" and "undetermined: no similarity run warm-started" in result.text
+    # one neighbour task stored per seed: random and similarity retrieval pick the same single entry
+    rows[4]["warm_starts"] = 4
+    seeding = {"per_seed": {"0": {"runs": [{"memory_entry": 1}]}, "1": {"runs": [{"memory_entry": 1}]}}}
+    _write(tmp_path, "controls", {"rows": rows, "memory_seeding": seeding})
+    result = measured(_claim("controls"), tmp_path)[0]
+    assert "similarity vs random (undetermined: the seeded memory held 1 entry per seed" in result.text
+    assert result.verdict == "mixed"
+    seeding["per_seed"]["0"]["runs"].append({"memory_entry": 2})
+    _write(tmp_path, "controls", {"rows": rows, "memory_seeding": seeding})
+    assert "similarity vs random (reproduced)" in measured(_claim("controls"), tmp_path)[0].text

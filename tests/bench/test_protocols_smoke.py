@@ -106,6 +106,20 @@ def test_ablation_counts_warm_starts_and_says_when_em_never_acted():
     assert "No run of" not in markdown(payload)
 
 
+def test_controls_says_when_a_single_entry_memory_cannot_separate_the_retrievals():
+    from ops.bench.protocols.controls import markdown
+
+    rows = [{"group": "retrieval", "arm": arm, "reference": arm == "similarity", "success": summarise([0.0, 0.0]),
+             "rollouts": 48, "warm_starts": 2, "runs": 2} for arm in ("similarity", "random")]
+    seeding = {"neighbour_tasks": ["libero_10/1"], "how": "adapt on neighbour tasks",
+               "per_seed": {"0": {"runs": [{"task": "libero_10/1", "memory_entry": 1}]},
+                            "1": {"runs": [{"task": "libero_10/1", "memory_entry": 1}]}}}
+    payload = {"suite": "libero_10", "tasks": ["libero_10/0"], "rows": rows, "memory_seeding": seeding}
+    assert "memory held 1 entry, so random and similarity retrieval warm-started from the same weights" in markdown(payload)
+    seeding["per_seed"]["1"]["runs"].append({"task": "libero_10/2", "memory_entry": 2})
+    assert "cannot tell them apart" not in markdown(payload)
+
+
 def test_paper_numbers_only_where_stated():
     from ops.bench.paper_numbers import paper_numbers
 
@@ -165,6 +179,12 @@ def test_protocol_smoke_writes_every_readme_field(prefect_harness, make_ctx, pro
         assert claim.measure(data["results"]).verdict in ("reproduced", "not reproduced", "mixed", "undetermined")
     if protocol == "suggestions":  # the recipe that works (docs/lge.md) is measured next to the two that do not
         assert [r["variant"] for r in data["results"]["rows"][::5]] == ["plain", "relabel", "recipe"]
+    if protocol == "controls":  # exploration "none" has reward "ars"'s settings, so it is that run, not a second one
+        rows = {(r["group"], r["arm"]): r for r in data["results"]["rows"]}
+        assert rows["exploration", "none"]["success"] == rows["reward", "ars"]["success"]
+        assert sorted(p.name for p in (ctx.work_dir / "arms").iterdir()) == sorted(
+            {"memory-seeding"} | {module._arm_key(g, a) for g, arms in module.GROUPS.items() for a in arms})
+        assert len(list((ctx.work_dir / "arms").iterdir())) == 10
     assert data["results"] == json.loads(json.dumps(payload, default=float))
     for key in ("command", "versions", "machine", "wall_time_s", "profile", "cuts", "backends", "paper", "plots",
                 "runs", "resumed"):

@@ -65,7 +65,9 @@ def split_tasks(profile) -> tuple[list[str], list[str]]:
 
 
 def _arm_key(group: str, arm: str) -> str:
-    return "ars" if (group, arm) == ("exploration", "none") else f"{group}-{arm}"
+    """The run directory of an arm; the exploration group's "none" has the reward group's ars
+    settings, so both name that one run."""
+    return "reward-ars" if (group, arm) == ("exploration", "none") else f"{group}-{arm}"
 
 
 def plan(profile) -> int:
@@ -158,8 +160,12 @@ def markdown(payload: dict) -> str:
     seeding = payload["memory_seeding"]
     lines += ["", "Success rate in percent, mean ± std over seeds of the mean over the target tasks "
               f"({', '.join(payload['tasks'])}). Reward arms run without LGE and EM; exploration arms with the ARS "
-              "reward and without EM (\"none\" is the reward group's ars run); retrieval arms with ARS + LGE + EM. "
+              "reward and without EM (\"none\" has the reward group's ars settings); retrieval arms with ARS + LGE + EM. "
               f"Retrieval memory: {seeding['how']} (neighbour tasks: {', '.join(seeding['neighbour_tasks']) or 'none'})."]
+    sizes = [sum(run["memory_entry"] is not None for run in s["runs"]) for s in seeding["per_seed"].values()]
+    if sizes and max(sizes) <= 1:
+        lines[-1] += (f" Each seed's memory held {max(sizes)} entry, so random and similarity retrieval warm-started "
+                      "from the same weights: this profile cannot tell them apart.")
     return "\n".join(lines) + "\n"
 
 
