@@ -49,7 +49,10 @@ GROUPS: dict[str, dict[str, dict]] = {
     },
 }
 REFERENCE = {"reward": "ars", "exploration": "lge", "retrieval": "similarity"}  # the method's choice per group
-SEED_TASKS = {"smoke": 1, "quick": 1, "paper": 3}  # neighbour tasks that seed the retrieval memory
+# Neighbour tasks that seed the retrieval memory. Similarity and random retrieval can differ in
+# which entries they mix only when the memory holds more than the warm start's k (3); smoke and
+# quick seed one (their budget), so there both warm-start from that one entry (Table 6 says so).
+SEED_TASKS = {"smoke": 1, "quick": 1, "paper": 5}
 
 
 def split_tasks(profile) -> tuple[list[str], list[str]]:
