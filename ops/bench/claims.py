@@ -156,15 +156,13 @@ def _ablation(results: dict) -> Measured:
                       ("vs full - EM", full, row(True, True, False), no_em)])
 
 
-def _single_entry_memory(results: dict) -> str | None:
-    """Why similarity vs random retrieval compares nothing, when every seed's seeded memory held at
-    most one entry: both then warm-start from that entry with weight 1, i.e. from the same weights."""
+def single_entry_seeded_memory(results: dict) -> int | None:
+    """The entries each seed's seeded memory held (controls), when none held more than one, else
+    None. Similarity and random retrieval then warm-start from that entry with weight 1, i.e. from
+    the same weights, and their comparison says nothing."""
     per_seed = results.get("memory_seeding", {}).get("per_seed", {})
     sizes = [sum(run.get("memory_entry") is not None for run in seeding.get("runs", [])) for seeding in per_seed.values()]
-    if sizes and max(sizes) <= 1:
-        return (f"undetermined: the seeded memory held {max(sizes)} entry per seed, so both retrievals "
-                "started from the same weights")
-    return None
+    return max(sizes) if sizes and max(sizes) <= 1 else None
 
 
 def _controls(results: dict) -> Measured:
@@ -178,8 +176,9 @@ def _controls(results: dict) -> Measured:
             continue
         # warm_starts is a count only in the retrieval group (None elsewhere)
         cold = f"undetermined: no {reference['arm']} run warm-started" if reference.get("warm_starts") == 0 else None
-        if group == "retrieval" and cold is None:
-            cold = _single_entry_memory(results)
+        if group == "retrieval" and cold is None and (size := single_entry_seeded_memory(results)) is not None:
+            cold = (f"undetermined: the seeded memory held {size} entry per seed, so both retrievals started "
+                    "from the same weights")
         comparisons += [(f"{reference['arm']} vs {name}", reference, row, cold)
                         for name, row in arms.items() if row is not reference]
     return _ordering(comparisons)

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from prefect import flow
 
+from ops.bench.claims import single_entry_seeded_memory
 from ops.bench.protocols.base import (SUITE_LABELS, BenchContext, adapt_arm, bar_plot, fmt, sft_base, summarise,
                                       tasks_with_expert, warm_started, write_results)
 
@@ -165,9 +166,8 @@ def markdown(payload: dict) -> str:
               f"({', '.join(payload['tasks'])}). Reward arms run without LGE and EM; exploration arms with the ARS "
               "reward and without EM (\"none\" has the reward group's ars settings); retrieval arms with ARS + LGE + EM. "
               f"Retrieval memory: {seeding['how']} (neighbour tasks: {', '.join(seeding['neighbour_tasks']) or 'none'})."]
-    sizes = [sum(run["memory_entry"] is not None for run in s["runs"]) for s in seeding["per_seed"].values()]
-    if sizes and max(sizes) <= 1:
-        lines[-1] += (f" Each seed's memory held {max(sizes)} entry, so random and similarity retrieval warm-started "
+    if (size := single_entry_seeded_memory(payload)) is not None:
+        lines[-1] += (f" Each seed's memory held {size} entry, so random and similarity retrieval warm-started "
                       "from the same weights: this profile cannot tell them apart.")
     return "\n".join(lines) + "\n"
 
