@@ -1,0 +1,367 @@
+"""Mutation spot check of the core formulas: does the fast test lane notice a plausible one-line bug?
+
+Run by hand (not in CI; it takes minutes):
+
+    .venv/bin/python -m ops.mutation                 # every mutant, report to results/mutation/
+    .venv/bin/python -m ops.mutation --only A1 U1    # a few, report to stdout only
+
+The repository's committed tree (``git archive HEAD``; ``--worktree`` takes the working tree
+instead) is unpacked into a temporary folder, never the checkout, which others edit meanwhile.
+Each mutant replaces one exact fragment of one line there; ``TEST_FILES`` then run against it in
+one pytest process (``-x``: the first failing test is the one reported) with a per-mutant timeout,
+and the file is restored. A mutant is *killed* when pytest fails or times out, *survived* when
+every test passes. A survivor must be explained in ``SURVIVORS`` (an equivalent mutant) or killed
+by a new test; the script exits 1 while one is unexplained, and 2 when a mutant no longer applies
+(its fragment changed in the source: update the list).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "results" / "mutation"
+
+
+@dataclass(frozen=True)
+class Mutant:
+    id: str
+    file: str
+    original: str  # an exact fragment that occurs once in the file
+    mutated: str
+    what: str
+
+
+MUTANTS = [
+    # --- group-relative advantages and the success-rate filter (agentic_vla/rl/advantages.py)
+    Mutant("A1", "agentic_vla/rl/advantages.py", "(r - r.mean()) / (std + eps)", "(r.mean() - r) / (std + eps)",
+           "advantage sign reversed"),
+    Mutant("A2", "agentic_vla/rl/advantages.py", "(r - r.mean()) / (std + eps)", "r / (std + eps)",
+           "advantage without the group-mean baseline"),
+    Mutant("A3", "agentic_vla/rl/advantages.py", "r.std(ddof=1)", "r.std(ddof=0)", "biased std (ddof 0)"),
+    Mutant("A4", "agentic_vla/rl/advantages.py", "not low <= rate <= high", "not low < rate < high",
+           "filter exclusive at both bounds"),
+    Mutant("A5", "agentic_vla/rl/advantages.py", "not low <= rate <= high", "not low < rate <= high",
+           "filter exclusive at 0.1"),
+    Mutant("A6", "agentic_vla/rl/advantages.py", "not low <= rate <= high", "not low <= rate < high",
+           "filter exclusive at 0.9"),
+    Mutant("A7", "agentic_vla/rl/advantages.py", "not low <= rate <= high", "low <= rate <= high",
+           "filter inverted (keeps the groups outside the bounds)"),
+    Mutant("A8", "agentic_vla/rl/advantages.py", "elif std < min_std:", "elif False:",
+           "zero-variance groups no longer dropped"),
+    # --- the clipped objective (agentic_vla/rl/grpo_loss.py)
+    Mutant("L1", "agentic_vla/rl/grpo_loss.py", "ratio = logratio.exp()", "ratio = (-logratio).exp()",
+           "ratio inverted: pi_old / pi_theta"),
+    Mutant("L2", "agentic_vla/rl/grpo_loss.py", "logratio = log_probs - old_log_probs",
+           "logratio = old_log_probs - log_probs", "log-ratio reversed (ratio and approx_kl)"),
+    Mutant("L3", "agentic_vla/rl/grpo_loss.py", "pg_loss1 = -adv * ratio", "pg_loss1 = adv * ratio",
+           "sign of the unclipped surrogate"),
+    Mutant("L4", "agentic_vla/rl/grpo_loss.py", "policy_loss = masked_mean(", "policy_loss = -masked_mean(",
+           "objective maximised instead of minimised"),
+    Mutant("L5", "agentic_vla/rl/grpo_loss.py", "torch.max(pg_loss1, pg_loss2)", "torch.min(pg_loss1, pg_loss2)",
+           "min instead of max of the clipped objective"),
+    Mutant("L6", "agentic_vla/rl/grpo_loss.py", "torch.clamp(ratio, 1.0 - self.clip_low, 1.0 + self.clip_high)",
+           "torch.clamp(ratio, 1.0 - self.clip_high, 1.0 + self.clip_low)", "clip bounds swapped"),
+    Mutant("L7", "agentic_vla/rl/grpo_loss.py", "torch.clamp(ratio, 1.0 - self.clip_low, 1.0 + self.clip_high)",
+           "torch.clamp(ratio, 1.0 - self.clip_low, 1.0 + self.clip_low)", "symmetric clip (upper bound 1 + clip_low)"),
+    Mutant("L8", "agentic_vla/rl/grpo_loss.py", "log_ref_ratio.exp() - log_ref_ratio - 1.0",
+           "log_ref_ratio.exp() + log_ref_ratio - 1.0", "k3 KL estimator sign"),
+    Mutant("L9", "agentic_vla/rl/grpo_loss.py", "loss = loss + self.kl_coef * kl_ref",
+           "loss = loss - self.kl_coef * kl_ref", "KL penalty rewarded instead of penalised"),
+    Mutant("L10", "agentic_vla/rl/grpo_loss.py", "return (values * mask).sum() / mask.sum().clamp_min(1.0)",
+           "return values.mean()", "token mean ignores the executed-action mask"),
+    # --- the update stage (tasks/update.py)
+    Mutant("U1", "tasks/update.py", "mb.old_log_probs, mb.advantages, mb.mask", "mb.old_log_probs, -mb.advantages, mb.mask",
+           "advantages negated where the update hands them to the loss (issue #22)"),
+    Mutant("U2", "tasks/update.py", "loss_fn(log_probs, mb.old_log_probs,", "loss_fn(mb.old_log_probs, log_probs,",
+           "new and old log-probs swapped in the loss call"),
+    Mutant("U3", "tasks/update.py", "torch.tensor([a for _, _, a in rows]", "torch.tensor([-a for _, _, a in rows]",
+           "advantage sign flipped when the batch is built"),
+    Mutant("U4", "tasks/update.py", ".unsqueeze(0) < executed.unsqueeze(1)", ".unsqueeze(0) <= executed.unsqueeze(1)",
+           "one unexecuted chunk position credited"),
+    Mutant("U5", "tasks/update.py", "enumerate(episodes) if keep[i]", "enumerate(episodes) if True",
+           "dropped groups' decisions enter the batch"),
+    Mutant("U6", "tasks/update.py", "success_bounds: tuple[float, float] = (0.1, 0.9)",
+           "success_bounds: tuple[float, float] = (0.1, 0.8)", "default filter bound 0.9 -> 0.8"),
+    Mutant("U7", "tasks/update.py", "policy.log_prob(mb.inputs, mb.tokens, config.temperature)",
+           "policy.log_prob(mb.inputs, mb.tokens)", "log-probs recomputed at temperature 1, not the rollout's"),
+    # --- ARS rewards and capabilities (tasks/reward.py)
+    Mutant("R1", "tasks/reward.py", "return 1.0 - self.capabilities", "return self.capabilities", "w_k = c_k"),
+    Mutant("R2", "tasks/reward.py", "self.alpha * self.capabilities + (1.0 - self.alpha) * rates",
+           "(1.0 - self.alpha) * self.capabilities + self.alpha * rates", "EMA coefficients swapped"),
+    Mutant("R3", "tasks/reward.py", "alpha: float = 0.9  # capability", "alpha: float = 0.5  # capability",
+           "default EMA alpha 0.9 -> 0.5"),
+    Mutant("R4", "tasks/reward.py", "return values.max(axis=0) - values[0]", "return values[0] - values.max(axis=0)",
+           "progress gain sign"),
+    Mutant("R5", "tasks/reward.py", "return values.max(axis=0) - values[0]", "return values[-1] - values[0]",
+           "progress gain from the last check instead of the peak"),
+    Mutant("R6", "tasks/reward.py", "return float(weights @ deltas)", "return float(deltas.sum())",
+           "ARS reward ignores the weights"),
+    Mutant("R7", "tasks/reward.py", "(values[at_milestone] >= config.success_threshold)",
+           "(values[at_milestone] > config.success_threshold)", "achievement threshold exclusive"),
+    Mutant("R8", "tasks/reward.py", "            return tracker.weights\n", "            return uniform_weights(n_subgoals)\n",
+           "ars kind uses uniform weights"),
+    # --- Language-Guided Exploration's probability (agentic_vla/critics/exploration.py)
+    Mutant("E1", "agentic_vla/critics/exploration.py", "p_max * math.exp(-lam * r_bar)", "p_max * math.exp(lam * r_bar)",
+           "p = p_max * exp(+lambda * R_bar)"),
+    Mutant("E2", "agentic_vla/critics/exploration.py", "p_max * math.exp(-lam * r_bar)", "math.exp(-lam * r_bar)",
+           "p_max dropped"),
+    Mutant("E3", "agentic_vla/critics/exploration.py", "r_bar = 0.0 if recent_reward is None",
+           "r_bar = 1.0 if recent_reward is None", "no reward yet counts as R_bar = 1"),
+    # --- the warm start's softmax mixture (memory_store/store.py)
+    Mutant("W1", "memory_store/store.py", "dtype=np.float64) / tau", "dtype=np.float64) * tau", "cos * tau, not cos / tau"),
+    Mutant("W2", "memory_store/store.py", "np.exp(logits - logits.max())", "np.exp(logits.max() - logits)",
+           "softmax of minus the similarity"),
+    Mutant("W3", "memory_store/store.py", "np.exp(logits - logits.max())", "np.exp(logits - logits.min())",
+           "softmax shifted by the minimum logit"),
+    Mutant("W4", "memory_store/store.py", "weights /= weights.sum()", "weights /= weights.max()",
+           "mixing weights not normalised"),
+    # --- prune's greedy coverage and its tie-breaks (memory_store/prune.py)
+    Mutant("P1", "memory_store/prune.py", "-float(quality[j]), -int(ids[j]), j)", "float(quality[j]), -int(ids[j]), j)",
+           "ties go to the lower success rate"),
+    Mutant("P2", "memory_store/prune.py", "-float(quality[j]), -int(ids[j]), j)", "-float(quality[j]), int(ids[j]), j)",
+           "ties go to the older entry"),
+    Mutant("P3", "memory_store/prune.py", "served *= quality[rows].astype(np.float32)", "served *= 1.0",
+           "coverage not weighted by success"),
+]
+
+# The fast lane that must kill them: seconds per file, no environments, no Prefect server.
+TEST_FILES = [
+    "tests/rl/test_advantages.py",
+    "tests/rl/test_grpo_loss.py",
+    "tests/rl/test_filter_bounds.py",
+    "tests/rl/test_update_direction.py",
+    "tests/rl/test_bandit_learning.py",
+    "tests/rl/test_update.py::test_only_executed_chunk_positions_are_credited",
+    "tests/rl/test_update.py::test_grpo_config_validates_itself",
+    "tests/rl/test_update.py::test_grpo_config_defaults_follow_the_paper_and_simplevla_rl",
+    "tests/critics/test_ars_rewards.py",
+    "tests/critics/test_ars_direction.py",
+    "tests/critics/test_weight_schedules.py",
+    "tests/exploration/test_suggestion_frequency.py",
+    "tests/memory_store/test_memory_retrieval.py",
+    "tests/memory_store/test_warm_start_direction.py",
+    "tests/memory_store/test_memory_prune.py",
+    "tests/memory_store/test_prune_ties.py",
+]
+DESELECT = "not postgresql"  # the same code on SQLite; a PostgreSQL cluster costs seconds per run
+
+# Survivors that are not bugs, with the reason; a survivor missing here fails the run.
+SURVIVORS = {
+    "W3": "Equivalent mutant: softmax is invariant to a constant shift of its logits, and subtracting the "
+          "minimum instead of the maximum cannot overflow for cosines in [-1, 1] and tau >= 1e-2 "
+          "(exp(2 / tau) <= e^200 < 1e308); the max is there for numerical safety at smaller tau only.",
+}
+
+
+def snapshot(target: Path, worktree: bool) -> str:
+    """Unpack the repository into ``target``; returns a description of what was copied."""
+    if worktree:
+        listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO, check=True,
+                                capture_output=True).stdout.decode().split("\0")
+        for rel in filter(None, listed):
+            src = REPO / rel
+            if src.is_file():
+                (target / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(src, target / rel)
+        return "working tree (tracked and untracked, not ignored)"
+    archive = subprocess.run(["git", "archive", "--format=tar", "HEAD"], cwd=REPO, check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(target)], input=archive.stdout, check=True)
+    return "git archive HEAD"
+
+
+def _env(root: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(OMP_NUM_THREADS="1", PYTHONPATH=str(root), PYTHONDONTWRITEBYTECODE="1",  # no stale .pyc of a mutant
+               PREFECT_SERVER_ANALYTICS_ENABLED="false", HF_HUB_OFFLINE="1")
+    return env
+
+
+def check_imports(root: Path) -> None:
+    """The copy's packages, not the checkout's (an editable install points there), must be imported."""
+    code = "import agentic_vla, tasks, memory_store; print(agentic_vla.__file__, tasks.__file__, memory_store.__file__)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=_env(root), check=True, capture_output=True,
+                         text=True).stdout.split()
+    wrong = [path for path in out if not Path(path).resolve().is_relative_to(root.resolve())]
+    if wrong:
+        raise SystemExit(f"the test run would import {wrong} instead of the copy in {root}")
+
+
+def run_tests(root: Path, timeout: float) -> tuple[str, str | None, float]:
+    """(outcome "passed" | "failed" | "timeout", first failing test, seconds)."""
+    command = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-o", "addopts=", "-rfE",
+               "-k", DESELECT, *TEST_FILES]
+    start = time.perf_counter()
+    process = subprocess.Popen(command, cwd=root, env=_env(root), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True, start_new_session=True)
+    try:
+        output, _ = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)  # pytest and any child it started
+        process.communicate()
+        return "timeout", None, time.perf_counter() - start
+    elapsed = time.perf_counter() - start
+    if process.returncode == 0:
+        return "passed", None, elapsed
+    failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", output, flags=re.MULTILINE)
+    return "failed", failed[0] if failed else f"pytest exit {process.returncode}: {output.strip()[-300:]}", elapsed
+
+
+def apply(root: Path, mutant: Mutant) -> tuple[str, int, str, str] | None:
+    """Write the mutant into the copy; returns (original text, line, original line, mutated line),
+    None when the fragment does not occur exactly once."""
+    path = root / mutant.file
+    text = path.read_text()
+    if text.count(mutant.original) != 1:
+        return None
+    at = text.index(mutant.original)
+    line = text.count("\n", 0, at) + 1
+    mutated = text.replace(mutant.original, mutant.mutated)
+    path.write_text(mutated)
+    return text, line, text.splitlines()[line - 1].strip(), mutated.splitlines()[line - 1].strip()
+
+
+def versions() -> dict[str, str]:
+    found = {"python": platform.python_version()}
+    for name in ("torch", "numpy", "pytest", "prefect", "faiss-cpu", "SQLAlchemy"):
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = "not installed"
+    return found
+
+
+def git_head() -> str:
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    return head or "unknown"
+
+
+def render_markdown(report: dict) -> str:
+    s = report["summary"]
+    lines = [
+        "# Mutation spot check of the core formulas",
+        "",
+        f"Generated by `{report['command']}` (ops/mutation.py) on {report['started_at']}: "
+        f"{s['killed']} of {s['applied']} mutants killed, {s['survived']} survived"
+        + (f", {s['not_applied']} not applied" if s["not_applied"] else "") + ".",
+        "",
+        f"- Source: {report['source']} at commit `{report['commit'][:12]}`, copied to a temporary folder.",
+        f"- Machine: {report['machine']['node']} ({report['machine']['platform']}, {report['machine']['cpus']} CPUs), "
+        f"one torch thread per process.",
+        "- Versions: " + ", ".join(f"{k} {v}" for k, v in report["versions"].items()) + ".",
+        f"- Wall time: {report['wall_s']:.0f} s in all; the unmutated baseline ran the lane in "
+        f"{report['baseline_s']:.1f} s; per-mutant timeout {report['timeout_s']:.0f} s.",
+        f"- Test lane (`pytest -x -k \"{report['deselect']}\"`, so *killed by* names the first failing test): "
+        + ", ".join(f"`{t}`" for t in report["test_files"]) + ".",
+        "",
+        "| id | file:line | original | mutated | result | killed by | s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in report["mutants"]:
+        where = f"{m['file']}:{m['line']}" if m["line"] else m["file"]
+        cells = [m["id"], where, f"`{m['original_line']}`", f"`{m['mutated_line']}`", m["status"],
+                 m["killed_by"] or "", f"{m['wall_s']:.1f}"]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    survivors = [m for m in report["mutants"] if m["status"] == "survived"]
+    lines += ["", "## Survivors", ""]
+    if not survivors:
+        lines.append("None.")
+    for m in survivors:
+        lines.append(f"- **{m['id']}** ({m['what']}): {m['explanation'] or 'UNEXPLAINED: add a test that kills it.'}")
+    missing = [m for m in report["mutants"] if m["status"] == "not applied"]
+    if missing:
+        lines += ["", "## Not applied", "", "Their fragment no longer occurs exactly once; update `MUTANTS`:", ""]
+        lines += [f"- **{m['id']}** in {m['file']}: `{m['original']}`" for m in missing]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="+", metavar="ID", help="run only these mutants; the report goes to stdout")
+    parser.add_argument("--timeout", type=float, default=120.0, help="seconds per mutant (default 120)")
+    parser.add_argument("--worktree", action="store_true", help="copy the working tree instead of HEAD")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="report folder (default results/mutation)")
+    args = parser.parse_args(argv)
+    mutants = [m for m in MUTANTS if not args.only or m.id in args.only]
+    if args.only and len(mutants) != len(set(args.only)):
+        parser.error(f"unknown mutant id in {args.only}; known: {[m.id for m in MUTANTS]}")
+
+    started = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="mutation-") as tmp:
+        root = Path(tmp)
+        source = snapshot(root, args.worktree)
+        check_imports(root)
+        outcome, failing, baseline = run_tests(root, args.timeout)
+        if outcome != "passed":
+            raise SystemExit(f"the unmutated copy does not pass the lane ({outcome}: {failing}); fix that first")
+        print(f"baseline passed in {baseline:.1f} s", flush=True)
+        rows = []
+        for mutant in mutants:
+            applied = apply(root, mutant)
+            row = {**asdict(mutant), "line": None, "original_line": mutant.original, "mutated_line": mutant.mutated,
+                   "status": "not applied", "killed_by": None, "wall_s": 0.0, "explanation": None}
+            if applied is not None:
+                text, row["line"], row["original_line"], row["mutated_line"] = applied
+                try:
+                    outcome, failing, elapsed = run_tests(root, args.timeout)
+                finally:
+                    (root / mutant.file).write_text(text)
+                row["wall_s"] = round(elapsed, 2)
+                row["status"] = "survived" if outcome == "passed" else "killed"
+                row["killed_by"] = "timeout" if outcome == "timeout" else failing
+                if row["status"] == "survived":
+                    row["explanation"] = SURVIVORS.get(mutant.id)
+            rows.append(row)
+            print(f"{mutant.id:4} {row['status']:11} {row['wall_s']:6.1f} s  {row['killed_by'] or ''}", flush=True)
+
+    applied_rows = [r for r in rows if r["status"] != "not applied"]
+    report = {
+        "command": " ".join([".venv/bin/python -m ops.mutation", *(argv if argv is not None else sys.argv[1:])]).strip(),
+        "started_at": started.isoformat(timespec="seconds"),
+        "source": source,
+        "commit": git_head(),
+        "machine": {"node": platform.node(), "platform": platform.platform(), "cpus": os.cpu_count(),
+                    "processor": platform.machine()},
+        "versions": versions(),
+        "test_files": TEST_FILES,
+        "deselect": DESELECT,
+        "timeout_s": args.timeout,
+        "baseline_s": round(baseline, 2),
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "summary": {"mutants": len(rows), "applied": len(applied_rows),
+                    "killed": sum(r["status"] == "killed" for r in rows),
+                    "survived": sum(r["status"] == "survived" for r in rows),
+                    "not_applied": len(rows) - len(applied_rows),
+                    "unexplained_survivors": [r["id"] for r in rows if r["status"] == "survived" and not r["explanation"]]},
+        "mutants": rows,
+    }
+    markdown = render_markdown(report)
+    if args.only:
+        print(markdown)
+    else:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "mutation.json").write_text(json.dumps(report, indent=2) + "\n")
+        (args.out / "mutation.md").write_text(markdown)
+        print(f"wrote {args.out / 'mutation.json'} and {args.out / 'mutation.md'}")
+    if report["summary"]["not_applied"]:
+        return 2
+    return 1 if report["summary"]["unexplained_survivors"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
