@@ -18,7 +18,7 @@ from alembic.script import ScriptDirectory
 
 import migrations
 from memory_store import schema
-from memory_store.errors import DatabaseBusyError, SchemaError
+from memory_store.errors import DatabaseBusyError, SchemaError, StoreNotWritableError
 
 T = TypeVar("T")
 
@@ -42,17 +42,25 @@ def _sqlite_pragmas(dbapi_connection, _record) -> None:
     cursor.close()
 
 
+def _sqlite_read_only_pragmas(dbapi_connection, _record) -> None:
+    dbapi_connection.isolation_level = None
+    cursor = dbapi_connection.cursor()
+    cursor.execute(f"PRAGMA busy_timeout={int(BUSY_TIMEOUT_S * 1000)}")
+    cursor.close()
+
+
 def _sqlite_begin(conn: sa.Connection) -> None:
     conn.exec_driver_sql("BEGIN IMMEDIATE" if conn.get_execution_options().get(_WRITE_OPTION) else "BEGIN")
 
 
 class Database:
-    def __init__(self, url: str | sa.URL):
+    def __init__(self, url: str | sa.URL, read_only: bool = False):
         self.url = sa.make_url(url)
+        self.read_only = read_only
         self.is_sqlite = self.url.get_backend_name() == "sqlite"
         if self.is_sqlite:
             self.engine = sa.create_engine(self.url, connect_args={"timeout": BUSY_TIMEOUT_S})
-            sa.event.listen(self.engine, "connect", _sqlite_pragmas)
+            sa.event.listen(self.engine, "connect", _sqlite_read_only_pragmas if read_only else _sqlite_pragmas)
             sa.event.listen(self.engine, "begin", _sqlite_begin)
         else:
             self.engine = sa.create_engine(self.url, pool_pre_ping=True)
@@ -69,6 +77,9 @@ class Database:
         ``fn`` may run more than once, so it must not have effects outside the transaction that a
         retry would repeat wrongly.
         """
+        if self.read_only:
+            raise StoreNotWritableError("the store is read-only (its folder cannot be written): "
+                                        "copy it to a writable folder to change it")
         for attempt in range(WRITE_ATTEMPTS):
             try:
                 with self._write_engine.begin() as conn:
@@ -94,6 +105,11 @@ class Database:
     def bump_generation(self, conn: sa.Connection) -> None:
         state = schema.store_state
         conn.execute(sa.update(state).where(state.c.id == 1).values(generation=state.c.generation + 1))
+
+    def has_store(self) -> bool:
+        """Whether the database holds a memory store (its state table), without creating one."""
+        with self.engine.connect() as conn:
+            return sa.inspect(conn).has_table(schema.store_state.name)
 
     def upgrade(self) -> None:
         """Bring the schema to the head revision (a no-op, one read, when it is there already)."""

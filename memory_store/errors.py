@@ -30,6 +30,14 @@ class StoreNotFoundError(MemoryStoreError):
     """A store that must already exist (``create=False``) does not."""
 
 
+class StoreNotWritableError(MemoryStoreError):
+    """A write was asked of a store opened read-only (its folder or medium cannot be written)."""
+
+
+class StorageError(MemoryStoreError):
+    """A file of the store could not be written (disk full, permissions); the store is unchanged."""
+
+
 class SchemaError(MemoryStoreError):
     """The database schema cannot be brought to the revision this code expects."""
 

@@ -10,7 +10,6 @@ file abandoned by a dead process (lock free) from one a live writer is still fil
 from __future__ import annotations
 
 import fcntl
-import hashlib
 import os
 import secrets
 from contextlib import contextmanager
@@ -57,8 +56,10 @@ def atomic_write(path: Path, data: bytes | memoryview, label: str, durable: bool
 def is_abandoned_tmp(path: Path) -> bool:
     """True when ``path`` is a temporary file whose writer is gone (nobody holds its lock)."""
     try:
-        fd = os.open(path, os.O_RDONLY)
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except FileNotFoundError:  # renamed or removed by its writer meanwhile
+        return False
+    except OSError:  # a symbolic link or worse: not a temporary file of ours
         return False
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -69,17 +70,16 @@ def is_abandoned_tmp(path: Path) -> bool:
     return True
 
 
-def sha256_file(path: Path) -> str:
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
-
-
 @contextmanager
 def file_lock(path: Path) -> Iterator[None]:
-    """An exclusive advisory lock between processes on this machine (held until the block ends)."""
-    with open(path, "a") as f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+    """An exclusive advisory lock between processes on this machine (held until the block ends).
+    The lock file is never opened through a symbolic link (one could point anywhere)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
         try:
             yield
         finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)

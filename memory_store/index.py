@@ -9,6 +9,8 @@ the database, not this file, is the source of truth.
 from __future__ import annotations
 
 import hashlib
+import os
+import stat
 import struct
 from pathlib import Path
 
@@ -53,12 +55,28 @@ class IndexFile:
         """Held while an index is rebuilt and written, so that two processes do not interleave."""
         return file_lock(self.lock_path)
 
+    def _read(self, size: int | None = None) -> bytes:
+        """The file's bytes (the first ``size`` of them), never through a symbolic link or from
+        anything but a regular file. Raises IndexFileError."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        except FileNotFoundError:
+            raise IndexFileError("missing") from None
+        except OSError as exc:
+            raise IndexFileError(f"cannot be opened ({exc.strerror}; a symbolic link is never followed)") from None
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise IndexFileError("not a regular file")
+            with os.fdopen(fd, "rb", closefd=False) as f:
+                return f.read() if size is None else f.read(size)
+        finally:
+            os.close(fd)
+
     def peek_generation(self) -> int | None:
         """The generation in the file's header (unchecked), or None without a readable header."""
         try:
-            with open(self.path, "rb") as f:
-                header = f.read(_HEADER.size)
-        except FileNotFoundError:
+            header = self._read(_HEADER.size)
+        except IndexFileError:
             return None
         if len(header) < _HEADER.size or header[:8] != _MAGIC:
             return None
@@ -66,10 +84,7 @@ class IndexFile:
 
     def load(self) -> tuple[faiss.IndexIDMap2, int]:
         """(index, generation) read from the file. Raises ``IndexFileError`` if unusable."""
-        try:
-            data = self.path.read_bytes()
-        except FileNotFoundError:
-            raise IndexFileError("missing") from None
+        data = self._read()
         if len(data) < _HEADER.size:
             raise IndexFileError("truncated header")
         magic, generation, count, dim, digest = _HEADER.unpack_from(data)

@@ -49,13 +49,40 @@ class EntryMetadata:
         if not isinstance(self.tags, dict):
             raise InvalidInputError(f"tags must be a dict (a JSON object), got {type(self.tags).__name__}")
         try:
-            same = json.loads(json.dumps(self.tags, allow_nan=False)) == self.tags
-        except (TypeError, ValueError) as exc:
-            raise InvalidInputError(f"tags must be JSON data: {exc}") from exc
+            text = json.dumps(self.tags, allow_nan=False, ensure_ascii=False)
+            same = json.loads(text) == self.tags
+            text.encode("utf-8")
+        except UnicodeEncodeError as exc:
+            raise InvalidInputError(f"tags must be valid text: {exc.reason} at position {exc.start} of their JSON") from None
+        except (TypeError, ValueError, RecursionError) as exc:
+            raise InvalidInputError(f"tags must be JSON data: {exc}") from None
         if not same:
             raise InvalidInputError(
                 "tags must survive a JSON round trip unchanged: use str keys and lists instead of tuples"
             )
+        if "\x00" in text:
+            raise InvalidInputError("tags contain a NUL character, which PostgreSQL cannot store")
+
+    @classmethod
+    def problem(cls, **fields: Any) -> str | None:
+        """Why these stored fields are not valid metadata (None when they are)."""
+        try:
+            cls(**fields)
+        except (InvalidInputError, TypeError) as exc:
+            return f"stored metadata is invalid: {exc}"
+        return None
+
+    @classmethod
+    def from_stored(cls, **fields: Any) -> "EntryMetadata":
+        """Metadata read from the database: validated where valid, else taken as stored (a
+        damaged row must still be listed; ``verify`` reports it)."""
+        try:
+            return cls(**fields)
+        except (InvalidInputError, TypeError):
+            value = object.__new__(cls)
+            for name, item in fields.items():
+                object.__setattr__(value, name, item)
+            return value
 
     @classmethod
     def coerce(cls, value: "EntryMetadata | dict[str, Any]") -> "EntryMetadata":
@@ -87,6 +114,7 @@ class WeightsRef:
     dtype: str
     fingerprint: str
     base_model: str | None
+    check: str | None = None  # XXH3-128 of the file, checked on every read (None in rows before revision 0003)
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,10 +169,15 @@ class VerifyReport:
     KINDS = (
         "missing_weights",  # a row whose weights (or base model) file is gone: repair deletes the row
         "hash_mismatch",  # a file whose content is not what its row says: repair quarantines the entries
-        "bad_embedding",  # an embedding of the wrong size: repair quarantines the entry
+        "bad_path",  # a row whose weights path is not the one its sha256 names: repair quarantines it (no file is touched)
+        "bad_file",  # a weights file that is a link, a special file or not a store file: repair quarantines the entry
+        "check_value",  # a file that matches its sha256 but not its row's check value: repair recomputes the value
+        "bad_embedding",  # an unusable embedding (size, NaN, inf, norm underflow): repair quarantines the entry
+        "bad_row",  # invalid stored metadata (success rate, counts, tags): repair quarantines the entry
         "orphan_file",  # a weights file no row refers to: repair deletes it
         "temp_file",  # a temporary file left by a dead writer: repair deletes it
         "index",  # the FAISS index file is missing, corrupt, stale or differs from the database: repair rebuilds it
+        "foreign_file",  # something in the weights folder the store did not write (a link, a stray file): left alone
     )
 
     problems: list[Problem]

@@ -50,6 +50,9 @@ def _weights_columns() -> list[sa.Column]:
         sa.Column("param_count", sa.BigInteger, nullable=False),
         sa.Column("dtype", sa.String(100), nullable=False),
         sa.Column("fingerprint", sa.String(64), nullable=False),
+        # XXH3-128 of the file (hex), checked on every read; NULL in rows older than revision 0003,
+        # whose first read checks the sha256 instead and fills it in.
+        sa.Column("weights_check", sa.String(32)),
     ]
 
 

@@ -13,18 +13,29 @@ database lives elsewhere and ``weights_dir`` holds the files; use one weights fo
 Order of every insert, so that a crash at any point leaves a state ``verify(repair=True)`` fixes:
 the weights file is written first (durably), then the row is committed, then the index is updated.
 Until the row commits the file is an orphan (removed by repair); until the index is updated it is
-stale, which every reader notices (its generation lags the database's) and fixes by itself.
+stale, which every reader notices (its generation lags the database's) and fixes by itself. A
+write that fails before its commit (bad input, a full disk, a refused row) removes the files it
+wrote; one that fails after it (the index file cannot be saved) still returns its ids, with a
+warning, because the entry is stored.
+
+What the database holds is not trusted: a weights path is only ever derived from the row's
+sha256 (and the row must record that very path), embeddings are checked before they reach the
+index, and a row that fails a check is quarantined by ``verify(repair=True)``, never followed.
+A store whose folder cannot be written (a read-only medium, no write permission) is opened
+read-only: every read works, a write raises ``StoreNotWritableError``.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
 from contextlib import contextmanager
+from urllib.parse import quote
 from typing import Any, Iterator
 
 import numpy as np
@@ -34,7 +45,7 @@ from alembic.migration import MigrationContext
 
 from memory_store import schema
 from memory_store._crash import crash_point
-from memory_store.blobs import BlobStore, WeightsReader, describe, encode, validate_state_dict
+from memory_store.blobs import BlobStore, MappedWeights, WeightsReader, check_digest, describe, encode, valid_sha, validate_state_dict
 from memory_store.blobs import fingerprint as architecture_fingerprint
 from memory_store.db import Database
 from memory_store.errors import (
@@ -43,10 +54,13 @@ from memory_store.errors import (
     FingerprintMismatchError,
     InvalidInputError,
     MemoryStoreError,
+    StorageError,
     StoreNotFoundError,
+    StoreNotWritableError,
 )
 from memory_store.fileio import is_abandoned_tmp
 from memory_store.index import IndexFile, IndexFileError, empty_index, index_ids, index_vectors, normalize
+from memory_store.mixing import mix_verified
 from memory_store.prune import coverage_order
 from memory_store.records import Entry, EntryMetadata, Hit, Problem, PrunePlan, VerifyReport, WarmStart, WeightsRef
 
@@ -58,12 +72,28 @@ _E = schema.entries
 _B = schema.base_models
 _S = schema.store_state
 _ACTIVE = _E.c.quarantined_at.is_(None)
+_NAME_MAX = 200  # String(200) columns: encoder and base model names
+logger = logging.getLogger("memory_store")
+
+
+def _validate_text(value: object, what: str, max_length: int | None = None) -> str:
+    """A non-empty string that every backend stores as it is: UTF-8 encodable (no lone surrogate),
+    no NUL character (PostgreSQL refuses it), at most ``max_length`` characters."""
+    if not isinstance(value, str) or not value.strip():
+        raise InvalidInputError(f"{what} must be a non-empty string, got {value!r:.80}")
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError as exc:
+        raise InvalidInputError(f"{what} is not valid text: {exc.reason} at position {exc.start}") from None
+    if "\x00" in value:
+        raise InvalidInputError(f"{what} contains a NUL character")
+    if max_length is not None and len(value) > max_length:
+        raise InvalidInputError(f"{what} is {len(value)} characters long; at most {max_length} are stored")
+    return value
 
 
 def _validate_instruction(instruction: object) -> str:
-    if not isinstance(instruction, str) or not instruction.strip():
-        raise InvalidInputError(f"instruction must be a non-empty string, got {instruction!r}")
-    return instruction
+    return _validate_text(instruction, "instruction")
 
 
 def _validate_embedding(embedding: object) -> np.ndarray:
@@ -81,20 +111,50 @@ def _validate_embedding(embedding: object) -> np.ndarray:
         raise InvalidInputError("embedding contains NaN or infinite values (as float32)")
     if not np.any(vector):
         raise InvalidInputError("embedding is all zeros: it has no direction to compare by cosine")
+    if not _normalizable(vector):
+        raise InvalidInputError(
+            f"embedding's float32 norm underflows (largest |value| {float(np.abs(vector).max()):.3g}): "
+            "it cannot be normalised for cosine similarity; scale it up"
+        )
     return vector
 
 
-def _mix(tensors: list[torch.Tensor], weights: np.ndarray) -> torch.Tensor:
-    """sum_j weights[j] * tensors[j], accumulated in float32 (float64 for float64 tensors) and
-    returned in the tensors' dtype; a non-float tensor is taken from the first (nearest) entry."""
-    first = tensors[0]
-    if not first.is_floating_point():
-        return first.clone()
-    accumulate = torch.float64 if first.dtype == torch.float64 else torch.float32
-    total = torch.zeros(first.shape, dtype=accumulate)
-    for tensor, weight in zip(tensors, weights):
-        total.add_(tensor.to(accumulate), alpha=float(weight))
-    return total.to(first.dtype)
+def _normalizable(vector: np.ndarray) -> bool:
+    """Whether ``normalize`` (float32, as the index computes it) turns ``vector`` into a unit vector."""
+    with np.errstate(all="ignore"):
+        unit = normalize(vector[None])
+        return bool(np.isfinite(unit).all()) and abs(float(np.linalg.norm(unit.astype(np.float64))) - 1.0) < 1e-3
+
+
+def _row_vector(blob: object, dim: int | None) -> np.ndarray | None:
+    """A stored embedding as float32, or None when it is unusable (wrong size, NaN, inf, zero,
+    underflowing norm): such rows are kept out of the index and reported by ``verify``."""
+    if not isinstance(blob, (bytes, bytearray, memoryview)) or dim is None or len(blob) != 4 * dim or dim == 0:
+        return None
+    vector = np.frombuffer(blob, dtype=np.float32)
+    if not np.isfinite(vector).all() or not np.any(vector) or not _normalizable(vector):
+        return None
+    return vector
+
+
+def _not_writable(folder: Path) -> bool:
+    """A folder on a read-only medium, or one this process may not write into."""
+    try:
+        if os.statvfs(folder).f_flag & os.ST_RDONLY:
+            return True
+    except OSError:
+        return False
+    return not os.access(folder, os.W_OK)
+
+
+def _same(a: torch.Tensor, b: torch.Tensor) -> bool:
+    return a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b)
+
+
+def _db_reason(exc: BaseException) -> str:
+    """The database driver's message of ``exc``, on one line."""
+    reason = str(getattr(exc, "orig", None) or exc)
+    return " ".join(reason.split())[:300]
 
 
 def _chunks(values: Sequence[int]) -> Iterable[Sequence[int]]:
@@ -112,25 +172,67 @@ class MemoryStore:
 
     def __init__(self, location: str | os.PathLike, weights_dir: str | os.PathLike | None = None, *, create: bool = True):
         location = str(location)
+        db_file: Path | None = None
         if "://" in location:
             if weights_dir is None:
                 raise InvalidInputError("a store given by database URL needs weights_dir=<folder for the weights files>")
-            url: str | sa.URL = location
+            try:
+                url: sa.URL = sa.make_url(location)
+            except sa.exc.ArgumentError:
+                raise InvalidInputError("the store location is not a folder nor a database URL "
+                                        "(e.g. postgresql+psycopg://user@host/db)") from None
             self.weights_dir = Path(weights_dir)
+            if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
+                db_file = Path(url.database)
+            if not create:
+                if db_file is not None and not db_file.is_file():
+                    raise StoreNotFoundError(f"no memory store at {url.render_as_string(hide_password=True)}: "
+                                             f"{db_file} does not exist")
+                if not self.weights_dir.is_dir():
+                    raise StoreNotFoundError(f"no memory store weights folder at {self.weights_dir}")
         else:
             root = Path(location)
-            if not create and not (root / DB_NAME).is_file():
-                raise StoreNotFoundError(f"no memory store at {root} (expected {root / DB_NAME})")
-            root.mkdir(parents=True, exist_ok=True)
-            url = sa.URL.create("sqlite", database=str((root / DB_NAME).resolve()))
+            db_file = root / DB_NAME
+            if not create and not db_file.is_file():
+                raise StoreNotFoundError(f"no memory store at {root} (expected {db_file})")
+            url = sa.URL.create("sqlite", database=str(db_file.resolve()))
             self.weights_dir = Path(weights_dir) if weights_dir is not None else root / "weights"
-        self.weights_dir.mkdir(parents=True, exist_ok=True)
-        self._db = Database(url)
-        self._db.upgrade()
+        try:
+            if create:
+                for folder in ([db_file.parent] if db_file is not None else []) + [self.weights_dir]:
+                    folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StorageError(f"cannot create the store's folder {exc.filename}: {exc.strerror}") from None
+        if not self.weights_dir.is_dir():
+            raise StoreNotFoundError(f"the store's weights folder {self.weights_dir} does not exist")
+        folders = [self.weights_dir] + ([db_file.parent] if db_file is not None else [])
+        self.read_only = any(_not_writable(f) for f in folders) or (
+            db_file is not None and db_file.is_file() and not os.access(db_file, os.W_OK))
+        if self.read_only and db_file is not None and db_file.is_file():
+            # Read-only SQLite, and immutable when no write-ahead log is pending: a WAL database on a
+            # read-only medium cannot even be read otherwise (its shared-memory file cannot be made).
+            query = {"mode": "ro", "uri": "true"}
+            if not Path(f"{db_file}-wal").exists():
+                query["immutable"] = "1"
+            url = sa.URL.create("sqlite", database="file:" + quote(str(db_file.resolve())), query=query)
+        self._db = Database(url, read_only=self.read_only)
+        try:
+            if not create and not self._db.has_store():
+                raise StoreNotFoundError(f"the database {self._db.url.render_as_string(hide_password=True)} "
+                                         "holds no memory store")
+            self._db.upgrade()
+        except sa.exc.SQLAlchemyError as exc:
+            self._db.dispose()
+            raise MemoryStoreError(f"cannot open the store's database {self._db.url.render_as_string(hide_password=True)}: "
+                                   f"{_db_reason(exc)}") from None
+        except BaseException:
+            self._db.dispose()
+            raise
         self._blobs = BlobStore(self.weights_dir)
         self._index_file = IndexFile(self.weights_dir / "index.faiss")
         self._index = None  # in-memory FAISS index, valid for self._index_generation
         self._index_generation: int | None = None
+        self._index_encoder: str | None = None
 
     @property
     def url(self) -> str:
@@ -149,6 +251,11 @@ class MemoryStore:
     def __repr__(self) -> str:
         return f"MemoryStore({self.url!r}, weights_dir={str(self.weights_dir)!r})"
 
+    def _writable(self) -> None:
+        if self.read_only:
+            raise StoreNotWritableError(f"the store at {self.weights_dir.parent if self.url.startswith('sqlite') else self.url} "
+                                        "is read-only (its folder cannot be written): copy it to a writable folder to change it")
+
     # ----------------------------------------------------------------------------------- writing
 
     def register_base(self, name: str, state_dict: Mapping[str, torch.Tensor]) -> str:
@@ -157,8 +264,8 @@ class MemoryStore:
         Registering the same name with the same weights again is a no-op; with other weights it is an
         error, because stored entries are differences from the registered ones.
         """
-        if not isinstance(name, str) or not name.strip():
-            raise InvalidInputError(f"a base model needs a non-empty name, got {name!r}")
+        self._writable()
+        name = _validate_text(name, "a base model's name", _NAME_MAX)
         tensors = validate_state_dict(state_dict, what=f"base model {name!r}")
         data = encode(tensors, list(tensors), base=None)
         sha = hashlib.sha256(data).hexdigest()
@@ -174,7 +281,6 @@ class MemoryStore:
 
         if self._db.read(registered):
             return fp
-        self._blobs.write(sha, data)
 
         def txn(conn: sa.Connection) -> None:
             if registered(conn):  # by a concurrent caller since our check
@@ -183,10 +289,31 @@ class MemoryStore:
             conn.execute(sa.insert(_B).values(
                 name=name, weights_sha256=sha, weights_path=relpath, weights_bytes=len(data),
                 param_count=params, dtype=dtype, fingerprint=fp, created_at=datetime.now(timezone.utc),
+                weights_check=check_digest(data),
             ))
 
-        self._db.write(txn)
+        self._write_files_then(txn, {sha: data})
         return fp
+
+    def _write_files_then(self, txn, files: Mapping[str, bytes]):
+        """Write ``files`` durably, then run ``txn`` under the write lock. If anything fails before
+        the commit, the files nobody references are removed again and the error is raised (as a
+        ``MemoryStoreError`` when it came from the disk or the database): nothing is left behind."""
+        try:
+            for sha, data in files.items():
+                self._blobs.write(sha, data)
+            return self._db.write(txn)
+        except BaseException as exc:
+            try:
+                self._discard_unreferenced(files)
+            except Exception as cleanup:  # the original error matters more; repair removes the orphans
+                logger.warning("could not remove the weights files of a failed write (%s); "
+                               "`verify --repair` removes them", cleanup)
+            if isinstance(exc, sa.exc.SQLAlchemyError):
+                raise StorageError(f"the database refused the write ({_db_reason(exc)}); nothing was stored") from None
+            if isinstance(exc, OSError):
+                raise StorageError(f"cannot write to the store ({exc.strerror or exc}); nothing was stored") from None
+            raise
 
     def insert(
         self,
@@ -218,8 +345,9 @@ class MemoryStore:
         Identical weights are stored once (files are content-addressed), so importing many entries
         that share weights costs one file.
         """
-        if encoder is not None and (not isinstance(encoder, str) or not encoder):
-            raise InvalidInputError(f"encoder must be a non-empty name, got {encoder!r}")
+        self._writable()
+        if encoder is not None:
+            encoder = _validate_text(encoder, "encoder", _NAME_MAX)
         items = list(items)
         rows: list[dict[str, Any]] = []
         files: dict[str, bytes] = {}
@@ -241,8 +369,6 @@ class MemoryStore:
         if len(dims) > 1:
             raise InvalidInputError(f"the embeddings have different dimensions {dims}")
         self._check_space(self._state(), dims[0], encoder)  # before any file is written
-        for sha, data in files.items():
-            self._blobs.write(sha, data)
 
         def txn(conn: sa.Connection) -> list[int]:
             store_encoder = self._claim_space(conn, dims[0], encoder)
@@ -256,13 +382,9 @@ class MemoryStore:
             crash_point("row_inserted")
             return ids
 
-        try:
-            ids = self._db.write(txn)
-        except MemoryStoreError:  # refused under the lock (a first insert with another dimension won the race)
-            self._discard_unreferenced(files)
-            raise
+        ids = self._write_files_then(txn, files)
         crash_point("committed")
-        self._sync_index()
+        self._sync_index_after_write()
         return ids
 
     def _prepare(self, instruction, embedding, state_dict, metadata, *, base_row, base_reader) -> tuple[dict[str, Any], bytes]:
@@ -275,18 +397,18 @@ class MemoryStore:
         params, dtype = describe(tensors)
         stored = tensors
         if base_row is not None:
-            if fp != base_row.fingerprint:
+            if fp != base_row.fingerprint or set(tensors) != set(base_reader.names):
                 raise FingerprintMismatchError(
                     f"the state dict's architecture (fingerprint {fp[:12]}) differs from base model "
                     f"{base_row.name!r} ({base_row.fingerprint[:12]}): store it without base= or register its own base"
                 )
-            stored = {name: t for name, t in tensors.items() if not torch.equal(t, base_reader.get(name))}
+            stored = {name: t for name, t in tensors.items() if not _same(t, base_reader.view(name))}
         data = encode(stored, list(tensors), base=base_row.name if base_row is not None else None)
         sha = hashlib.sha256(data).hexdigest()
         row = dict(
             instruction=instruction, embedding=vector.tobytes(), embedding_dim=int(vector.shape[0]),
             weights_sha256=sha, weights_path=self._blobs.relpath(sha), weights_bytes=len(data),
-            param_count=params, dtype=dtype, fingerprint=fp,
+            weights_check=check_digest(data), param_count=params, dtype=dtype, fingerprint=fp,
             base_model=base_row.name if base_row is not None else None,
             success_rate=meta.success_rate, iterations=meta.iterations, complexity=meta.complexity,
             created_at=meta.created_at, tags=meta.tags,
@@ -299,11 +421,19 @@ class MemoryStore:
         if name is None:
             yield None, None
             return
+        if not isinstance(name, str):
+            raise InvalidInputError(f"base must be the name of a registered base model, got {name!r:.80}")
         row = self._db.read(lambda conn: conn.execute(sa.select(_B).where(_B.c.name == name)).first())
         if row is None:
             raise InvalidInputError(f"no base model named {name!r}: register it first with register_base({name!r}, state_dict)")
-        self._check_file(row.weights_path, row.weights_sha256, what=f"base model {name!r}")
-        with WeightsReader(self._blobs.path(row.weights_path), None) as reader:
+        what = f"base model {name!r}"
+        mapped = self._map(row.weights_sha256, row.weights_path, what)
+        try:
+            self._verify_mapped(mapped, row.weights_sha256, row.weights_check, what)
+        except BaseException:
+            mapped.close()
+            raise
+        with WeightsReader(mapped, None) as reader:
             yield row, reader
 
     def _claim_space(self, conn: sa.Connection, dim: int, encoder: str | None) -> str:
@@ -332,18 +462,19 @@ class MemoryStore:
         def txn(conn: sa.Connection) -> None:
             for sha in shas:
                 if not self._is_referenced(conn, sha):
-                    self._blobs.unlink(self._blobs.relpath(sha))
+                    self._blobs.unlink(sha)
 
         self._db.write(txn)
 
     def _ensure_file(self, sha: str, data: bytes) -> None:
         """Inside a write transaction: rewrite a file that a concurrent delete or repair removed
         between our write and our lock (both remove files only while holding the lock)."""
-        if not self._blobs.exists(self._blobs.relpath(sha)):
+        if not self._blobs.exists(sha):
             self._blobs.write(sha, data)
 
     def delete(self, entry_id: int) -> None:
         """Remove an entry, and its weights file unless another entry or base model shares it."""
+        self._writable()
 
         def txn(conn: sa.Connection) -> None:
             row = conn.execute(sa.select(_E.c.weights_path, _E.c.weights_sha256).where(_E.c.id == entry_id)).first()
@@ -359,13 +490,13 @@ class MemoryStore:
         lock is held, so a concurrent insert of the same content cannot lose its file (it re-checks
         under the lock), and before the commit: a crash in between leaves a row without a file,
         which repair deletes, as the caller intended."""
-        paths: set[tuple[str, str]] = set()
+        shas: set[str] = set()
         for chunk in _chunks(list(ids)):
-            paths.update(conn.execute(sa.select(_E.c.weights_path, _E.c.weights_sha256).where(_E.c.id.in_(chunk))).all())
+            shas.update(conn.execute(sa.select(_E.c.weights_sha256).where(_E.c.id.in_(chunk))).scalars().all())
             conn.execute(sa.delete(_E).where(_E.c.id.in_(chunk)))
-        for relpath, sha in sorted(paths):
+        for sha in sorted(shas):  # the file named by the sha256, never the row's recorded path
             if not self._is_referenced(conn, sha):
-                self._blobs.unlink(relpath)
+                self._blobs.unlink(sha)
         crash_point("delete_unlinked")
         self._db.bump_generation(conn)
 
@@ -376,11 +507,17 @@ class MemoryStore:
         return in_entries is not None or in_bases is not None
 
     def _quarantine(self, ids: Sequence[int], reason: str) -> None:
+        """Quarantine entries found damaged by a read; a read-only store only logs it."""
+        if self.read_only:
+            logger.warning("entries %s are damaged (%s); the store is read-only, so they are skipped, not quarantined",
+                           list(ids), reason)
+            return
+
         def txn(conn: sa.Connection) -> None:
             self._quarantine_rows(conn, ids, reason)
 
         self._db.write(txn)
-        self._sync_index()
+        self._sync_index_after_write()
 
     def _quarantine_rows(self, conn: sa.Connection, ids: Sequence[int], reason: str) -> None:
         for chunk in _chunks(list(ids)):
@@ -441,7 +578,8 @@ class MemoryStore:
         return [self._entry(row) for row in self._db.read(lambda conn: conn.execute(stmt).all())]
 
     def load_state_dict(self, entry_id: int) -> dict[str, torch.Tensor]:
-        """The entry's full state dict, in the order it was inserted, after checking the file's hash.
+        """The entry's full state dict, in the order it was inserted, from bytes checked against
+        the entry's check value (or sha256) in the same read.
 
         A missing or corrupt file quarantines the entry and raises ``CorruptEntryError``.
         """
@@ -458,24 +596,43 @@ class MemoryStore:
         return self._nearest(embedding, k, encoder)[0]
 
     def _nearest(self, embedding: Any, k: int, encoder: str | None) -> tuple[list[Hit], int]:
-        """(the k nearest hits, the number of indexed entries)."""
+        """(the k nearest hits, the number of indexed entries).
+
+        With an index in memory it is searched first, and the generation check and the rows of the
+        hits share one read transaction; only when the database moved on is the index synced and
+        the search repeated.
+        """
         query = _validate_embedding(embedding)
-        dim, store_encoder = self._sync_index()
-        if dim is None:
-            return [], 0
-        if query.shape[0] != dim:
-            raise InvalidInputError(f"the query has {query.shape[0]} dimensions but this store holds {dim}-dimensional embeddings")
-        if encoder is not None and encoder != store_encoder:
-            raise InvalidInputError(f"the query comes from encoder {encoder!r} but this store holds {store_encoder!r} embeddings")
-        total = self._index.ntotal
-        if total == 0:
-            return [], 0
-        cosines, ids = self._index.search(normalize(query[None]), min(k, total))
-        found = [(int(i), float(c)) for i, c in zip(ids[0], cosines[0]) if i >= 0]
-        rows = self._db.read(lambda conn: {r.id: r for r in conn.execute(sa.select(_E).where(_E.c.id.in_([i for i, _ in found]), _ACTIVE))})
-        # A row deleted since the index was synced is simply left out.
-        hits = [Hit(**self._fields(rows[i]), cosine=c) for i, c in found if i in rows]
-        return hits, total
+        for _ in range(3):
+            if self._index is None or self._index_generation is None:
+                dim, _ = self._sync_index()
+                if dim is None:
+                    return [], 0
+                continue
+            index, generation = self._index, self._index_generation
+            if query.shape[0] != index.d:
+                raise InvalidInputError(f"the query has {query.shape[0]} dimensions but this store holds {index.d}-dimensional embeddings")
+            if encoder is not None and encoder != self._index_encoder:
+                raise InvalidInputError(f"the query comes from encoder {encoder!r} but this store holds {self._index_encoder!r} embeddings")
+            total = index.ntotal
+            found: list[tuple[int, float]] = []
+            if total:
+                cosines, ids = index.search(normalize(query[None]), min(k, total))
+                found = [(int(i), float(c)) for i, c in zip(ids[0], cosines[0]) if i >= 0]
+            wanted = [i for i, _ in found]
+
+            def read(conn: sa.Connection):
+                current = conn.execute(sa.select(_S.c.generation).where(_S.c.id == 1)).scalar_one()
+                if current != generation:
+                    return None
+                return {r.id: r for r in conn.execute(sa.select(_E).where(_E.c.id.in_(wanted), _ACTIVE))} if wanted else {}
+
+            rows = self._db.read(read)
+            if rows is None:  # the database moved on since the index was synced
+                self._sync_index()
+                continue
+            return [Hit(**self._fields(rows[i]), cosine=c) for i, c in found if i in rows], total
+        raise MemoryStoreError("the store changed during three searches in a row; try again")
 
     def warm_start(
         self,
@@ -492,13 +649,15 @@ class MemoryStore:
 
         where N_k(e) are the k entries nearest to the task embedding e among those whose architecture
         fingerprint equals ``fingerprint`` (a fingerprint string, or the requesting policy's state
-        dict). Nearer entries with another architecture, or whose weights fail their hash check (they
+        dict). Nearer entries with another architecture, or whose weights fail their check (they
         are quarantined), are skipped and listed in ``skipped`` with the reason. If none matches,
         ``state_dict`` is None and the caller cold-starts.
 
-        Floating-point parameters are mixed in float32 (float64 ones in float64) one tensor at a time
-        over memory-mapped files, so k large models never sit in memory at once; integer buffers
-        (step counters and the like) cannot be averaged and are taken from the nearest entry.
+        Floating-point parameters are mixed in float32 (float64 ones in float64) block by block
+        over memory-mapped files, and every file's bytes are hashed (XXH3-128) in the same pass,
+        while they are in the cache: a file that fails its check is quarantined and the mixture is
+        made again without it, so weights from a corrupted file are never returned. Integer
+        buffers (step counters and the like) cannot be averaged and are taken from the nearest entry.
         """
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise InvalidInputError(f"k must be a positive int, got {k!r}")
@@ -510,60 +669,139 @@ class MemoryStore:
             wanted = architecture_fingerprint(fingerprint)
         else:
             raise InvalidInputError("fingerprint must be a fingerprint string or the requesting policy's state dict")
-        chosen: list[tuple[Hit, WeightsReader]] = []
+        chosen: list[list] = []  # [hit, reader, check value still to verify in the mixing pass (or None)]
         skipped: list[tuple[int, str]] = []
+        considered: set[int] = set()
         try:
-            considered: set[int] = set()
-            search_k = k
-            while len(chosen) < k:
-                hits, total = self._nearest(embedding, search_k, encoder)
-                for hit in hits:
-                    if len(chosen) == k:
-                        break
-                    if hit.id in considered:  # found by a previous, narrower search
-                        continue
-                    considered.add(hit.id)
-                    if hit.weights.fingerprint != wanted:
-                        skipped.append((hit.id, f"architecture fingerprint {hit.weights.fingerprint[:12]} differs from the requested {wanted[:12]}"))
-                        continue
-                    try:
-                        chosen.append((hit, self._reader(hit).__enter__()))
-                    except CorruptEntryError as exc:
-                        skipped.append((hit.id, str(exc)))
-                if search_k >= total:
-                    break
-                search_k = min(total, search_k * 4)
-            if not chosen:
-                return WarmStart(state_dict=None, neighbors=[], skipped=skipped)
-            logits = np.array([hit.cosine for hit, _ in chosen], dtype=np.float64) / tau
-            weights = np.exp(logits - logits.max())
-            weights /= weights.sum()
-            state_dict = {name: _mix([reader.get(name) for _, reader in chosen], weights) for name in chosen[0][1].names}
-            return WarmStart(state_dict=state_dict, neighbors=[(hit.id, float(w)) for (hit, _), w in zip(chosen, weights)], skipped=skipped)
+            while True:
+                search_k, exhausted = k, False
+                while len(chosen) < k and not exhausted:
+                    hits, total = self._nearest(embedding, search_k, encoder)
+                    for hit in hits:
+                        if len(chosen) == k:
+                            break
+                        if hit.id in considered:  # found by a previous, narrower search
+                            continue
+                        considered.add(hit.id)
+                        if hit.weights.fingerprint != wanted:
+                            skipped.append((hit.id, f"architecture fingerprint {hit.weights.fingerprint[:12]} differs from the requested {wanted[:12]}"))
+                            continue
+                        try:
+                            chosen.append(self._candidate(hit, chosen))
+                        except CorruptEntryError as exc:
+                            skipped.append((hit.id, str(exc)))
+                    exhausted = search_k >= total
+                    search_k = min(total, search_k * 4)
+                if not chosen:
+                    return WarmStart(state_dict=None, neighbors=[], skipped=skipped)
+                logits = np.array([hit.cosine for hit, _, _ in chosen], dtype=np.float64) / tau
+                weights = np.exp(logits - logits.max())
+                weights /= weights.sum()
+                state_dict, failed = mix_verified([reader for _, reader, _ in chosen], weights,
+                                                  [check for _, _, check in chosen])
+                if not failed:
+                    return WarmStart(state_dict=state_dict, neighbors=[(hit.id, float(w)) for (hit, _, _), w in zip(chosen, weights)],
+                                     skipped=skipped)
+                del state_dict
+                for position in sorted(failed, reverse=True):
+                    hit, reader, _ = chosen.pop(position)
+                    reader.__exit__(None, None, None)
+                    reason = (f"entry {hit.id}: weights file {hit.weights.path} does not match its check value "
+                              "(corrupted on disk)")
+                    self._quarantine([hit.id], reason)
+                    skipped.append((hit.id, f"{reason}; entry {hit.id} is quarantined (see `agentic-vla memory verify`)"))
+                for item in chosen:
+                    item[2] = None  # their bytes passed in the pass that just failed
         finally:
-            for _, reader in chosen:
+            for _, reader, _ in chosen:
                 reader.__exit__(None, None, None)
 
-    def _reader(self, entry: Entry) -> WeightsReader:
-        """A reader of the entry's weights after checking its file (and its base's) against the hash."""
-        w = entry.weights
-        base_path = None
+    def _candidate(self, hit: Hit, chosen: list[list]) -> list:
+        """[hit, reader, check] for warm_start. The check (XXH3) of a plain entry laid out like the
+        nearest chosen one is left to the mixing pass; any other entry is verified here."""
+        reader = self._reader(hit, verify=False)
         try:
-            self._check_file(w.path, w.sha256, what=f"entry {entry.id}")
-            if w.base_model is not None:
-                base = self._db.read(lambda conn: conn.execute(sa.select(_B).where(_B.c.name == w.base_model)).one())
-                self._check_file(base.weights_path, base.weights_sha256, what=f"base model {w.base_model!r} of entry {entry.id}")
-                base_path = self._blobs.path(base.weights_path)
+            first = chosen[0][1] if chosen else None
+            fusable = hit.weights.check is not None and hit.weights.base_model is None and (
+                first is None or (chosen[0][2] is not None and reader.same_layout(first)))
+            if not fusable:
+                self._verify_reader(hit, reader)
+            return [hit, reader, hit.weights.check if fusable else None]
+        except CorruptEntryError as exc:
+            reader.__exit__(None, None, None)
+            self._quarantine([hit.id], str(exc))
+            raise CorruptEntryError(f"{exc}; entry {hit.id} is quarantined (see `agentic-vla memory verify`)") from None
+        except BaseException:
+            reader.__exit__(None, None, None)
+            raise
+
+    def _reader(self, entry: Entry, verify: bool = True) -> WeightsReader:
+        """A reader of the entry's weights (and its base's); with ``verify``, every file's bytes are
+        checked first. A damaged file quarantines the entry and raises ``CorruptEntryError``."""
+        w = entry.weights
+        own = base = None
+        try:
+            try:
+                own = self._map(w.sha256, w.path, f"entry {entry.id}")
+                if w.base_model is not None:
+                    row = self._db.read(lambda conn: conn.execute(sa.select(_B).where(_B.c.name == w.base_model)).first())
+                    if row is None:
+                        raise CorruptEntryError(f"entry {entry.id}: its base model {w.base_model!r} is not registered")
+                    base = self._map(row.weights_sha256, row.weights_path, f"base model {w.base_model!r} of entry {entry.id}")
+                    base.row = row
+                reader = WeightsReader(own, base)
+                if verify:
+                    self._verify_reader(entry, reader)
+                return reader
+            except BaseException:
+                for mapped in (own, base):
+                    if mapped is not None:
+                        mapped.close()
+                raise
         except CorruptEntryError as exc:
             self._quarantine([entry.id], str(exc))
             raise CorruptEntryError(f"{exc}; entry {entry.id} is quarantined (see `agentic-vla memory verify`)") from None
-        return WeightsReader(self._blobs.path(w.path), base_path)
 
-    def _check_file(self, relpath: str, sha: str, what: str) -> None:
-        if not self._blobs.exists(relpath):
-            raise CorruptEntryError(f"{what}: weights file {relpath} is missing")
-        if not self._blobs.hash_matches(relpath, sha):
-            raise CorruptEntryError(f"{what}: weights file {relpath} does not match its sha256 (corrupted on disk)")
+    def _map(self, sha: str, recorded_path: str, what: str) -> MappedWeights:
+        relpath = self._blobs.checked_relpath(sha, recorded_path, what)
+        try:
+            fd = self._blobs.open(sha)
+        except CorruptEntryError as exc:
+            raise CorruptEntryError(f"{what}: {exc}") from None
+        try:
+            return MappedWeights(fd, relpath)
+        except CorruptEntryError as exc:
+            raise CorruptEntryError(f"{what}: {exc}") from None
+        finally:
+            os.close(fd)
+
+    def _verify_reader(self, entry: Entry, reader: WeightsReader) -> None:
+        """Check the bytes of the entry's file, and of its base's, against their check values (or
+        their sha256 where the row predates check values, which are then filled in)."""
+        w = entry.weights
+        self._verify_mapped(reader.own, w.sha256, w.check, f"entry {entry.id}")
+        if reader.base is not None:
+            row = reader.base.row
+            self._verify_mapped(reader.base, row.weights_sha256, row.weights_check,
+                                f"base model {row.name!r} of entry {entry.id}")
+
+    def _verify_mapped(self, mapped: MappedWeights, sha: str, check: str | None, what: str) -> None:
+        if not mapped.digest_matches(sha, check):
+            value = "check value" if check is not None else "sha256"
+            raise CorruptEntryError(f"{what}: weights file {mapped.relpath} does not match its {value} (corrupted on disk)")
+        if check is None and not self.read_only:  # a row from before revision 0003: its check, once
+            digest = check_digest(mapped.view)
+
+            def txn(conn: sa.Connection) -> None:
+                for table in (_E, _B):
+                    conn.execute(sa.update(table).where(table.c.weights_sha256 == sha, table.c.weights_check.is_(None))
+                                 .values(weights_check=digest))
+
+            try:
+                self._db.write(txn)
+            except (MemoryStoreError, sa.exc.SQLAlchemyError) as exc:
+                logger.warning("could not record the check value of %s (%s); its sha256 is checked again next time",
+                               mapped.relpath, exc)
 
     @classmethod
     def _entry(cls, row: sa.Row) -> Entry:
@@ -571,16 +809,20 @@ class MemoryStore:
 
     @staticmethod
     def _fields(row: sa.Row) -> dict[str, Any]:
+        """An entry's fields from its row, whatever the row holds (a damaged row still lists;
+        ``verify`` reports it)."""
+        blob = row.embedding if isinstance(row.embedding, (bytes, bytearray, memoryview)) else b""
         return dict(
             id=row.id,
             instruction=row.instruction,
-            embedding=np.frombuffer(row.embedding, dtype=np.float32).copy(),
+            embedding=np.frombuffer(blob[: len(blob) // 4 * 4], dtype=np.float32).copy(),
             encoder=row.encoder,
             weights=WeightsRef(
                 sha256=row.weights_sha256, path=row.weights_path, bytes=row.weights_bytes,
                 param_count=row.param_count, dtype=row.dtype, fingerprint=row.fingerprint, base_model=row.base_model,
+                check=row.weights_check,
             ),
-            metadata=EntryMetadata(
+            metadata=EntryMetadata.from_stored(
                 success_rate=row.success_rate, iterations=row.iterations, complexity=row.complexity,
                 created_at=row.created_at, tags=row.tags,
             ),
@@ -595,45 +837,73 @@ class MemoryStore:
         Cheap when nothing changed (one query). Otherwise, under the index lock: adopt the index file
         if another process already wrote it at the database's generation, else bring the best index
         at hand up to date by id difference (entries are immutable and ids never reused, so equal id
-        sets mean equal contents) and write it for the other processes.
+        sets mean equal contents) and write it for the other processes. A read-only store (or one
+        whose lock file cannot be made) builds its index in memory and writes nothing.
         """
         state = self._state()
         dim = state.embedding_dim
         if dim is None:
             return None, None
+        self._index_encoder = state.encoder
         if self._index_generation == state.generation:
             return dim, state.encoder
-        with self._index_file.locked():
-            # Reading and checking a large file costs more than a catch-up of the index in memory,
-            # so the file is only loaded when it is current or there is nothing in memory.
-            on_disk = None
-            if self._index is None or self._index_file.peek_generation() == state.generation:
-                try:
-                    on_disk, disk_generation = self._index_file.load()
-                except IndexFileError:
-                    pass
-                else:
-                    if on_disk.d != dim:
-                        on_disk = None
-                    elif disk_generation == state.generation:
-                        self._index, self._index_generation = on_disk, disk_generation
-                        return dim, state.encoder
-            start = self._index if self._index is not None else on_disk
-            self._catch_up(start if start is not None else empty_index(dim), dim)
+        if self.read_only:
+            self._load_or_catch_up(state, dim, save=False)
+            return dim, state.encoder
+        try:
+            lock = self._index_file.locked()
+            lock.__enter__()
+        except OSError as exc:
+            logger.warning("index lock file %s cannot be used (%s); the index is kept in memory only",
+                           self._index_file.lock_path, exc.strerror or exc)
+            self._load_or_catch_up(state, dim, save=False)
+            return dim, state.encoder
+        try:
+            self._load_or_catch_up(state, dim, save=True)
+        finally:
+            lock.__exit__(None, None, None)
         return dim, state.encoder
+
+    def _load_or_catch_up(self, state: sa.Row, dim: int, save: bool) -> None:
+        # Reading and checking a large file costs more than a catch-up of the index in memory,
+        # so the file is only loaded when it is current or there is nothing in memory.
+        on_disk = None
+        if self._index is None or self._index_file.peek_generation() == state.generation:
+            try:
+                on_disk, disk_generation = self._index_file.load()
+            except IndexFileError:
+                pass
+            else:
+                if on_disk.d != dim:
+                    on_disk = None
+                elif disk_generation == state.generation:
+                    self._index, self._index_generation = on_disk, disk_generation
+                    return
+        start = self._index if self._index is not None else on_disk
+        self._catch_up(start if start is not None else empty_index(dim), dim, save)
+
+    def _sync_index_after_write(self) -> None:
+        """After a commit: the write is done whatever happens to the index (derived data), so a
+        failure to save the index is a warning, never an error the caller would retry."""
+        try:
+            self._sync_index()
+        except Exception as exc:
+            self._index, self._index_generation = None, None
+            logger.warning("the entry is stored, but the index could not be updated (%s); the next reader rebuilds it", exc)
 
     def rebuild_index(self) -> int:
         """Rebuild the index from the database alone and write it; returns the number of vectors."""
+        self._writable()
         dim, _ = self._sync_index()
         if dim is None:
             return 0
         with self._index_file.locked():
-            self._catch_up(empty_index(dim), dim)
+            self._catch_up(empty_index(dim), dim, save=True, strict=True)
         return self._index.ntotal
 
-    def _catch_up(self, index, dim: int) -> None:
-        """Add the missing and remove the extra entries of ``index``, then adopt and write it.
-        The caller holds the index lock."""
+    def _catch_up(self, index, dim: int, save: bool = True, strict: bool = False) -> None:
+        """Add the missing and remove the extra entries of ``index``, then adopt it (and write it,
+        with ``save``). The caller holds the index lock. Rows whose embedding is unusable stay out."""
 
         def read(conn: sa.Connection) -> tuple[int, np.ndarray]:
             # Generation first: the ids read after it are at least as new, so the file can only ever
@@ -650,12 +920,19 @@ class MemoryStore:
         missing = np.setdiff1d(wanted, present)
         for chunk in _chunks(missing.tolist()):
             rows = self._db.read(lambda conn: conn.execute(sa.select(_E.c.id, _E.c.embedding).where(_E.c.id.in_(chunk))).all())
-            rows = [r for r in rows if len(r.embedding) == 4 * dim]  # verify reports the others
-            if rows:
-                vectors = np.frombuffer(b"".join(r.embedding for r in rows), dtype=np.float32).reshape(-1, dim)
-                index.add_with_ids(normalize(vectors), np.array([r.id for r in rows], dtype=np.int64))
-        self._index_file.save(index, generation)
+            usable = [(r.id, v) for r in rows if (v := _row_vector(r.embedding, dim)) is not None]  # verify reports the others
+            if usable:
+                vectors = np.stack([v for _, v in usable])
+                index.add_with_ids(normalize(vectors), np.array([i for i, _ in usable], dtype=np.int64))
         self._index, self._index_generation = index, generation
+        if save:
+            try:
+                self._index_file.save(index, generation)
+            except OSError as exc:
+                if strict:
+                    raise StorageError(f"cannot write the index file {self._index_file.path}: {exc.strerror or exc}") from None
+                logger.warning("the index file %s could not be written (%s); it is kept in memory and rebuilt by the next writer",
+                               self._index_file.path, exc.strerror or exc)
 
     # ----------------------------------------------------------------------------------- pruning
 
@@ -667,17 +944,24 @@ class MemoryStore:
         ``sum_i max_{j in S} success_j * max(0, cos(e_i, e_j))`` over all entries i, so an entry is
         kept for being both successful and unlike what is already kept; ties go to the higher success
         rate, then the newer entry. Each removed id gets a reason naming its closest kept entry.
+        Entries whose row is damaged (an unusable embedding or success rate) take no part: ``verify``
+        reports them and ``verify(repair=True)`` quarantines them.
         """
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 0:
             raise InvalidInputError(f"capacity must be an int >= 0, got {capacity!r}")
+        if not dry_run:
+            self._writable()
+        dim = self.embedding_dim
         rows = self._db.read(
             lambda conn: conn.execute(sa.select(_E.c.id, _E.c.embedding, _E.c.success_rate).where(_ACTIVE).order_by(_E.c.id)).all()
         )
-        ids = np.array([r.id for r in rows], dtype=np.int64)
+        rows = [(r.id, v, r.success_rate) for r in rows if (v := _row_vector(r.embedding, dim)) is not None
+                and isinstance(r.success_rate, (int, float)) and 0 <= r.success_rate <= 1]
+        ids = np.array([r[0] for r in rows], dtype=np.int64)
         if len(rows) <= capacity:
             return PrunePlan(removed=[], kept=ids.tolist(), reasons={}, dry_run=dry_run)
-        vectors = normalize(np.stack([np.frombuffer(r.embedding, dtype=np.float32) for r in rows]))
-        quality = np.array([r.success_rate for r in rows], dtype=np.float64)
+        vectors = normalize(np.stack([r[1] for r in rows]))
+        quality = np.array([r[2] for r in rows], dtype=np.float64)
         picks = coverage_order(vectors, quality, ids, capacity)
         kept_rows = np.array([j for j, _ in picks], dtype=np.int64)
         removed_rows = np.setdiff1d(np.arange(len(rows)), kept_rows)
@@ -704,12 +988,16 @@ class MemoryStore:
     def verify(self, repair: bool = False) -> VerifyReport:
         """Check every invariant of the store; with ``repair``, restore them.
 
-        Checks, in order: each row's weights file (and base model's) exists and matches its sha256,
-        each embedding has the store's size, no weights file is unreferenced, no temporary file was
-        abandoned, and the index file equals the database. ``VerifyReport.KINDS`` lists what repair
-        does for each problem. Hashing runs outside the write lock; repair re-checks each problem
-        under the lock before acting, because inserts may have run meanwhile.
+        Checks, in order: each row's weights path is the one its sha256 names, its weights file (and
+        base model's) is a regular file in the store that parses as a store weights file and
+        matches its sha256 (and check value), its embedding is usable and its metadata valid; no
+        weights file is unreferenced, no temporary file was abandoned, nothing foreign lies in the
+        weights folder, and the index file equals the database. ``VerifyReport.KINDS`` lists what
+        repair does for each problem. Hashing runs outside the write lock; repair re-checks each
+        problem under the lock before acting, because inserts may have run meanwhile.
         """
+        if repair:
+            self._writable()
         problems = self._db.read(self._find_problems)
         if repair and problems:
             self._db.write(lambda conn: self._repair(conn, problems))
@@ -720,66 +1008,128 @@ class MemoryStore:
                 self.rebuild_index()
         return VerifyReport(problems=problems, repaired=repair)
 
+    def _file_state(self, sha: str, check: str | None) -> str:
+        """"ok", "missing", "foreign" (a link or special file), "not_ours" (does not parse as a
+        store weights file), "mismatch" (sha256) or "bad_check" (the sha256 matches, the row's check
+        value does not)."""
+        state = self._blobs.state(sha)
+        if state != "ok":
+            return state
+        try:
+            fd = self._blobs.open(sha)
+        except CorruptEntryError:
+            return "foreign"
+        try:
+            mapped = MappedWeights(fd, self._blobs.relpath(sha))
+        except CorruptEntryError:
+            return "mismatch" if self._blobs.sha256(sha) != sha else "not_ours"
+        finally:
+            os.close(fd)
+        try:
+            if hashlib.sha256(mapped.view).hexdigest() != sha:
+                return "mismatch"
+            if check is not None and check_digest(mapped.view) != check:
+                return "bad_check"
+            return "ok"
+        finally:
+            mapped.close()
+
     def _find_problems(self, conn: sa.Connection) -> list[Problem]:
         problems: list[Problem] = []
         dim = conn.execute(sa.select(_S.c.embedding_dim).where(_S.c.id == 1)).scalar_one()
         bases = {b.name: b for b in conn.execute(sa.select(_B))}
-        entries = conn.execute(
-            sa.select(_E.c.id, _E.c.weights_path, _E.c.weights_sha256, _E.c.base_model, _E.c.embedding_dim,
-                      sa.func.length(_E.c.embedding).label("embedding_bytes"), _ACTIVE.label("active")).order_by(_E.c.id)
-        ).all()
-        file_state: dict[str, str] = {}  # relpath -> "ok" | "missing" | "mismatch", each file hashed once
+        entries = conn.execute(sa.select(_E, _ACTIVE.label("active")).order_by(_E.c.id)).all()
+        file_state: dict[tuple[str, str | None], str] = {}  # each file hashed once
 
-        def state_of(relpath: str, sha: str) -> str:
-            if relpath not in file_state:
-                if not self._blobs.exists(relpath):
-                    file_state[relpath] = "missing"
-                else:
-                    file_state[relpath] = "ok" if self._blobs.hash_matches(relpath, sha) else "mismatch"
-            return file_state[relpath]
+        def state_of(row) -> str:
+            sha, path = row.weights_sha256, row.weights_path
+            if not (valid_sha(sha) and path == self._blobs.relpath(sha)):
+                return "bad_path"
+            key = (sha, row.weights_check)
+            if key not in file_state:
+                file_state[key] = self._file_state(sha, row.weights_check)
+            return file_state[key]
 
+        explain = {
+            "bad_path": "its row names weights path {path!r}, not the one its sha256 names (never followed)",
+            "foreign": "weights file {path} is a symbolic link or not a regular file (never followed)",
+            "not_ours": "weights file {path} is not a memory-store weights file",
+            "mismatch": "{path} does not match its sha256",
+            "bad_check": "{path} matches its sha256 but not the check value in its row",
+        }
+        kinds = {"bad_path": "bad_path", "foreign": "bad_file", "not_ours": "bad_file", "mismatch": "hash_mismatch",
+                 "bad_check": "check_value"}
         for e in entries:
-            own = state_of(e.weights_path, e.weights_sha256)
+            own = state_of(e)
             base = bases.get(e.base_model)
-            base_state = state_of(base.weights_path, base.weights_sha256) if base is not None else "ok"
+            base_state = state_of(base) if base is not None else ("ok" if e.base_model is None else "missing")
+            which = f"entry {e.id}"
             if "missing" in (own, base_state):
-                which = e.weights_path if own == "missing" else f"{base.weights_path} (base model {base.name!r})"
-                problems.append(Problem("missing_weights", f"entry {e.id}: weights file {which} is missing", e.id, e.weights_path))
-            elif e.active and "mismatch" in (own, base_state):
-                which = e.weights_path if own == "mismatch" else f"{base.weights_path} (base model {base.name!r})"
-                problems.append(Problem("hash_mismatch", f"entry {e.id}: {which} does not match its sha256", e.id, e.weights_path))
-            elif e.active and (e.embedding_dim != dim or e.embedding_bytes != 4 * e.embedding_dim):
-                problems.append(Problem("bad_embedding", f"entry {e.id}: embedding of {e.embedding_bytes} bytes, expected {4 * dim}", e.id))
+                path = e.weights_path if own == "missing" else f"{base.weights_path if base else '?'} (base model {e.base_model!r})"
+                problems.append(Problem("missing_weights", f"{which}: weights file {path} is missing", e.id, e.weights_path))
+                continue
+            if not e.active:
+                continue
+            bad = own if own != "ok" else base_state
+            if bad != "ok":
+                row = e if own != "ok" else base
+                path = row.weights_path if row is e else f"{row.weights_path} (base model {row.name!r})"
+                problems.append(Problem(kinds[bad], f"{which}: " + explain[bad].format(path=str(path)[:120]), e.id, str(e.weights_path)[:300]))
+            elif _row_vector(e.embedding, dim) is None or e.embedding_dim != dim:
+                size = len(e.embedding) if isinstance(e.embedding, (bytes, bytearray, memoryview)) else 0
+                problems.append(Problem("bad_embedding", f"{which}: embedding of {size} bytes is unusable (expected {4 * (dim or 0)} "
+                                                         "bytes of finite values with a normalisable norm)", e.id))
+            elif (reason := EntryMetadata.problem(success_rate=e.success_rate, iterations=e.iterations, complexity=e.complexity,
+                                                  created_at=e.created_at, tags=e.tags)) is not None:
+                problems.append(Problem("bad_row", f"{which}: {reason}", e.id))
         for b in bases.values():
-            if state_of(b.weights_path, b.weights_sha256) == "missing":
+            if state_of(b) == "missing":
                 problems.append(Problem("missing_weights", f"base model {b.name!r}: weights file {b.weights_path} is missing", None, b.weights_path))
-        referenced = {e.weights_path for e in entries} | {b.weights_path for b in bases.values()}
-        for relpath, temporary in self._blobs.scan():
-            if temporary and is_abandoned_tmp(self._blobs.path(relpath)):
+        referenced = {e.weights_sha256 for e in entries} | {b.weights_sha256 for b in bases.values()}
+        for relpath, kind in self._blobs.scan():
+            if kind == "temp" and is_abandoned_tmp(self._blobs.path(relpath)):
                 problems.append(Problem("temp_file", f"{relpath}: temporary file left by an interrupted write", None, relpath))
-            elif not temporary and relpath not in referenced:
+            elif kind == "weights" and relpath.split("/")[1].removesuffix(".safetensors") not in referenced:
                 problems.append(Problem("orphan_file", f"{relpath}: no entry or base model refers to it", None, relpath))
+            elif kind == "foreign":
+                problems.append(Problem("foreign_file", f"{relpath}: not a file of the store (a symbolic link, a special "
+                                                        "file or an unknown name); left alone: remove it by hand", None, relpath))
         return problems
 
     def _repair(self, conn: sa.Connection, problems: list[Problem]) -> None:
         """Act on ``problems`` under the write lock, re-checking each against the current state."""
         for p in problems:
             if p.kind == "missing_weights" and p.entry_id is not None:
-                row = conn.execute(sa.select(_E.c.weights_path, _B.c.weights_path.label("base_path"))
+                row = conn.execute(sa.select(_E.c.weights_sha256, _B.c.weights_sha256.label("base_sha"), _E.c.base_model)
                                    .outerjoin(_B, _E.c.base_model == _B.c.name).where(_E.c.id == p.entry_id)).first()
-                if row is not None and not (self._blobs.exists(row.weights_path) and (row.base_path is None or self._blobs.exists(row.base_path))):
+                if row is not None and not (self._blobs.state(row.weights_sha256) != "missing" and (
+                        row.base_model is None or (row.base_sha is not None and self._blobs.state(row.base_sha) != "missing"))):
                     self._delete_rows(conn, [p.entry_id])  # also removes its own file if the base was what got lost
-            elif p.kind == "missing_weights" and not self._blobs.exists(p.path):
+            elif p.kind == "missing_weights":
                 # A lost base model; its dependants were reported, and deleted, before it.
-                conn.execute(sa.delete(_B).where(_B.c.weights_path == p.path, ~sa.exists().where(_E.c.base_model == _B.c.name)))
-            elif p.kind in ("hash_mismatch", "bad_embedding"):
+                for base in conn.execute(sa.select(_B.c.name, _B.c.weights_sha256).where(_B.c.weights_path == p.path)).all():
+                    if self._blobs.state(base.weights_sha256) == "missing":
+                        conn.execute(sa.delete(_B).where(_B.c.name == base.name, ~sa.exists().where(_E.c.base_model == _B.c.name)))
+            elif p.kind in ("hash_mismatch", "bad_embedding", "bad_path", "bad_file", "bad_row"):
                 self._quarantine_rows(conn, [p.entry_id], p.detail)
+            elif p.kind == "check_value":
+                sha = conn.execute(sa.select(_E.c.weights_sha256).where(_E.c.id == p.entry_id)).scalar()
+                if sha is not None and self._blobs.state(sha) == "ok" and self._blobs.hash_matches(sha):
+                    fd = self._blobs.open(sha)
+                    try:
+                        mapped = MappedWeights(fd, self._blobs.relpath(sha))
+                    finally:
+                        os.close(fd)
+                    digest = check_digest(mapped.view)
+                    mapped.close()
+                    for table in (_E, _B):
+                        conn.execute(sa.update(table).where(table.c.weights_sha256 == sha).values(weights_check=digest))
             elif p.kind == "orphan_file":
-                sha = Path(p.path).name.removesuffix(".safetensors")
+                sha = p.path.split("/")[-1].removesuffix(".safetensors")
                 if not self._is_referenced(conn, sha):
-                    self._blobs.unlink(p.path)
+                    self._blobs.unlink(sha)
             elif p.kind == "temp_file" and is_abandoned_tmp(self._blobs.path(p.path)):
-                self._blobs.unlink(p.path)
+                self._blobs.unlink_scanned(p.path)
 
     def _index_problem(self) -> Problem | None:
         """The difference between the index file and the database, if any."""
@@ -798,12 +1148,13 @@ class MemoryStore:
         state, rows = self._db.read(read)
         if generation != state.generation:
             return Problem("index", f"index file is at generation {generation}, the database at {state.generation}")
+        usable = [(r.id, v) for r in rows if (v := _row_vector(r.embedding, state.embedding_dim)) is not None]
         ids = index_ids(index)
         order = np.argsort(ids)
-        if not np.array_equal(ids[order], np.array([r.id for r in rows], dtype=np.int64)):
+        if not np.array_equal(ids[order], np.array([i for i, _ in usable], dtype=np.int64)):
             return Problem("index", "index file holds other entry ids than the database")
-        if rows:
-            expected = normalize(np.stack([np.frombuffer(r.embedding, dtype=np.float32) for r in rows]))
+        if usable:
+            expected = normalize(np.stack([v for _, v in usable]))
             if not np.array_equal(index_vectors(index)[order], expected):
                 return Problem("index", "index file holds other vectors than the database")
         return None

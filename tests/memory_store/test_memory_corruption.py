@@ -34,9 +34,9 @@ def test_hash_mismatch_is_detected_quarantined_and_others_keep_working(filled):
     report = store.verify()
     assert not report.ok and [(p.kind, p.entry_id) for p in report.problems] == [("hash_mismatch", bad)]
 
-    with pytest.raises(CorruptEntryError, match=f"entry {bad}: weights file .* does not match its sha256.*quarantined"):
+    with pytest.raises(CorruptEntryError, match=f"entry {bad}: weights file .* does not match its check value.*quarantined"):
         store.load_state_dict(bad)
-    assert "does not match its sha256" in store.get(bad).quarantine_reason and len(store) == 2
+    assert "does not match its check value" in store.get(bad).quarantine_reason and len(store) == 2
     assert bad not in [h.id for h in store.retrieve(embeddings[0], k=3)]
     torch.testing.assert_close(store.load_state_dict(good1), make_state_dict(1), rtol=0, atol=0)
     assert store.verify().ok  # quarantined: known, no longer a problem

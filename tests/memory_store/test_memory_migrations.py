@@ -28,9 +28,9 @@ def test_empty_store_is_created_at_head_matching_the_table_definitions(location)
     store = location.open()
     with store._db.engine.connect() as conn:
         context = MigrationContext.configure(conn, opts={"compare_type": True})
-        assert context.get_current_revision() == "0002"
+        assert context.get_current_revision() == "0003"
         assert compare_metadata(context, schema.metadata) == []
-    assert store.stats()["schema_revision"] == "0002"
+    assert store.stats()["schema_revision"] == "0003"
     store.close()
 
 
@@ -65,8 +65,10 @@ def test_store_written_at_previous_revision_is_upgraded_without_loss(location, t
     entry = store.get(old)
     assert entry.instruction == "old entry" and entry.quarantine_reason is None and entry.metadata.tags == {"v": 1}
     assert [h.id for h in store.retrieve(embedding, k=1)] == [old]
+    assert store.get(old).weights.check is None  # rows from before 0003: the first read checks the sha256...
     assert all(np.array_equal(store.load_state_dict(old)[n].float(), t.float()) for n, t in weights.items())
-    assert store.stats()["schema_revision"] == "0002" and store.verify().ok
+    assert store.get(old).weights.check is not None  # ...and records the fast check value
+    assert store.stats()["schema_revision"] == "0003" and store.verify().ok
     new = store.insert("new entry", make_embedding(np.random.default_rng(31)), weights, {"success_rate": 1.0, "iterations": 1})
     assert new > old and len(store) == 2
     store.close()
