@@ -1001,6 +1001,7 @@ class MemoryStore:
         problems = self._db.read(self._find_problems)
         if repair and problems:
             self._db.write(lambda conn: self._repair(conn, problems))
+            self._sync_index_after_write()  # the index follows what repair changed
         index_problem = self._index_problem()
         if index_problem is not None:
             problems.append(index_problem)
