@@ -51,6 +51,13 @@ class EnvConfig:
     # they do not count toward the episode length. Public LIBERO protocols use 10.
     settle_steps: int = 10
     max_steps: int | None = None  # override the task's max episode length
+    # "native": the OSC_POSE controller and gripper run compiled, inside one MuJoCo call per control
+    # step (agentic_vla/envs/native); "robosuite": robosuite's own Python step, the reference.
+    # Both give the same trajectories (tests/envs/test_native_control.py); where the native step
+    # cannot be built (no C compiler) the robosuite step is used, with a warning.
+    control: str = "native"
+    # Reset LIBERO scenes in place instead of rebuilding them (same initial states, ~4x faster).
+    fast_reset: bool = True
 
     def __post_init__(self) -> None:
         if self.obs_mode not in ("lowdim", "camera"):
@@ -60,6 +67,8 @@ class EnvConfig:
         unknown = set(self.cameras) - set(CAMERA_NAMES)
         if unknown:
             raise ConfigError(f"EnvConfig.cameras: unknown {sorted(unknown)}; choose from {list(CAMERA_NAMES)}")
+        if self.control not in ("native", "robosuite"):
+            raise ConfigError(f"EnvConfig.control must be 'native' or 'robosuite', got {self.control!r}")
         if self.settle_steps < 0:
             raise ConfigError("EnvConfig.settle_steps must be >= 0")
         if self.max_steps is not None and self.max_steps < 1:

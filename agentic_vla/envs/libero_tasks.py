@@ -157,7 +157,7 @@ def _factory(suite: str, index: int):
             model = raw.objects_dict.get(raw_name) or raw.fixtures_dict.get(raw_name)
             objects.append(ObjectRef(name, raw_name, body_pose(model.root_body), _object_model(raw_name)))
         return SimEnv(task, config, raw, objects, init_states=init_states(suite, index),
-                      after_state_restore=_after_restore, handle=control_env)
+                      after_state_restore=_after_restore, handle=control_env, soft_reset=True)
     return factory
 
 

@@ -7,6 +7,7 @@ robosuite environment into the contract of ``agentic_vla.envs.base``; the family
 
 from __future__ import annotations
 
+import logging
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -14,6 +15,8 @@ from typing import Any, Callable
 import numpy as np
 
 from agentic_vla.envs.base import NOOP_ACTION, OBJECT_POSE_DIM, EnvConfig, TaskSpec
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,7 @@ class SimEnv:
         success_fn: Callable[[Any], bool] | None = None,
         after_state_restore: Callable[[Any], None] | None = None,
         handle: Any = None,
+        soft_reset: bool = False,
     ) -> None:
         self.task = task
         self.config = config
@@ -126,6 +130,19 @@ class SimEnv:
         if config.use_camera and config.fast_render:
             # Applies from the next (hard) reset on, which rebuilds the sim and its render context.
             self.raw._xml_processor = fast_render_xml
+        # Soft resets only where they reproduce the hard reset's scenes (LIBERO: the init state
+        # overwrites the whole MuJoCo state); robosuite tasks draw placements differently after one.
+        self._soft_reset = soft_reset and config.fast_reset
+        self._hard_reset_done = False
+        self._native = None
+        self.control = config.control
+        if config.control == "native":
+            from agentic_vla.envs import native
+            ok, why = native.available()
+            if not ok:
+                log.warning("native control unavailable (%s); %s steps with robosuite's Python controller",
+                            why, task.name)
+                self.control = "robosuite"
 
     # ------------------------------------------------------------------ gym-style API
     def reset(self, *, init_state_index: int | None = None, seed: int | None = None,
@@ -154,8 +171,7 @@ class SimEnv:
         if init_state is None:
             # An explicit state was captured from a settled scene and is restored exactly as is.
             for _ in range(self.config.settle_steps):
-                self._raw_obs, *_ = self.raw.step(NOOP_ACTION)
-            self.raw.sim.forward()
+                self._advance(NOOP_ACTION)
         self.steps = 0
         return self._observation(), {"init_state_index": index, "success": self.check_success()}
 
@@ -163,14 +179,11 @@ class SimEnv:
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
         if action.shape != (7,):
             raise ValueError(f"actions are 7-dim OSC_POSE deltas, got shape {action.shape}")
-        self._raw_obs, env_reward, _, _ = self.raw.step(action)
-        # mj_step leaves body poses at the kinematics of the last substep's start; recompute them
-        # so that object_poses always match get_state() (and a restored state's observation).
-        self.raw.sim.forward()
+        self._advance(action)
         self.steps += 1
         success = self.check_success()
         truncated = (not success) and self.steps >= self.max_steps
-        info = {"success": success, "env_reward": float(env_reward), "steps": self.steps}
+        info = {"success": success, "steps": self.steps}
         return self._observation(), float(success), success, truncated, info
 
     def check_success(self) -> bool:
@@ -205,16 +218,46 @@ class SimEnv:
         return PrivilegedState(self)
 
     # ------------------------------------------------------------------ internals
+    def _advance(self, action: np.ndarray) -> None:
+        """One control step of the simulation, leaving the data forwarded."""
+        if self._native is not None:
+            self._native.step(action)
+            return
+        self._raw_obs, _reward, _, _ = self.raw.step(action)
+        # mj_step leaves body poses at the kinematics of the last substep's start; recompute them
+        # so that object_poses always match get_state() (and a restored state's observation).
+        self.raw.sim.forward()
+
     def _reset_raw(self, attempts: int = 20) -> dict:
         from robosuite.utils.errors import RandomizationError
 
+        if self._soft_reset and self._hard_reset_done:
+            self.raw.hard_reset = False
+            # A hard reset builds a new gripper whose ramp starts at zero; a soft one keeps the old.
+            for robot in self.raw.robots:
+                if getattr(robot, "gripper", None) is not None:
+                    robot.gripper.current_action = np.zeros_like(robot.gripper.current_action)
         # Object placement can fail when samplers collide; robosuite and LIBERO both simply redraw.
-        for _ in range(attempts - 1):
+        for attempt in range(attempts):
             try:
-                return self.raw.reset()
+                obs = self.raw.reset()
+                break
             except RandomizationError:
-                continue
-        return self.raw.reset()
+                if attempt == attempts - 1:
+                    raise
+        self._hard_reset_done = True
+        # robosuite's controller caches its Jacobian and mass matrix when it is built, before the
+        # gripper's fingers are placed, and the first step after a reset would use that cache.
+        for robot in getattr(self.raw, "robots", ()):
+            robot.controller.update(force=True)
+        if self.control == "native":
+            from agentic_vla.envs.native import NativeOSC
+            # A reset may rebuild the sim and always rebuilds the controller: bind to the new ones.
+            if self._native is None:
+                self._native = NativeOSC(self.raw)
+            else:
+                self._native.bind()
+        return obs
 
     def _restore(self, state: np.ndarray) -> None:
         self.raw.sim.set_state_from_flattened(state)
@@ -228,8 +271,9 @@ class SimEnv:
             if controller is not None:
                 controller.update(force=True)
                 controller.reset_goal()
-        self.raw._update_observables(force=True)
-        self._raw_obs = self.raw._get_observations(force_update=True)
+        if self._native is None:
+            self.raw._update_observables(force=True)
+            self._raw_obs = self.raw._get_observations(force_update=True)
 
     def _observation(self) -> dict:
         raw = self._raw_obs
@@ -253,5 +297,9 @@ class SimEnv:
         }
         if self.config.use_camera:
             for cam in self.config.cameras:
-                obs[f"{cam}_image"] = np.ascontiguousarray(raw[f"{cam}_image"][::-1])
+                if self._native is not None:
+                    # Rendered at the state this observation describes, once per control step.
+                    obs[f"{cam}_image"] = self.render(cam)
+                else:
+                    obs[f"{cam}_image"] = np.ascontiguousarray(raw[f"{cam}_image"][::-1])
         return obs

@@ -1,0 +1,283 @@
+"""The native control path: robosuite's OSC_POSE controller and Panda gripper ramp in compiled code.
+
+robosuite runs its controller in Python at every one of the 25 physics substeps of a 20 Hz control
+step, with two redundant ``mj_forward`` calls per substep around it; ``osc_step.c`` computes the
+same torques after ``mj_step1`` of each substep and steps all 25 in one call. robosuite and LIBERO
+still build the scenes, place objects, restore initial states, evaluate predicates and render.
+
+What stays in Python, once per control step: the goal (robosuite's own ``set_goal`` on the current
+end-effector pose, so its rules, e.g. an all-zero rotation keeping the previous orientation goal,
+are robosuite's), the episode clock and LIBERO's object-state bookkeeping (``_post_process``).
+
+Thread safety: the compiled step keeps no global state and MuJoCo's control callback is not used,
+so separate environments may be stepped from separate threads; one environment must never be
+stepped from two threads at once (MuJoCo's ``mjData`` is not thread-safe), and robosuite's Python
+objects (controllers, grippers) are not either. The rollout engine runs one environment at a time
+per worker process, which is the supported use.
+
+The library is compiled with the system C compiler on first use (about a second) against the
+headers and ``libmujoco`` of the installed ``mujoco`` wheel, and cached under
+``$AGENTIC_VLA_CACHE`` (default ``~/.cache/agentic-vla``), keyed by the source, the MuJoCo version
+and the platform. ``ops/setup.sh`` builds it once.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import fcntl
+import hashlib
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("osc_step.c")
+ABI_VERSION = 1
+MAX_ARM = 7
+MAX_GRIP = 2
+_MJ_INT_RK4 = 1  # mjtIntegrator: mj_step1/mj_step2 are exact for Euler and the implicit integrators only
+
+
+class NativeControlError(RuntimeError):
+    """The native path cannot run this environment or could not be built here."""
+
+
+class _Params(ctypes.Structure):
+    _fields_ = [
+        ("n_arm", ctypes.c_int),
+        ("qpos_index", ctypes.c_int * MAX_ARM),
+        ("qvel_index", ctypes.c_int * MAX_ARM),
+        ("ctrl_index", ctypes.c_int * MAX_ARM),
+        ("n_grip", ctypes.c_int),
+        ("grip_ctrl_index", ctypes.c_int * MAX_GRIP),
+        ("site", ctypes.c_int),
+        ("kp", ctypes.c_double * 6),
+        ("kd", ctypes.c_double * 6),
+        ("torque_low", ctypes.c_double * MAX_ARM),
+        ("torque_high", ctypes.c_double * MAX_ARM),
+        ("initial_joint", ctypes.c_double * MAX_ARM),
+        ("nullspace_kp", ctypes.c_double),
+        ("grip_bias", ctypes.c_double * MAX_GRIP),
+        ("grip_weight", ctypes.c_double * MAX_GRIP),
+        ("grip_speed", ctypes.c_double),
+        ("grip_direction", ctypes.c_double * MAX_GRIP),
+    ]
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("AGENTIC_VLA_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "agentic-vla")
+    return Path(root) / "native"
+
+
+def _mujoco_paths() -> tuple[Path, Path, str]:
+    import mujoco
+
+    package = Path(mujoco.__file__).parent
+    libs = sorted(package.glob("libmujoco.so*"))
+    if not libs or not (package / "include" / "mujoco" / "mujoco.h").exists():
+        raise NativeControlError(f"the mujoco package at {package} ships no libmujoco.so or headers")
+    return package / "include", libs[0], mujoco.__version__
+
+
+def library_path() -> Path:
+    """Where the compiled library for this source, MuJoCo version and platform lives."""
+    _include, lib, version = _mujoco_paths()
+    key = hashlib.sha256(SOURCE.read_bytes() + f"|{version}|{lib.name}|{platform.machine()}".encode()).hexdigest()
+    return cache_dir() / f"avla_osc_{key[:16]}.so"
+
+
+def build(force: bool = False) -> Path:
+    """Compile the library if it is not cached yet; safe to call from several processes at once."""
+    target = library_path()
+    if target.exists() and not force:
+        return target
+    include, lib, _version = _mujoco_paths()
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if compiler is None:
+        raise NativeControlError("no C compiler (cc or gcc) found to build the native control step; "
+                                 "install one (Debian: apt-get install gcc) or use EnvConfig(control='robosuite')")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with open(target.parent / ".build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if target.exists() and not force:
+            return target
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+        os.close(fd)
+        cmd = [compiler, "-O2", "-shared", "-fPIC", "-std=c99", f"-I{include}", str(SOURCE), "-o", tmp,
+               str(lib), f"-Wl,-rpath,{lib.parent}", "-lm"]
+        try:
+            result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        except (OSError, subprocess.SubprocessError) as exc:
+            os.unlink(tmp)
+            raise NativeControlError(f"building the native control step failed: {compiler}: {exc}") from exc
+        if result.returncode != 0:
+            os.unlink(tmp)
+            first = (result.stderr.strip().splitlines() or ["(no output)"])[0]
+            raise NativeControlError(f"building the native control step failed: {first}")
+        os.replace(tmp, target)
+    return target
+
+
+@lru_cache(maxsize=1)
+def _library() -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(build()))
+    if lib.avla_abi_version() != ABI_VERSION:
+        raise NativeControlError(f"{library_path()} has ABI {lib.avla_abi_version()}, expected {ABI_VERSION}")
+    lib.avla_osc_step.restype = ctypes.c_int
+    lib.avla_osc_step.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(_Params), ctypes.c_void_p,
+                                  ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p, ctypes.c_int]
+    lib.avla_osc_control.restype = ctypes.c_int
+    lib.avla_osc_control.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(_Params), ctypes.c_void_p,
+                                     ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p]
+    return lib
+
+
+def available() -> tuple[bool, str]:
+    """(True, "") if the native path can run here, else (False, why)."""
+    try:
+        _library()
+    except (NativeControlError, OSError) as exc:
+        return False, str(exc)
+    return True, ""
+
+
+def unsupported_reason(raw: Any) -> str | None:
+    """Why this robosuite environment's controller is not the one the compiled step implements."""
+    from robosuite.controllers.osc import OperationalSpaceController
+    from robosuite.models.grippers.panda_gripper import PandaGripper
+
+    robots = getattr(raw, "robots", ())
+    if len(robots) != 1:
+        return f"{len(robots)} robots (the native step drives one arm)"
+    robot = robots[0]
+    c = robot.controller
+    if not isinstance(c, OperationalSpaceController):
+        return f"controller {type(c).__name__} (the native step implements OSC_POSE)"
+    if c.impedance_mode != "fixed" or not c.use_delta or not c.use_ori or not c.uncoupling:
+        return "an OSC variant other than fixed-impedance delta pose control with uncoupled position/orientation"
+    if c.interpolator_pos is not None or c.interpolator_ori is not None:
+        return "an OSC goal interpolator"
+    if len(c.qvel_index) > MAX_ARM:
+        return f"{len(c.qvel_index)} arm joints (at most {MAX_ARM})"
+    gripper = getattr(robot, "gripper", None)
+    if gripper is None or type(gripper).format_action is not PandaGripper.format_action or gripper.dof != 1 \
+            or len(gripper.actuators) != 2:
+        return f"gripper {type(gripper).__name__} (the native step implements the Panda gripper's ramp)"
+    if raw.sim.model.opt.integrator == _MJ_INT_RK4:
+        return "the RK4 integrator (the native step splits each substep as mj_step1/mj_step2)"
+    return None
+
+
+class NativeOSC:
+    """Steps one robosuite environment with the compiled controller; re-``bind`` after every reset.
+
+    ``step`` does what robosuite's ``env.step`` does to the simulation (25 substeps of control and
+    physics, the episode clock, LIBERO's ``_post_process``) and leaves the data forwarded, but
+    updates no observables and renders nothing: the caller reads the state it needs.
+    """
+
+    def __init__(self, raw: Any) -> None:
+        reason = unsupported_reason(raw)
+        if reason is not None:
+            raise NativeControlError(f"the native control step does not support {reason}; "
+                                     "use EnvConfig(control='robosuite')")
+        self.lib = _library()
+        self.raw = raw
+        self.params = _Params()
+        self.nstep = int(raw.control_timestep / raw.model_timestep)  # robosuite's own substep count
+        self.bind()
+
+    def bind(self) -> None:
+        """Read indices, gains and limits from the current sim, robot and controller."""
+        raw = self.raw
+        robot = raw.robots[0]
+        c, gripper, model = robot.controller, robot.gripper, raw.sim.model
+        p = self.params
+        n = len(c.qvel_index)
+        p.n_arm = n
+        for i in range(n):
+            p.qpos_index[i] = int(c.qpos_index[i])
+            p.qvel_index[i] = int(c.qvel_index[i])
+            p.ctrl_index[i] = int(robot._ref_joint_actuator_indexes[i])
+            p.initial_joint[i] = float(c.initial_joint[i])
+        low, high = robot.torque_limits
+        for i in range(n):
+            p.torque_low[i], p.torque_high[i] = float(low[i]), float(high[i])
+        for i in range(6):
+            p.kp[i], p.kd[i] = float(c.kp[i]), float(c.kd[i])
+        p.site = int(model.site_name2id(c.eef_name))
+        p.nullspace_kp = 10.0  # robosuite's nullspace_torques(joint_kp=10)
+        actuators = [model.actuator_name2id(a) for a in gripper.actuators]
+        p.n_grip = len(actuators)
+        ranges = np.asarray(model.actuator_ctrlrange[actuators], dtype=np.float64)
+        for g, idx in enumerate(actuators):
+            p.grip_ctrl_index[g] = int(idx)
+            p.grip_bias[g] = 0.5 * (ranges[g, 1] + ranges[g, 0])
+            p.grip_weight[g] = 0.5 * (ranges[g, 1] - ranges[g, 0])
+        p.grip_direction[0], p.grip_direction[1] = -1.0, 1.0
+        p.grip_speed = float(gripper.speed)
+        self.controller, self.gripper = c, gripper
+        self.model_ptr = raw.sim.model._model._address
+        self.data_ptr = raw.sim.data._data._address
+        self.data = raw.sim.data._data
+
+    def control(self, goal_pos: np.ndarray, goal_ori: np.ndarray, gripper_command: float,
+                gripper_state: np.ndarray) -> np.ndarray:
+        """The controller alone on the current (forwarded) data: writes and returns ``ctrl``.
+        For checking it against robosuite's own controller; stepping uses ``step``."""
+        goal_pos = np.ascontiguousarray(goal_pos, dtype=np.float64)
+        goal_ori = np.ascontiguousarray(goal_ori, dtype=np.float64).reshape(9)
+        if gripper_state.dtype != np.float64 or not gripper_state.flags.c_contiguous or gripper_state.shape != (2,):
+            raise ValueError("gripper_state must be a contiguous float64 array of 2 values (updated in place)")
+        if not self.lib.avla_osc_control(self.model_ptr, self.data_ptr, ctypes.byref(self.params), goal_pos.ctypes.data,
+                                         goal_ori.ctypes.data, float(gripper_command), gripper_state.ctypes.data):
+            raise NativeControlError("the OSC controller met a singular matrix")
+        return np.array(self.raw.sim.data.ctrl)
+
+    def step(self, action: np.ndarray) -> None:
+        raw, c = self.raw, self.controller
+        raw.timestep += 1
+        # robosuite's set_goal reads the pose its update() caches; the data is forwarded, so the
+        # pose is the current one and update() itself (a forward, Jacobians, mass matrix) is skipped.
+        site = self.params.site
+        c.ee_pos = np.array(self.data.site_xpos[site])
+        c.ee_ori_mat = np.array(self.data.site_xmat[site].reshape(3, 3))
+        c.new_update = False
+        c.set_goal(action[:6])
+        goal_pos = np.ascontiguousarray(c.goal_pos, dtype=np.float64)
+        goal_ori = np.ascontiguousarray(c.goal_ori, dtype=np.float64)
+        # The ramp starts as zeros(dof) and broadcasts to one value per finger on first use.
+        grip = np.broadcast_to(np.asarray(self.gripper.current_action, dtype=np.float64), (self.params.n_grip,)).copy()
+        failed = self.lib.avla_osc_step(self.model_ptr, self.data_ptr, ctypes.byref(self.params),
+                                        goal_pos.ctypes.data, goal_ori.ctypes.data, float(action[6]),
+                                        grip.ctypes.data, self.nstep)
+        self.gripper.current_action = grip
+        c.new_update = True  # a later robosuite-side update() must re-read the sim
+        raw.cur_time += raw.control_timestep
+        post_process = getattr(raw, "_post_process", None)
+        if post_process is not None:
+            post_process()
+        if failed:
+            raise NativeControlError(f"the OSC controller met a singular matrix in {failed} of {self.nstep} "
+                                     "substeps (arm at a singularity); use EnvConfig(control='robosuite')")
+
+
+def main() -> int:
+    """``python -m agentic_vla.envs.native``: build (or rebuild with --force) and print the path."""
+    force = "--force" in sys.argv[1:]
+    try:
+        print(build(force=force))
+    except NativeControlError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,268 @@
+/* One 20 Hz control step of robosuite's OSC_POSE controller and Panda gripper, run at every
+ * physics substep inside one call into MuJoCo.
+ *
+ * robosuite computes the same torques in Python at each of the 25 substeps, with two extra
+ * mj_forward calls per substep; here each substep is mj_step1 (position and velocity stages, the
+ * state robosuite's controller reads after its forward), the controller, then mj_step2 (actuation,
+ * constraints, Euler integration). The equations follow robosuite 1.4.0's osc.py, control_utils.py
+ * (opspace_matrices, nullspace_torques, orientation_error) and the Panda gripper's speed ramp.
+ *
+ * No global state: everything a call needs comes in through its arguments, so distinct
+ * (model, data) pairs may be stepped from distinct threads; one mjData must never be stepped by
+ * two threads at once.
+ */
+#include <math.h>
+#include <string.h>
+
+#include <mujoco/mujoco.h>
+
+#define AVLA_MAX_ARM 7
+#define AVLA_MAX_GRIP 2
+#define AVLA_ABI 1
+
+typedef struct {
+  int n_arm;                          /* arm joints driven by torque actuators */
+  int qpos_index[AVLA_MAX_ARM];
+  int qvel_index[AVLA_MAX_ARM];
+  int ctrl_index[AVLA_MAX_ARM];       /* arm actuators, in joint order */
+  int n_grip;                         /* gripper actuators (Panda: 2 fingers) */
+  int grip_ctrl_index[AVLA_MAX_GRIP];
+  int site;                           /* the controller's end-effector site */
+  double kp[6], kd[6];
+  double torque_low[AVLA_MAX_ARM], torque_high[AVLA_MAX_ARM];
+  double initial_joint[AVLA_MAX_ARM]; /* the nullspace posture target */
+  double nullspace_kp;                /* robosuite's joint_kp = 10 */
+  double grip_bias[AVLA_MAX_GRIP], grip_weight[AVLA_MAX_GRIP];
+  double grip_speed;                  /* ramp per substep (Panda: 0.01) */
+  double grip_direction[AVLA_MAX_GRIP];  /* Panda: (-1, +1) */
+} avla_osc_params;
+
+int avla_abi_version(void) { return AVLA_ABI; }
+
+/* In-place inverse of a small symmetric positive definite matrix (Cholesky). Returns 0 when the
+ * matrix is not positive definite, so the caller can fall back to a pseudo-inverse. */
+static int spd_inverse(double* a, int n) {
+  double l[36], inv[36];
+  memset(l, 0, sizeof(l));
+  for (int j = 0; j < n; j++) {
+    double s = a[j * n + j];
+    for (int k = 0; k < j; k++) s -= l[j * n + k] * l[j * n + k];
+    if (!(s > 0)) return 0;
+    l[j * n + j] = sqrt(s);
+    for (int i = j + 1; i < n; i++) {
+      double t = a[i * n + j];
+      for (int k = 0; k < j; k++) t -= l[i * n + k] * l[j * n + k];
+      l[i * n + j] = t / l[j * n + j];
+    }
+  }
+  for (int c = 0; c < n; c++) {           /* solve L L^T x = e_c */
+    double y[6];
+    for (int i = 0; i < n; i++) {
+      double t = (i == c) ? 1.0 : 0.0;
+      for (int k = 0; k < i; k++) t -= l[i * n + k] * y[k];
+      y[i] = t / l[i * n + i];
+    }
+    for (int i = n - 1; i >= 0; i--) {
+      double t = y[i];
+      for (int k = i + 1; k < n; k++) t -= l[k * n + i] * inv[k * n + c];
+      inv[i * n + c] = t / l[i * n + i];
+    }
+  }
+  memcpy(a, inv, sizeof(double) * n * n);
+  return 1;
+}
+
+/* Gauss-Jordan inverse with partial pivoting, for the 7x7 joint-space mass matrix. */
+static int general_inverse(const double* a, double* inv, int n) {
+  double w[AVLA_MAX_ARM * 2 * AVLA_MAX_ARM];
+  int m2 = 2 * n;
+  for (int i = 0; i < n; i++)
+    for (int j = 0; j < m2; j++)
+      w[i * m2 + j] = (j < n) ? a[i * n + j] : (j - n == i ? 1.0 : 0.0);
+  for (int c = 0; c < n; c++) {
+    int p = c;
+    for (int r = c + 1; r < n; r++)
+      if (fabs(w[r * m2 + c]) > fabs(w[p * m2 + c])) p = r;
+    if (w[p * m2 + c] == 0) return 0;
+    if (p != c)
+      for (int j = 0; j < m2; j++) {
+        double t = w[c * m2 + j]; w[c * m2 + j] = w[p * m2 + j]; w[p * m2 + j] = t;
+      }
+    double d = w[c * m2 + c];
+    for (int j = 0; j < m2; j++) w[c * m2 + j] /= d;
+    for (int r = 0; r < n; r++) {
+      if (r == c) continue;
+      double f = w[r * m2 + c];
+      if (f == 0) continue;
+      for (int j = 0; j < m2; j++) w[r * m2 + j] -= f * w[c * m2 + j];
+    }
+  }
+  for (int i = 0; i < n; i++)
+    for (int j = 0; j < n; j++) inv[i * n + j] = w[i * m2 + n + j];
+  return 1;
+}
+
+/* res (r x r) = A (r x n) B (n x n) A^T */
+static void sandwich(const double* a, const double* b, double* res, int r, int n) {
+  double ab[6 * AVLA_MAX_ARM];
+  for (int i = 0; i < r; i++)
+    for (int j = 0; j < n; j++) {
+      double s = 0;
+      for (int k = 0; k < n; k++) s += a[i * n + k] * b[k * n + j];
+      ab[i * n + j] = s;
+    }
+  for (int i = 0; i < r; i++)
+    for (int j = 0; j < r; j++) {
+      double s = 0;
+      for (int k = 0; k < n; k++) s += ab[i * n + k] * a[j * n + k];
+      res[i * r + j] = s;
+    }
+}
+
+/* The arm's block of the joint-space inertia, read from MuJoCo's sparse qM: row i holds
+ * M(i, i), M(i, parent(i)), M(i, parent(parent(i))), ... from dof_Madr[i] on (what mj_fullM reads),
+ * so the whole nv x nv matrix never has to be expanded. */
+static void arm_mass(const mjModel* m, const mjData* d, const avla_osc_params* p, double* M) {
+  const int n = p->n_arm;
+  memset(M, 0, sizeof(double) * n * n);
+  for (int a = 0; a < n; a++) {
+    int i = p->qvel_index[a], adr = m->dof_Madr[i];
+    for (int j = i; j >= 0; j = m->dof_parentid[j], adr++)
+      for (int b = 0; b < n; b++)
+        if (p->qvel_index[b] == j) {
+          M[a * n + b] = d->qM[adr];
+          M[b * n + a] = d->qM[adr];
+        }
+  }
+}
+
+static void cross(const double* a, const double* b, double* out) {
+  out[0] = a[1] * b[2] - a[2] * b[1];
+  out[1] = a[2] * b[0] - a[0] * b[2];
+  out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* The torques robosuite's OSC.run_controller returns, clipped to the actuator limits, written to
+ * ctrl; then the gripper ramp. Reads d after mj_step1 (kinematics, qM, qfrc_bias current).
+ * Returns 0, leaving ctrl as it was, if a matrix it inverts is singular. */
+static int osc_control(const mjModel* m, mjData* d, const avla_osc_params* p, const double* goal_pos,
+                       const double* goal_ori, double grip_sign, double* grip_state) {
+  const int nv = m->nv, n = p->n_arm;
+  mj_markStack(d);
+  mjtNum* jacp = mj_stackAllocNum(d, 3 * nv);
+  mjtNum* jacr = mj_stackAllocNum(d, 3 * nv);
+  mj_jacSite(m, d, jacp, jacr, p->site);
+
+  double J[6 * AVLA_MAX_ARM], M[AVLA_MAX_ARM * AVLA_MAX_ARM], Minv[AVLA_MAX_ARM * AVLA_MAX_ARM];
+  double vel[6] = {0, 0, 0, 0, 0, 0};
+  for (int r = 0; r < 3; r++) {
+    for (int k = 0; k < nv; k++) {   /* site velocity over every dof, as robosuite's J @ qvel */
+      vel[r] += jacp[r * nv + k] * d->qvel[k];
+      vel[3 + r] += jacr[r * nv + k] * d->qvel[k];
+    }
+    for (int j = 0; j < n; j++) {
+      J[r * n + j] = jacp[r * nv + p->qvel_index[j]];
+      J[(3 + r) * n + j] = jacr[r * nv + p->qvel_index[j]];
+    }
+  }
+  mj_freeStack(d);
+  arm_mass(m, d, p, M);
+  if (!general_inverse(M, Minv, n)) return 0;
+
+  /* Operational-space inertias: Lambda = (J M^-1 J^T)^-1 for the full, position and orientation rows. */
+  double lam_full[36], lam_pos[9], lam_ori[9];
+  sandwich(J, Minv, lam_full, 6, n);
+  sandwich(J, Minv, lam_pos, 3, n);
+  sandwich(J + 3 * n, Minv, lam_ori, 3, n);
+  if (!spd_inverse(lam_full, 6) || !spd_inverse(lam_pos, 3) || !spd_inverse(lam_ori, 3)) return 0;
+
+  const double* ee_pos = d->site_xpos + 3 * p->site;
+  const double* R = d->site_xmat + 9 * p->site;  /* row-major: column c is (R[c], R[3+c], R[6+c]) */
+  double ori_err[3] = {0, 0, 0};
+  for (int c = 0; c < 3; c++) {
+    double rc[3] = {R[c], R[3 + c], R[6 + c]};
+    double rd[3] = {goal_ori[c], goal_ori[3 + c], goal_ori[6 + c]};
+    double x[3];
+    cross(rc, rd, x);
+    for (int i = 0; i < 3; i++) ori_err[i] += 0.5 * x[i];
+  }
+  double force[3], moment[3], wrench[6];
+  for (int i = 0; i < 3; i++) {
+    force[i] = (goal_pos[i] - ee_pos[i]) * p->kp[i] + (-vel[i]) * p->kd[i];
+    moment[i] = ori_err[i] * p->kp[3 + i] + (-vel[3 + i]) * p->kd[3 + i];
+  }
+  for (int i = 0; i < 3; i++) {
+    wrench[i] = lam_pos[i * 3] * force[0] + lam_pos[i * 3 + 1] * force[1] + lam_pos[i * 3 + 2] * force[2];
+    wrench[3 + i] = lam_ori[i * 3] * moment[0] + lam_ori[i * 3 + 1] * moment[1] + lam_ori[i * 3 + 2] * moment[2];
+  }
+
+  /* Nullspace: N = I - Jbar J with Jbar = M^-1 J^T Lambda; posture torques M (kp (q0 - q) - kv qd). */
+  double MinvJt[AVLA_MAX_ARM * 6], Jbar[AVLA_MAX_ARM * 6], N[AVLA_MAX_ARM * AVLA_MAX_ARM];
+  for (int i = 0; i < n; i++)
+    for (int r = 0; r < 6; r++) {
+      double s = 0;
+      for (int k = 0; k < n; k++) s += Minv[i * n + k] * J[r * n + k];
+      MinvJt[i * 6 + r] = s;
+    }
+  for (int i = 0; i < n; i++)
+    for (int r = 0; r < 6; r++) {
+      double s = 0;
+      for (int k = 0; k < 6; k++) s += MinvJt[i * 6 + k] * lam_full[k * 6 + r];
+      Jbar[i * 6 + r] = s;
+    }
+  for (int i = 0; i < n; i++)
+    for (int j = 0; j < n; j++) {
+      double s = 0;
+      for (int r = 0; r < 6; r++) s += Jbar[i * 6 + r] * J[r * n + j];
+      N[i * n + j] = (i == j ? 1.0 : 0.0) - s;
+    }
+  const double kv = sqrt(p->nullspace_kp) * 2;
+  double posture[AVLA_MAX_ARM], pose_torque[AVLA_MAX_ARM];
+  for (int j = 0; j < n; j++)
+    posture[j] = p->nullspace_kp * (p->initial_joint[j] - d->qpos[p->qpos_index[j]]) - kv * d->qvel[p->qvel_index[j]];
+  for (int i = 0; i < n; i++) {
+    double s = 0;
+    for (int k = 0; k < n; k++) s += M[i * n + k] * posture[k];
+    pose_torque[i] = s;
+  }
+  for (int j = 0; j < n; j++) {
+    double tau = 0;
+    for (int r = 0; r < 6; r++) tau += J[r * n + j] * wrench[r];
+    tau += d->qfrc_bias[p->qvel_index[j]];
+    double ns = 0;
+    for (int k = 0; k < n; k++) ns += N[k * n + j] * pose_torque[k];
+    tau += ns;
+    if (tau < p->torque_low[j]) tau = p->torque_low[j];
+    if (tau > p->torque_high[j]) tau = p->torque_high[j];
+    d->ctrl[p->ctrl_index[j]] = tau;
+  }
+  for (int g = 0; g < p->n_grip; g++) {
+    double s = grip_state[g] + p->grip_direction[g] * p->grip_speed * grip_sign;
+    grip_state[g] = s < -1.0 ? -1.0 : (s > 1.0 ? 1.0 : s);
+    d->ctrl[p->grip_ctrl_index[g]] = p->grip_bias[g] + p->grip_weight[g] * grip_state[g];
+  }
+  return 1;
+}
+
+/* The controller alone on a forwarded mjData (tests compare it with robosuite's torques). */
+int avla_osc_control(const mjModel* m, mjData* d, const avla_osc_params* p, const double* goal_pos,
+                     const double* goal_ori, double grip_command, double* grip_state) {
+  double grip_sign = (grip_command > 0) - (grip_command < 0);
+  return osc_control(m, d, p, goal_pos, goal_ori, grip_sign, grip_state);
+}
+
+/* nstep substeps of (mj_step1, controller, mj_step2), then mj_forward so that positions, contacts
+ * and velocities describe the state reached (as robosuite's caller does with sim.forward()).
+ * Returns the number of substeps whose controller failed (a singular matrix; 0 when all is well). */
+int avla_osc_step(const mjModel* m, mjData* d, const avla_osc_params* p, const double* goal_pos,
+                  const double* goal_ori, double grip_command, double* grip_state, int nstep) {
+  double grip_sign = (grip_command > 0) - (grip_command < 0);
+  int failed = 0;
+  for (int i = 0; i < nstep; i++) {
+    mj_step1(m, d);
+    failed += !osc_control(m, d, p, goal_pos, goal_ori, grip_sign, grip_state);
+    mj_step2(m, d);
+  }
+  mj_forward(m, d);
+  return failed;
+}
