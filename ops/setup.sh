@@ -26,6 +26,10 @@ if not os.path.exists(private):
     shutil.copyfile(os.path.join(root, "macros.py"), private)
 PY
 
+# The native control step (agentic_vla/envs/native), compiled once against the mujoco wheel.
+.venv/bin/python -m agentic_vla.envs.native >/dev/null \
+  || echo "warning: native control step not built; environments fall back to robosuite's Python step" >&2
+
 # PostgreSQL for the memory store's PostgreSQL tests (they skip, visibly, without it).
 if ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1; then
   if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
