@@ -65,6 +65,7 @@ class AdaptRunConfig:
     insert_threshold: float = 0.1
     workers: int = 0  # environment worker processes for rollouts and evaluation (0: in-process)
     max_steps: int | None = None  # override the task's episode length (smoke tests, benchmarks)
+    control: str = "native"  # EnvConfig.control: "native" (compiled controller) or "robosuite" (reference)
     seed: int = 0
     # The progress critic of the dense rewards (unused by reward.kind="binary"): "state" is the
     # embedded privileged-state stand-in for VLAC; see agentic_vla.critics for the other kinds.
@@ -131,10 +132,10 @@ class AdaptRunConfig:
             raise ConfigError(f"AdaptRunConfig.insert_threshold is a success rate in [0, 1], got {self.insert_threshold}")
         if self.workers < 0:
             raise ConfigError("AdaptRunConfig.workers must be >= 0 (0 runs the environments in-process)")
-        self.env_config()  # validates max_steps
+        self.env_config()  # validates max_steps and control
 
     def env_config(self) -> EnvConfig:
-        return EnvConfig(max_steps=self.max_steps)
+        return EnvConfig(max_steps=self.max_steps, control=self.control)
 
     @property
     def instruction(self) -> str:

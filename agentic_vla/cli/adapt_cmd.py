@@ -80,6 +80,9 @@ def register(subparsers) -> None:
                         "(flows/dask_rollouts.py); a scaling option, not a paper control")
     p.add_argument("--dask-address", default=None,
                    help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 (with --rollout-backend dask)")
+    p.add_argument("--control", choices=("native", "robosuite"), default="native",
+                   help="environment control step: the compiled OSC controller (default) or robosuite's own "
+                        "Python step, the reference (same trajectories, ~5x slower)")
     p.add_argument("--run-dir", default=None, help="output folder (default runs/adapt-<time>); reuse it to resume")
     add_server_options(p)
     p.set_defaults(func=run)
@@ -110,7 +113,7 @@ def config_from_args(args):
                           retrieval=args.retrieval, eval_episodes=args.eval_episodes,
                           eval_before=not args.no_eval_before, insert_threshold=args.insert_threshold,
                           workers=default_workers() if args.workers is None else args.workers,
-                          max_steps=args.max_steps, seed=args.seed,
+                          max_steps=args.max_steps, control=args.control, seed=args.seed,
                           critic=CriticConfig(args.critic, dict(args.critic_option)), intrinsic=args.intrinsic,
                           intrinsic_coef=args.intrinsic_coef, rollout_backend=args.rollout_backend,
                           dask_address=args.dask_address, **kwargs)
