@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
@@ -90,6 +91,7 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
     episodes: list[Episode] = []
     with make_engine(policy, config) as engine:
         for i in range(state.iteration, config.iterations):
+            started = time.perf_counter()
             seed = iteration_seed(config.seed, i)
             requests = group_requests(config, tracker, i, seed)
             # LGE: suggestions with p = p_max exp(-lambda R_bar) (agentic_vla/critics/exploration.py).
@@ -112,7 +114,10 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
             if config.reward.needs_critic:
                 update_capabilities_task(tracker, batch)
             state.iteration, state.rewards = i + 1, batch.rewards.tolist()
-            state.metrics.append({"iteration": i, "seed": seed, **metrics, **bonus_metrics})
+            seconds, env_steps = time.perf_counter() - started, sum(e.length for e in episodes)
+            state.metrics.append({"iteration": i, "seed": seed, **metrics, **bonus_metrics,
+                                  "charts/iteration_s": seconds, "charts/env_steps": env_steps,
+                                  "charts/SPS": env_steps / seconds})
             checkpoint_task(run_dir, policy, optimizer, state, intrinsic)
             progress(100.0 * (i + 1) / config.iterations)
 
