@@ -4,6 +4,7 @@ Run by hand (not in CI; it takes minutes):
 
     .venv/bin/python -m ops.mutation                 # every mutant, report to results/mutation/
     .venv/bin/python -m ops.mutation --only A1 U1    # a few, report to stdout only
+    .venv/bin/python -m ops.mutation --only A1 --tests tests/rl/test_bandit_learning.py --all-failures
 
 The repository's committed tree (``git archive HEAD``; ``--worktree`` takes the working tree
 instead) is unpacked into a temporary folder, never the checkout, which others edit meanwhile.
@@ -201,10 +202,10 @@ def check_imports(root: Path) -> None:
         raise SystemExit(f"the test run would import {wrong} instead of the copy in {root}")
 
 
-def run_tests(root: Path, timeout: float) -> tuple[str, str | None, float]:
-    """(outcome "passed" | "failed" | "timeout", first failing test, seconds)."""
-    command = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-o", "addopts=", "-rfE",
-               "-k", DESELECT, *TEST_FILES]
+def run_tests(root: Path, timeout: float, tests: list[str], stop_first: bool = True) -> tuple[str, list[str], float]:
+    """(outcome "passed" | "failed" | "timeout", the failing tests, seconds)."""
+    command = [sys.executable, "-m", "pytest", *(["-x"] if stop_first else []), "-q", "-p", "no:cacheprovider",
+               "-o", "addopts=", "-rfE", "-k", DESELECT, *tests]
     start = time.perf_counter()
     process = subprocess.Popen(command, cwd=root, env=_env(root), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                text=True, start_new_session=True)
@@ -213,12 +214,12 @@ def run_tests(root: Path, timeout: float) -> tuple[str, str | None, float]:
     except subprocess.TimeoutExpired:
         os.killpg(process.pid, signal.SIGKILL)  # pytest and any child it started
         process.communicate()
-        return "timeout", None, time.perf_counter() - start
+        return "timeout", [], time.perf_counter() - start
     elapsed = time.perf_counter() - start
     if process.returncode == 0:
-        return "passed", None, elapsed
+        return "passed", [], elapsed
     failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", output, flags=re.MULTILINE)
-    return "failed", failed[0] if failed else f"pytest exit {process.returncode}: {output.strip()[-300:]}", elapsed
+    return "failed", failed or [f"pytest exit {process.returncode}: {output.strip()[-300:]}"], elapsed
 
 
 def apply(root: Path, mutant: Mutant) -> tuple[str, int, str, str] | None:
@@ -265,7 +266,9 @@ def render_markdown(report: dict) -> str:
         "- Versions: " + ", ".join(f"{k} {v}" for k, v in report["versions"].items()) + ".",
         f"- Wall time: {report['wall_s']:.0f} s in all; the unmutated baseline ran the lane in "
         f"{report['baseline_s']:.1f} s; per-mutant timeout {report['timeout_s']:.0f} s.",
-        f"- Test lane (`pytest -x -k \"{report['deselect']}\"`, so *killed by* names the first failing test): "
+        f"- Test lane (`pytest {'-x ' if report['stop_first'] else ''}-k \"{report['deselect']}\"`"
+        + (", so *killed by* names the first failing test" if report["stop_first"] else ", every failing test listed")
+        + "): "
         + ", ".join(f"`{t}`" for t in report["test_files"]) + ".",
         "",
         "| id | file:line | original | mutated | result | killed by | s |",
@@ -274,7 +277,7 @@ def render_markdown(report: dict) -> str:
     for m in report["mutants"]:
         where = f"{m['file']}:{m['line']}" if m["line"] else m["file"]
         cells = [m["id"], where, f"`{m['original_line']}`", f"`{m['mutated_line']}`", m["status"],
-                 m["killed_by"] or "", f"{m['wall_s']:.1f}"]
+                 ", ".join(m["failed_tests"]) or (m["killed_by"] or ""), f"{m['wall_s']:.1f}"]
         lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     survivors = [m for m in report["mutants"] if m["status"] == "survived"]
     lines += ["", "## Survivors", ""]
@@ -295,18 +298,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per mutant (default 120)")
     parser.add_argument("--worktree", action="store_true", help="copy the working tree instead of HEAD")
     parser.add_argument("--out", type=Path, default=RESULTS, help="report folder (default results/mutation)")
+    parser.add_argument("--tests", nargs="+", metavar="TEST", help="run these tests instead of TEST_FILES "
+                        "(the report goes to stdout)")
+    parser.add_argument("--all-failures", action="store_true", help="no -x: list every test a mutant fails")
     args = parser.parse_args(argv)
     mutants = [m for m in MUTANTS if not args.only or m.id in args.only]
     if args.only and len(mutants) != len(set(args.only)):
         parser.error(f"unknown mutant id in {args.only}; known: {[m.id for m in MUTANTS]}")
 
+    tests, stop_first = args.tests or TEST_FILES, not args.all_failures
+    to_stdout = bool(args.only or args.tests or args.all_failures)  # a partial run never replaces the report
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="mutation-") as tmp:
         root = Path(tmp)
         source = snapshot(root, args.worktree)
         check_imports(root)
-        outcome, failing, baseline = run_tests(root, args.timeout)
+        outcome, failing, baseline = run_tests(root, args.timeout, tests, stop_first)
         if outcome != "passed":
             raise SystemExit(f"the unmutated copy does not pass the lane ({outcome}: {failing}); fix that first")
         print(f"baseline passed in {baseline:.1f} s", flush=True)
@@ -314,20 +322,22 @@ def main(argv: list[str] | None = None) -> int:
         for mutant in mutants:
             applied = apply(root, mutant)
             row = {**asdict(mutant), "line": None, "original_line": mutant.original, "mutated_line": mutant.mutated,
-                   "status": "not applied", "killed_by": None, "wall_s": 0.0, "explanation": None}
+                   "status": "not applied", "killed_by": None, "failed_tests": [], "wall_s": 0.0, "explanation": None}
             if applied is not None:
                 text, row["line"], row["original_line"], row["mutated_line"] = applied
                 try:
-                    outcome, failing, elapsed = run_tests(root, args.timeout)
+                    outcome, failing, elapsed = run_tests(root, args.timeout, tests, stop_first)
                 finally:
                     (root / mutant.file).write_text(text)
                 row["wall_s"] = round(elapsed, 2)
                 row["status"] = "survived" if outcome == "passed" else "killed"
-                row["killed_by"] = "timeout" if outcome == "timeout" else failing
+                row["killed_by"] = "timeout" if outcome == "timeout" else (failing[0] if failing else None)
+                row["failed_tests"] = failing
                 if row["status"] == "survived":
                     row["explanation"] = SURVIVORS.get(mutant.id)
             rows.append(row)
-            print(f"{mutant.id:4} {row['status']:11} {row['wall_s']:6.1f} s  {row['killed_by'] or ''}", flush=True)
+            print(f"{mutant.id:4} {row['status']:11} {row['wall_s']:6.1f} s  {', '.join(row.get('failed_tests') or [])}",
+                  flush=True)
 
     applied_rows = [r for r in rows if r["status"] != "not applied"]
     report = {
@@ -338,8 +348,9 @@ def main(argv: list[str] | None = None) -> int:
         "machine": {"node": platform.node(), "platform": platform.platform(), "cpus": os.cpu_count(),
                     "processor": platform.machine()},
         "versions": versions(),
-        "test_files": TEST_FILES,
+        "test_files": tests,
         "deselect": DESELECT,
+        "stop_first": stop_first,
         "timeout_s": args.timeout,
         "baseline_s": round(baseline, 2),
         "wall_s": round(time.perf_counter() - t0, 1),
@@ -351,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
         "mutants": rows,
     }
     markdown = render_markdown(report)
-    if args.only:
+    if to_stdout:
         print(markdown)
     else:
         args.out.mkdir(parents=True, exist_ok=True)
