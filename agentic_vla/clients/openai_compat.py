@@ -1,8 +1,9 @@
 """A minimal client for OpenAI-compatible ``/v1/chat/completions`` servers (vLLM, Ollama, llama.cpp).
 
 Used by the LLM decomposer and the VLM exploration critic. It does four things and nothing else:
-posts chat messages (text and base64 data-URL images), bounds the time and the number of attempts,
-pulls the JSON out of a reply, and keeps the API key out of configs, logs, reprs and exceptions.
+posts chat messages (text and base64 data-URL images), bounds the time (one overall deadline per
+call, retries included), the reply's size and the number of attempts, pulls the JSON out of a
+reply, and keeps the API key out of configs, logs, reprs and exceptions.
 
 The key is never configured itself: ``api_key_env`` names the environment variable that holds it,
 so a config file, a Prefect parameter or a memory-store record can be shared without leaking it.
@@ -12,9 +13,9 @@ Local servers usually need no key; leave ``api_key_env`` empty.
 from __future__ import annotations
 
 import base64
+import itertools
 import json
 import logging
-import os
 import re
 import struct
 import time
@@ -23,26 +24,13 @@ from dataclasses import dataclass
 from typing import Any
 from urllib.parse import urlparse
 
-import httpx
-
-from agentic_vla.errors import AgenticVLAError, ConfigError
+from agentic_vla.clients.transport import (InvalidReplyError, ModelServerError, check_key_env, check_url, loads,
+                                           post_json, read_key, redact_url)
+from agentic_vla.errors import ConfigError
 
 logger = logging.getLogger("agentic_vla.clients")
 
-_ENV_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _RETRYABLE_STATUS = {408, 429, 500, 502, 503, 504}  # overloaded or restarting servers; others will not improve
-
-
-class ModelServerError(AgenticVLAError):
-    """The model server could not be reached, was too slow, refused the request or answered nonsense."""
-
-    def __init__(self, message: str, retryable: bool = False) -> None:
-        super().__init__(message)
-        self.retryable = retryable  # a timeout or an overloaded server may answer next time; a 401 will not
-
-
-class InvalidReplyError(ModelServerError):
-    """The server answered, but not with what was asked for (no JSON, wrong schema...)."""
 
 
 @dataclass(frozen=True)
@@ -51,18 +39,20 @@ class ChatClientConfig:
     # llama.cpp http://127.0.0.1:8080/v1. A full .../chat/completions URL is accepted as well.
     base_url: str = "http://127.0.0.1:8000/v1"
     model: str = ""  # as the server names it, e.g. "Qwen/Qwen3-8B" (vLLM) or "qwen3:8b" (Ollama)
-    timeout_s: float = 30.0  # per connect/read/write phase, as httpx applies it
+    timeout_s: float = 30.0  # overall deadline of one chat call, every attempt and backoff included
     max_retries: int = 1  # extra attempts after a timeout, a refused connection or a 429/5xx
     retry_backoff_s: float = 0.5  # wait before retry k is retry_backoff_s * 2**k
     api_key_env: str = ""  # NAME of the environment variable holding the key; empty: send none
     temperature: float = 0.0  # deterministic decoding: the same instruction gives the same plan
     max_tokens: int = 1024  # room for a reasoning model's <think> block before the JSON
+    max_reply_bytes: int = 4_000_000  # a larger reply is refused unread (a chat completion is kilobytes)
 
     def __post_init__(self) -> None:
         parsed = urlparse(self.base_url)
         if parsed.scheme not in ("http", "https") or not parsed.netloc:
-            raise ConfigError(f"model server URL {self.base_url!r} must look like http://HOST:PORT/v1 "
+            raise ConfigError(f"model server URL {redact_url(self.base_url)!r} must look like http://HOST:PORT/v1 "
                               "(vLLM :8000, Ollama :11434, llama.cpp :8080)")
+        check_url(self.base_url, "model server URL")
         if not self.model.strip():
             raise ConfigError("no model name: pass the name the server serves (e.g. --model qwen3:8b for Ollama; "
                               "GET <url>/models lists them)")
@@ -74,10 +64,9 @@ class ChatClientConfig:
             raise ConfigError(f"retry_backoff_s must be non-negative, got {self.retry_backoff_s}")
         if self.max_tokens < 1:
             raise ConfigError(f"max_tokens must be at least 1, got {self.max_tokens}")
-        if self.api_key_env and not _ENV_NAME.match(self.api_key_env):
-            # Deliberately not echoed: a user who pasted the key itself here must not see it in a log.
-            raise ConfigError("api_key_env must be the NAME of an environment variable holding the key "
-                              "(e.g. OPENAI_API_KEY), not the key itself")
+        if not isinstance(self.max_reply_bytes, int) or self.max_reply_bytes < 1024:
+            raise ConfigError(f"max_reply_bytes must be an integer >= 1024, got {self.max_reply_bytes!r}")
+        check_key_env(self.api_key_env)  # never echoed: a key pasted there must not reach a log
 
     @property
     def endpoint(self) -> str:
@@ -140,12 +129,16 @@ def extract_json(reply: str) -> Any:
             return json.loads(candidate)
         except json.JSONDecodeError:
             pass
+        except RecursionError:
+            raise InvalidReplyError("the model's reply nests JSON too deeply to be a plan") from None
     decoder = json.JSONDecoder()
-    for match in re.finditer(r"[\[{]", text):
+    for match in itertools.islice(re.finditer(r"[\[{]", text), 64):  # bounded: a reply of brackets is not quadratic
         try:
             return decoder.raw_decode(text, match.start())[0]
         except json.JSONDecodeError:
             continue
+        except RecursionError:
+            raise InvalidReplyError("the model's reply nests JSON too deeply to be a plan") from None
     excerpt = text[:120] + ("..." if len(text) > 120 else "")
     raise InvalidReplyError(f"the model's reply contains no JSON: {excerpt!r}")
 
@@ -157,17 +150,20 @@ class ChatClient:
 
     def __init__(self, config: ChatClientConfig) -> None:
         self.config = config
-        self.__api_key = ""  # name-mangled and never part of repr/str
-        if config.api_key_env:
-            key = os.environ.get(config.api_key_env, "")
-            if not key:
-                raise ConfigError(f"environment variable {config.api_key_env} (api_key_env) is not set or empty: "
-                                  f"export {config.api_key_env}=... or leave api_key_env empty for a local server")
-            self.__api_key = key
+        self.__api_key = read_key(config.api_key_env)  # name-mangled and never part of repr/str
 
     def __repr__(self) -> str:
-        return (f"ChatClient(endpoint={self.config.endpoint!r}, model={self.config.model!r}, "
+        return (f"ChatClient(endpoint={redact_url(self.config.endpoint)!r}, model={self.config.model!r}, "
                 f"api_key={'<from $' + self.config.api_key_env + '>' if self.__api_key else None})")
+
+    def __getstate__(self) -> dict:  # the key never travels in a pickle: it is read from the environment again
+        state = self.__dict__.copy()
+        state.pop("_ChatClient__api_key", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.__api_key = read_key(self.config.api_key_env)
 
     def _redact(self, text: str) -> str:
         return text.replace(self.__api_key, "<redacted>") if self.__api_key else text
@@ -179,40 +175,35 @@ class ChatClient:
                 "max_tokens": config.max_tokens, "stream": False, **params}
         headers = {"Authorization": f"Bearer {self.__api_key}"} if self.__api_key else {}
         attempts = config.max_retries + 1
+        deadline = time.monotonic() + config.timeout_s
         for attempt in range(attempts):
             try:
-                return self._reply_text(self._post(body, headers))
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise ModelServerError(f"model server {redact_url(config.endpoint)} did not answer within "
+                                           f"{config.timeout_s:g} s overall")
+                return self._reply_text(*self._post(body, headers, remaining))
             except ModelServerError as exc:
-                if not exc.retryable or attempt + 1 == attempts:
-                    raise
                 delay = config.retry_backoff_s * 2 ** attempt
+                if not exc.retryable or attempt + 1 == attempts or time.monotonic() + delay >= deadline:
+                    raise
                 logger.info("attempt %d/%d at %s failed (%s); retrying in %.1f s",
-                            attempt + 1, attempts, config.endpoint, exc, delay)
+                            attempt + 1, attempts, redact_url(config.endpoint), exc, delay)
                 time.sleep(delay)
 
     def chat_json(self, messages: list[dict], **params: Any) -> Any:
         return extract_json(self.chat(messages, **params))
 
-    def _post(self, body: dict, headers: dict) -> httpx.Response:
+    def _post(self, body: dict, headers: dict, deadline_s: float) -> tuple[int, bytes]:
         config = self.config
-        where = f"model server {config.endpoint}"
-        try:
-            with httpx.Client(timeout=config.timeout_s) as http:
-                response = http.post(config.endpoint, json=body, headers=headers)
-        except httpx.TimeoutException:
-            raise ModelServerError(f"{where} did not answer within {config.timeout_s:g} s: is the model "
-                                   "loaded? raise the timeout for a large model on a slow machine",
-                                   retryable=True) from None
-        except httpx.TransportError as exc:
-            reason = self._redact(str(exc)) or type(exc).__name__
-            raise ModelServerError(f"cannot reach {where} ({reason}): is the server running, and are the host "
-                                   "and port right?", retryable=True) from None
-        if response.status_code != 200:
-            detail = self._redact(response.text[:200].strip())
-            raise ModelServerError(f"{where} answered HTTP {response.status_code}: {detail}"
-                                   f"{self._status_hint(response.status_code)}",
-                                   retryable=response.status_code in _RETRYABLE_STATUS)
-        return response
+        where = f"model server {redact_url(config.endpoint)}"
+        status, data = post_json(config.endpoint, body, headers, deadline_s, config.max_reply_bytes, where, self._redact,
+                                 budget_s=config.timeout_s)
+        if status != 200:
+            detail = self._redact(" ".join(data[:200].decode("utf-8", "replace").split()))
+            raise ModelServerError(f"{where} answered HTTP {status}: {detail}{self._status_hint(status)}",
+                                   retryable=status in _RETRYABLE_STATUS)
+        return status, data
 
     def _status_hint(self, status: int) -> str:
         if status in (401, 403):
@@ -221,14 +212,14 @@ class ChatClient:
             return " (the server wants a key: set api_key_env to the NAME of the variable holding it)"
         return " (check the URL and the model name)" if status == 404 else ""
 
-    def _reply_text(self, response: httpx.Response) -> str:
+    def _reply_text(self, status: int, data: bytes) -> str:
+        where = f"model server {redact_url(self.config.endpoint)}"
         try:
-            content = response.json()["choices"][0]["message"]["content"]
-        except (ValueError, KeyError, IndexError, TypeError):
-            excerpt = self._redact(response.text[:120])
-            raise InvalidReplyError(f"model server {self.config.endpoint} sent something that is not a chat "
-                                    f"completion: {excerpt!r}") from None
+            content = loads(data, where)["choices"][0]["message"]["content"]
+        except (InvalidReplyError, KeyError, IndexError, TypeError):
+            excerpt = self._redact(data[:120].decode("utf-8", "replace"))
+            raise InvalidReplyError(f"{where} sent something that is not a chat completion: {excerpt!r}") from None
         if not isinstance(content, str) or not content.strip():
-            raise InvalidReplyError(f"model server {self.config.endpoint} sent an empty reply")
+            raise InvalidReplyError(f"{where} sent an empty reply")
         return content
 

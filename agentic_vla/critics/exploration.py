@@ -477,9 +477,11 @@ class VLMExplorationCritic:
                 return None
             text = parse_suggestion(self.client.chat_json(build_messages(context.instruction, subgoals[index],
                                                                          frame)))
-        except ModelServerError as exc:
+        except Exception as exc:  # any failure of the backend, not only the expected ones, takes the fallback
+            if not isinstance(exc, ModelServerError):
+                exc = ModelServerError(f"the VLM exploration critic failed: {type(exc).__name__}: {str(exc)[:200]}")
             if self.fallback is None:
-                raise
+                raise exc from None
             if frame is not None or not self._warned_no_frame:  # a missing frame is said once, not per query
                 logger.warning("VLM exploration critic: %s; using the %s instead", exc, self.fallback.name)
                 self._warned_no_frame |= frame is None

@@ -22,9 +22,11 @@ Request: ``POST <url>`` with ``Content-Type: application/json`` (and ``Authoriza
 Response: ``200`` with ``{"progress": [p_1, ..., p_K]}``, one number in [0, 1] per sub-goal in
 the order sent (``check_progress`` validates it; other keys are ignored).
 
-Failures - the server down, slower than ``timeout_s`` (after ``retries`` further attempts for a
-timeout, refused connection or 408/429/5xx), another HTTP error, or an answer that is not that
-JSON (not JSON, no "progress", the wrong count, values outside [0, 1] or NaN):
+Failures - the server down, slower than ``timeout_s`` (one overall deadline per check, every
+attempt included: ``retries`` further attempts follow a timeout, refused connection or
+408/429/5xx while time is left), another HTTP error, a reply larger than ``max_reply_bytes``, or
+an answer that is not that JSON (not JSON, nested too deeply, no "progress", the wrong count,
+values outside [0, 1] or NaN), or any other exception on the way:
 
 * ``fallback="state"`` (default): that call is scored by the embedded privileged-state critic
   instead, and ONE warning per episode is logged (``logging``, logger ``agentic_vla.critics``).
@@ -33,15 +35,14 @@ JSON (not JSON, no "progress", the wrong count, values outside [0, 1] or NaN):
   answer) is raised, its message naming the url; ``requires_env = False``.
 
 The API key is read once from the environment variable ``api_key_env`` names (never configured
-itself), sent only in the header, and kept out of reprs, logs and error messages.
+itself), sent only in the header, and kept out of reprs, logs, error messages and pickles (a
+worker process reads it from its environment again); a URL with credentials in it is refused.
 """
 
 from __future__ import annotations
 
 import base64
 import logging
-import os
-import re
 import time
 import uuid
 from dataclasses import dataclass, field, fields
@@ -51,6 +52,7 @@ from urllib.parse import urlparse
 import numpy as np
 
 from agentic_vla.clients import InvalidReplyError, ModelServerError, encode_png
+from agentic_vla.clients.transport import check_key_env, check_url, loads, post_json, read_key, redact_url
 from agentic_vla.critics.protocol import CriticContext, check_progress
 from agentic_vla.errors import ConfigError
 from agentic_vla.subgoals import SubGoal
@@ -58,26 +60,27 @@ from agentic_vla.subgoals import SubGoal
 logger = logging.getLogger("agentic_vla.critics")
 
 FALLBACKS = ("state", "none")
-_ENV_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _RETRYABLE_STATUS = {408, 429, 500, 502, 503, 504}  # overloaded or restarting servers; others will not improve
 
 
 @dataclass(frozen=True)
 class HTTPCriticConfig:
     url: str = "http://127.0.0.1:8111/progress"  # the full endpoint the JSON is posted to
-    timeout_s: float = 5.0  # per connect/read/write phase; a check runs every 16 steps (~0.3 s of physics)
+    timeout_s: float = 5.0  # overall deadline of one check, retries included; a check runs every 16 steps (~0.3 s of physics)
     retries: int = 0  # extra attempts after a timeout, a refused connection or a 408/429/5xx
     retry_backoff_s: float = 0.25  # wait before retry k is retry_backoff_s * 2**k
     api_key_env: str | None = None  # NAME of the environment variable holding the key; None: send none
     fallback: str = "state"  # "state": score a failed call with the state critic (warned); "none": raise
     image_key: str = "agentview_image"  # the observation key of the frame to send (camera mode)
     state_options: dict[str, Any] = field(default_factory=dict)  # StateCriticConfig fields for the fallback
+    max_reply_bytes: int = 1_000_000  # a larger answer is refused unread (K numbers are a few bytes)
 
     def __post_init__(self) -> None:
-        parsed = urlparse(self.url)
-        if parsed.scheme not in ("http", "https") or not parsed.netloc:
-            raise ConfigError(f"progress critic URL {self.url!r} must look like http://HOST:PORT/PATH "
+        parsed = urlparse(self.url) if isinstance(self.url, str) else None
+        if parsed is None or parsed.scheme not in ("http", "https") or not parsed.netloc:
+            raise ConfigError(f"progress critic URL {redact_url(str(self.url))!r} must look like http://HOST:PORT/PATH "
                               "(the full endpoint the request is posted to)")
+        check_url(self.url, "progress critic URL")
         if not self.timeout_s > 0:
             raise ConfigError(f"timeout_s must be a positive number of seconds, got {self.timeout_s}")
         if not isinstance(self.retries, int) or not 0 <= self.retries <= 10:
@@ -87,10 +90,10 @@ class HTTPCriticConfig:
         if self.fallback not in FALLBACKS:
             raise ConfigError(f"fallback must be one of {FALLBACKS} ('state': the embedded state critic answers "
                               f"when the server fails; 'none': raise), got {self.fallback!r}")
-        if self.api_key_env is not None and not _ENV_NAME.match(self.api_key_env):
-            # Not echoed: a user who pasted the key itself here must not find it in a log.
-            raise ConfigError("api_key_env must be the NAME of an environment variable holding the key "
-                              "(e.g. VLAC_API_KEY), not the key itself")
+        check_key_env(self.api_key_env)  # not echoed: a key pasted there must not reach a log
+        if isinstance(self.max_reply_bytes, bool) or not isinstance(self.max_reply_bytes, int) \
+                or self.max_reply_bytes < 1024:
+            raise ConfigError(f"max_reply_bytes must be an integer >= 1024, got {self.max_reply_bytes!r}")
         if not isinstance(self.state_options, dict):
             raise ConfigError(f"state_options must be a dict of StateCriticConfig fields, got {self.state_options!r}")
 
@@ -144,15 +147,9 @@ class HTTPProgressCritic:
         except TypeError as exc:  # e.g. timeout_s="5 s": a comparison with a string
             raise ConfigError(f"http-critic options of the wrong type ({exc}): {sorted(options)}") from None
         config = self.config
-        self.name = f"http (VLAC-style server at {config.url})"
+        self.name = f"http (VLAC-style server at {redact_url(config.url)})"
         self.requires_env = config.fallback == "state"
-        self.__api_key = ""  # name-mangled, never in repr, logs or errors
-        if config.api_key_env:
-            key = os.environ.get(config.api_key_env, "")
-            if not key:
-                raise ConfigError(f"environment variable {config.api_key_env} (api_key_env) is not set or empty: "
-                                  f"export {config.api_key_env}=... or leave api_key_env unset for a local server")
-            self.__api_key = key
+        self.__api_key = read_key(config.api_key_env)  # name-mangled, never in repr, logs, errors or pickles
         self.fallback = None
         if config.fallback == "state":
             from agentic_vla.critics.state_progress import StateProgressCritic
@@ -165,12 +162,17 @@ class HTTPProgressCritic:
 
     def __repr__(self) -> str:
         key = f"<from ${self.config.api_key_env}>" if self.__api_key else None
-        return f"HTTPProgressCritic(url={self.config.url!r}, fallback={self.config.fallback!r}, api_key={key})"
+        return f"HTTPProgressCritic(url={redact_url(self.config.url)!r}, fallback={self.config.fallback!r}, api_key={key})"
 
-    def __getstate__(self) -> dict:  # no open connection pool travels; the key is re-read from the env
+    def __getstate__(self) -> dict:  # no open connection pool and no key travel; the key is re-read from the env
         state = self.__dict__.copy()
         state["_http"] = None
+        state.pop("_HTTPProgressCritic__api_key", None)
         return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.__api_key = read_key(self.config.api_key_env)
 
     # ------------------------------------------------------------------ ProgressCritic
     def begin_episode(self, context: CriticContext, subgoals: Sequence[SubGoal]) -> None:
@@ -186,12 +188,15 @@ class HTTPProgressCritic:
             body = build_request(context, subgoals, self._episode, self._reference, self.config.image_key)
             data = self._post(body)
             try:
-                values = parse_progress(data, len(subgoals), self.config.url)
+                values = parse_progress(data, len(subgoals), redact_url(self.config.url))
             except InvalidReplyError as exc:  # the excerpt of a bad answer could echo the key
                 raise InvalidReplyError(self._redact(str(exc))) from None
-        except ModelServerError as exc:
+        except Exception as exc:  # any failure of the backend, not only the expected ones, takes the fallback
+            if not isinstance(exc, ModelServerError):
+                exc = ModelServerError(f"progress critic server {redact_url(self.config.url)} failed: "
+                                       f"{type(exc).__name__}: {self._redact(str(exc))[:200]}")
             if self.fallback is None:
-                raise
+                raise exc from None
             if not self._warned:
                 logger.warning("http progress critic: %s; scoring with the %s instead (warned once per episode)",
                                exc, self.fallback.name)
@@ -205,50 +210,39 @@ class HTTPProgressCritic:
     def _redact(self, text: str) -> str:
         return text.replace(self.__api_key, "<redacted>") if self.__api_key else text
 
-    def _client(self):
-        import httpx
-        if self._http is None:
-            self._http = httpx.Client(timeout=self.config.timeout_s)
-        return self._http
-
     def _post(self, body: dict) -> Any:
         attempts = self.config.retries + 1
+        deadline = time.monotonic() + self.config.timeout_s
         for attempt in range(attempts):
             try:
-                return self._post_once(body)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise ModelServerError(f"progress critic server {redact_url(self.config.url)} did not answer "
+                                           f"within {self.config.timeout_s:g} s overall")
+                return self._post_once(body, remaining)
             except ModelServerError as exc:
-                if not exc.retryable or attempt + 1 == attempts:
-                    raise
                 delay = self.config.retry_backoff_s * 2 ** attempt
+                if not exc.retryable or attempt + 1 == attempts or time.monotonic() + delay >= deadline:
+                    raise
                 logger.info("http progress critic: attempt %d/%d failed (%s); retrying in %.2f s",
                             attempt + 1, attempts, exc, delay)
                 time.sleep(delay)
 
-    def _post_once(self, body: dict) -> Any:
-        import httpx
-        url, timeout = self.config.url, self.config.timeout_s
-        where = f"progress critic server {url}"
+    def _post_once(self, body: dict, deadline_s: float) -> Any:
+        where = f"progress critic server {redact_url(self.config.url)}"
         headers = {"Authorization": f"Bearer {self.__api_key}"} if self.__api_key else {}
-        try:
-            response = self._client().post(url, json=body, headers=headers)
-        except httpx.TimeoutException:
-            raise ModelServerError(f"{where} did not answer within {timeout:g} s (raise timeout_s for a slow "
-                                   "model)", retryable=True) from None
-        except httpx.TransportError as exc:
-            reason = self._redact(str(exc)) or type(exc).__name__
-            raise ModelServerError(f"cannot reach {where} ({reason}): is it running, and are host and port right?",
-                                   retryable=True) from None
-        if response.status_code != 200:
-            detail = self._redact(response.text[:200].strip())
-            hint = " (check the key in $" + self.config.api_key_env + ")" if response.status_code in (401, 403) \
+        status, data = post_json(self.config.url, body, headers, deadline_s, self.config.max_reply_bytes, where,
+                                 self._redact, budget_s=self.config.timeout_s)
+        if status != 200:
+            detail = self._redact(" ".join(data[:200].decode("utf-8", "replace").split()))
+            hint = " (check the key in $" + self.config.api_key_env + ")" if status in (401, 403) \
                 and self.config.api_key_env else ""
-            raise ModelServerError(f"{where} answered HTTP {response.status_code}: {detail}{hint}",
-                                   retryable=response.status_code in _RETRYABLE_STATUS)
+            raise ModelServerError(f"{where} answered HTTP {status}: {detail}{hint}",
+                                   retryable=status in _RETRYABLE_STATUS)
         try:
-            return response.json()
-        except ValueError:
-            excerpt = self._redact(response.text[:120])
-            raise InvalidReplyError(f"{where} answered something that is not JSON: {excerpt!r}") from None
+            return loads(data, where)
+        except InvalidReplyError as exc:
+            raise InvalidReplyError(self._redact(str(exc))) from None
 
     def close(self) -> None:
         if self._http is not None:

@@ -2,7 +2,8 @@
 
 As in the paper, the model is asked for 2-6 sub-goals as JSON. Its answer is only used if it
 validates against the ``SubGoal`` schema; a server that is down, too slow, or answers nonsense
-(no JSON, wrong fields, an unknown skill, an empty or overlong list) makes the decomposer fall back
+(no JSON, wrong fields, an unknown skill, an empty or overlong list, JSON nested too deeply, a
+reply too large, or any other exception on the way) makes the decomposer fall back
 to the rule-based parser, with a warning on the ``agentic_vla.decomposers`` logger and
 ``last_source`` saying so, so that an adaptation run never stops for want of a plan.
 """
@@ -77,9 +78,11 @@ class LLMDecomposer:
     def decompose(self, instruction: str) -> list[SubGoal]:
         try:
             subgoals = parse_reply(self.client.chat_json(build_messages(instruction)), self.max_subgoals)
-        except ModelServerError as exc:
+        except Exception as exc:  # any failure of the backend, not only the expected ones, takes the fallback
+            if not isinstance(exc, ModelServerError):
+                exc = ModelServerError(f"the LLM decomposer failed: {type(exc).__name__}: {str(exc)[:200]}")
             if self.fallback is None:
-                raise
+                raise exc from None
             logger.warning("LLM decomposer: %s; using the %s decomposer instead", exc, self.fallback.name)
             subgoals = self.fallback.decompose(instruction)
             self.last_source = f"{self.fallback.name} (fallback)"

@@ -270,8 +270,9 @@ def test_bad_configs_are_clear_errors(monkeypatch):
         with pytest.raises(ConfigError, match=match):
             HTTPProgressCritic(**options)
     monkeypatch.delenv("VLAC_UNSET_KEY", raising=False)
-    with pytest.raises(ConfigError, match="VLAC_UNSET_KEY"):
+    with pytest.raises(ConfigError, match="variable named by api_key_env is not set") as error:
         HTTPProgressCritic(api_key_env="VLAC_UNSET_KEY")
+    assert "VLAC_UNSET_KEY" not in str(error.value)
     try:
         HTTPProgressCritic(api_key_env="sk-live-1234")
     except ConfigError as exc:

@@ -53,10 +53,10 @@ def test_overloaded_server_is_retried_then_answers(server):
 def test_slow_server_times_out_after_bounded_retries(server):
     server.replies = [Reply(body=b"{}", delay_s=1.5)]
     start = time.perf_counter()
-    with pytest.raises(ModelServerError, match=r"did not answer within 0.2 s"):
+    with pytest.raises(ModelServerError, match=r"did not answer within 0.2 s overall"):
         client_for(server.url, timeout_s=0.2, max_retries=1).chat([user_message("hi")])
-    assert time.perf_counter() - start < 1.2  # two attempts of 0.2 s, not the server's 1.5 s each
-    assert len(server.requests) == 2
+    assert time.perf_counter() - start < 0.7  # one overall deadline of 0.2 s, not the server's 1.5 s
+    assert len(server.requests) == 1  # the first attempt used the whole budget: no time for a retry
 
 
 def test_closed_port_is_a_clear_error(closed_port_url):
@@ -94,8 +94,9 @@ def test_answer_that_is_not_a_chat_completion(server, body):
 
 def test_missing_key_variable_is_a_config_error(monkeypatch):
     monkeypatch.delenv("FAKE_SERVER_KEY", raising=False)
-    with pytest.raises(ConfigError, match="FAKE_SERVER_KEY .* is not set"):
+    with pytest.raises(ConfigError, match="variable named by api_key_env is not set") as error:
         client_for("http://127.0.0.1:1/v1", api_key_env="FAKE_SERVER_KEY")
+    assert "FAKE_SERVER_KEY" not in str(error.value)  # what was typed is never repeated: it may be a key
 
 
 @pytest.mark.parametrize("overrides, message", [
