@@ -15,10 +15,15 @@ starting policy, after the warm start):
   for LGE), the metrics so far (one row per iteration, with the seed it ran on), and what happened
   before the loop (sub-goals, retrieval, success before).
 
-A checkpoint is written to a temporary folder and renamed, so the newest complete one is the
-state to resume from: a run killed at iteration k, started again with the same ``run_dir``,
-carries on with iteration k (a ``NNNN.partial`` folder the kill left behind is removed on
-resume). Each iteration draws its initial states, environment and exploration draws, action
+A checkpoint is written to a temporary folder (``state.json`` fsynced) and renamed, so the newest
+complete one is the state to resume from: a run killed at iteration k, started again with the
+same ``run_dir``, carries on with iteration k (a ``NNNN.partial`` folder the kill left behind is
+removed on resume). A checkpoint that cannot be read (a truncated ``state.json``, damaged weights)
+is skipped with a warning and the newest intact one before it is used.
+
+A run folder knows what it belongs to: ``adapt_config.json``. Started again with settings that
+differ in anything but ``iterations`` (more, to continue) and where the rollouts run, the run is
+refused with a ConfigError that names the differences, before anything in the folder is written. Each iteration draws its initial states, environment and exploration draws, action
 sampling noise and minibatch order from a seed derived from (``seed``, iteration), so a resumed
 iteration runs the rollouts an uninterrupted one would.
 """
@@ -26,6 +31,7 @@ iteration runs the rollouts an uninterrupted one would.
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 from dataclasses import dataclass, replace
@@ -43,6 +49,7 @@ from agentic_vla.errors import ConfigError
 from agentic_vla.policy import load_policy
 from agentic_vla.rollout import Episode, EpisodeRequest, RolloutEngine
 from flows.adapt_config import AdaptRunConfig
+from flows.run_folder import fsync_dir, prepare_run_dir, write_durably
 from tasks.artifacts import publish_media, publish_progress, publish_table
 from tasks.decompose import decompose_task, subgoal_rows
 from tasks.evaluate import ROBOSUITE_EVAL_SEED_OFFSET, evaluate_policy_task, evaluation_init_states
@@ -54,15 +61,14 @@ from tasks.retrieve import retrieve_warm_start_task
 from tasks.reward import CapabilityTracker, compute_rewards_task, plot_capability_curves, update_capabilities_task
 from tasks.update import grpo_update_task, make_optimizer
 
+logger = logging.getLogger("flows.adapt")
 METRICS_SHOWN = ("rollout/reward_mean", "rollout/success_rate", "losses/clipfrac", "losses/approx_kl",
                  "losses/entropy", "groups/kept")
 
 
 @flow(name="adapt", log_prints=True)
 def adapt_flow(config: AdaptRunConfig) -> dict:
-    run_dir = Path(config.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "adapt_config.json").write_text(json.dumps(config.to_dict(), indent=2))
+    run_dir = prepare_run_dir(config)
 
     policy, state = resume_task(run_dir)
     if state is None:
@@ -251,15 +257,46 @@ def save_checkpoint(run_dir: Path, policy, optimizer: torch.optim.Optimizer | No
         save_file({f"{index}.{name}": value.detach().contiguous()
                    for index, values in optimizer.state_dict()["state"].items() for name, value in values.items()},
                   partial / "optimizer.safetensors")
-    (partial / "state.json").write_text(json.dumps(state.to_dict(), indent=2))
+    write_durably(partial / "state.json", json.dumps(state.to_dict(), indent=2))
     shutil.rmtree(final, ignore_errors=True)
     partial.rename(final)
+    fsync_dir(final.parent)
     return final
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
     done = sorted(p for p in (run_dir / "iterations").glob("[0-9][0-9][0-9][0-9]") if (p / "state.json").is_file())
     return done[-1] if done else None
+
+
+def read_checkpoint_state(path: Path) -> LoopState:
+    """The loop state in checkpoint ``path``; ValueError (and the like) when it is damaged."""
+    state = LoopState.from_dict(json.loads((path / "state.json").read_text()))
+    if state.iteration != int(path.name):
+        raise ValueError(f"state.json says {state.iteration} iterations, the folder {path.name}")
+    if not (path / "policy").is_dir():
+        raise ValueError("no policy folder")
+    return state
+
+
+def newest_intact_checkpoint(run_dir: Path, load: bool = False) -> tuple[Path, LoopState, object] | None:
+    """(folder, loop state, policy or None) of the newest checkpoint that reads (with ``load``,
+    whose policy also loads); each damaged newer one is skipped with a warning."""
+    done = sorted(p for p in (run_dir / "iterations").glob("[0-9][0-9][0-9][0-9]") if p.is_dir())
+    for path in reversed(done):
+        try:
+            state = read_checkpoint_state(path)
+            policy = load_policy(path / "policy") if load else None
+        except Exception as exc:  # noqa: BLE001 - any damage: fall back to the checkpoint before
+            message = " ".join(str(exc).split())[:200]
+            logger.warning("checkpoint %s cannot be read (%s: %s); using the one before it", path,
+                           type(exc).__name__, message)
+            if load:
+                print(f"warning: checkpoint {path} cannot be read ({type(exc).__name__}: {message}); "
+                      "resuming from the one before it")
+            continue
+        return path, state, policy
+    return None
 
 
 def load_optimizer(optimizer: torch.optim.Optimizer, run_dir: Path, iteration: int) -> torch.optim.Optimizer:
@@ -299,12 +336,12 @@ def resume_task(run_dir: Path) -> tuple[object | None, LoopState | None]:
     for partial in sorted((run_dir / "iterations").glob("*.partial")):  # what a kill mid-checkpoint left
         print(f"removing {partial}: an incomplete checkpoint of a run that was stopped")
         shutil.rmtree(partial)
-    latest = latest_checkpoint(run_dir)
-    if latest is None:
+    found = newest_intact_checkpoint(run_dir, load=True)
+    if found is None:
         return None, None
-    state = LoopState.from_dict(json.loads((latest / "state.json").read_text()))
+    _, state, policy = found
     print(f"resuming {run_dir} after {state.iteration} iteration(s)")
-    return load_policy(latest / "policy"), state
+    return policy, state
 
 
 @task(name="rollouts", cache_policy=NO_CACHE, task_run_name="rollouts ({iteration})")

@@ -183,7 +183,11 @@ class CurriculumConfig:
         try:
             data = yaml.safe_load(path.read_text())
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{path} is not valid YAML: {exc}") from exc
+            raise ConfigError(f"{path} is not valid YAML: {' '.join(str(exc).split())}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{path} is not a text file (not UTF-8): pass a curriculum YAML file") from None
+        except (OSError, RecursionError) as exc:
+            raise ConfigError(f"{path} cannot be read as a curriculum ({type(exc).__name__})") from None
         try:
             return cls.from_dict(data, **overrides)
         except ConfigError as exc:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from agentic_vla.errors import AgenticVLAError
@@ -61,10 +62,27 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like: stop quietly
         sys.stderr.close()
         return 0
-    except AgenticVLAError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except Exception as exc:  # noqa: BLE001 - every failure is one line; AGENTIC_VLA_DEBUG=1 shows the traceback
+        if os.environ.get(DEBUG_ENV):
+            raise
+        print(error_line(exc), file=sys.stderr)
         return 2
     return int(result or 0)
+
+
+DEBUG_ENV = "AGENTIC_VLA_DEBUG"
+
+
+def error_line(exc: BaseException) -> str:
+    """``error: <message>`` on one line. Errors raised on purpose (AgenticVLAError, the memory
+    store's MemoryStoreError) say what to change; anything else is named by its type, with where
+    to find the traceback."""
+    store_errors = sys.modules.get("memory_store.errors")
+    expected = isinstance(exc, AgenticVLAError) or (store_errors is not None and isinstance(exc, store_errors.MemoryStoreError))
+    message = " ".join(str(exc).split()) or type(exc).__name__
+    if not expected:
+        message = f"{type(exc).__name__}: {message} (unexpected; {DEBUG_ENV}=1 shows the traceback)"
+    return f"error: {message[:2000]}"
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -119,11 +119,30 @@ def config_from_args(args):
                           dask_address=args.dask_address, **kwargs)
 
 
+def preflight(config) -> None:
+    """What the flow would only find out inside a Prefect run (where a failure is a logged
+    traceback and a failed run): the run folder belongs to this run, the base checkpoint loads,
+    and the model servers' keys are there."""
+    from agentic_vla.clients.transport import read_key
+    from agentic_vla.policy import load_policy
+    from flows.run_folder import check_run_dir
+
+    check_run_dir(config)
+    load_policy(config.base_checkpoint)
+    if config.decomposer.backend == "llm":
+        read_key(config.decomposer.api_key_env, "--api-key-env")
+    if config.explorer is not None and config.explorer.kind == "vlm":
+        read_key(config.explorer.client.api_key_env, "--api-key-env")
+    if config.critic.kind == "http":
+        read_key(config.critic.options.get("api_key_env"), "--critic-option api_key_env")
+
+
 def run(args) -> int:
     from agentic_vla.cli._common import connect_prefect, prepare_process
 
     prepare_process()
     config = config_from_args(args)
+    preflight(config)  # every refusal happens here, as one line, before a flow run or a file exists
     connect_prefect(args)
     from flows.dask_rollouts import run_adapt
 

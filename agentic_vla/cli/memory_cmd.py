@@ -72,12 +72,13 @@ def _print_help(parser: argparse.ArgumentParser, _args: argparse.Namespace) -> i
 
 
 def _run(handler: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    from agentic_vla.cli import error_line
     from memory_store import MemoryStoreError
 
     try:
         return handler(args)
     except MemoryStoreError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(error_line(exc), file=sys.stderr)
         return 2
 
 

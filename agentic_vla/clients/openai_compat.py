@@ -168,6 +168,10 @@ class ChatClient:
     def _redact(self, text: str) -> str:
         return text.replace(self.__api_key, "<redacted>") if self.__api_key else text
 
+    def redact(self, text: str) -> str:
+        """``text`` with this client's key hidden: for messages built from what the server sent."""
+        return self._redact(text)
+
     def chat(self, messages: list[dict], **params: Any) -> str:
         """The assistant's reply text. ``params`` (e.g. temperature) override the config's for this call."""
         config = self.config
@@ -192,7 +196,10 @@ class ChatClient:
                 time.sleep(delay)
 
     def chat_json(self, messages: list[dict], **params: Any) -> Any:
-        return extract_json(self.chat(messages, **params))
+        try:
+            return extract_json(self.chat(messages, **params))
+        except InvalidReplyError as exc:  # its excerpt of the reply could echo the key
+            raise InvalidReplyError(self._redact(str(exc))) from None
 
     def _post(self, body: dict, headers: dict, deadline_s: float) -> tuple[int, bytes]:
         config = self.config

@@ -478,8 +478,10 @@ class VLMExplorationCritic:
             text = parse_suggestion(self.client.chat_json(build_messages(context.instruction, subgoals[index],
                                                                          frame)))
         except Exception as exc:  # any failure of the backend, not only the expected ones, takes the fallback
+            # Whatever the message quotes from the server's answer passes the client's redaction of its key.
             if not isinstance(exc, ModelServerError):
                 exc = ModelServerError(f"the VLM exploration critic failed: {type(exc).__name__}: {str(exc)[:200]}")
+            exc = type(exc)(getattr(self.client, "redact", str)(str(exc)), exc.retryable)
             if self.fallback is None:
                 raise exc from None
             if frame is not None or not self._warned_no_frame:  # a missing frame is said once, not per query

@@ -79,8 +79,10 @@ class LLMDecomposer:
         try:
             subgoals = parse_reply(self.client.chat_json(build_messages(instruction)), self.max_subgoals)
         except Exception as exc:  # any failure of the backend, not only the expected ones, takes the fallback
+            # Whatever the message quotes from the server's answer passes the client's redaction of its key.
             if not isinstance(exc, ModelServerError):
                 exc = ModelServerError(f"the LLM decomposer failed: {type(exc).__name__}: {str(exc)[:200]}")
+            exc = type(exc)(getattr(self.client, "redact", str)(str(exc)), exc.retryable)
             if self.fallback is None:
                 raise exc from None
             logger.warning("LLM decomposer: %s; using the %s decomposer instead", exc, self.fallback.name)

@@ -38,5 +38,25 @@ def load_policy(directory: str | Path):
     config_path = Path(directory) / CONFIG_FILE
     if not config_path.is_file():
         raise ConfigError(f"No policy checkpoint in {directory}: {CONFIG_FILE} is missing")
-    kind = json.loads(config_path.read_text()).get("type", TinyVLAConfig.type)
-    return _lookup(kind)[1].load(directory)
+    try:
+        config = json.loads(config_path.read_text())
+        kind = config.get("type", TinyVLAConfig.type) if isinstance(config, dict) else None
+    except (ValueError, OSError, RecursionError) as exc:  # UnicodeDecodeError is a ValueError
+        raise ConfigError(f"the policy checkpoint's {config_path} is not readable JSON ({_first_line(exc)})") from None
+    if not isinstance(kind, str):
+        raise ConfigError(f"the policy checkpoint's {config_path} is not a policy config (a JSON object with a type)")
+    try:
+        return _lookup(kind)[1].load(directory)
+    except ConfigError:
+        raise
+    except Exception as exc:  # weights that do not fit the config, a damaged weights file, a bad field
+        raise ConfigError(f"the policy checkpoint in {directory} cannot be loaded: {type(exc).__name__}: "
+                          f"{_first_line(exc)} (its {CONFIG_FILE} and weights must come from one save)") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    if not lines:
+        return type(exc).__name__
+    more = f" (and {len(lines) - 1} more lines)" if len(lines) > 1 else ""
+    return lines[0][:300] + more
