@@ -38,6 +38,7 @@ def body_pose(body_name: str) -> Callable[[Any], tuple[np.ndarray, np.ndarray]]:
         body_id = raw.sim.model.body_name2id(body_name)
         wxyz = raw.sim.data.body_xquat[body_id]
         return np.array(raw.sim.data.body_xpos[body_id]), np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
+    read.body_name = body_name  # lets SimEnv read every body row at once
     return read
 
 
@@ -69,15 +70,16 @@ def _mat_to_quat_xyzw(m: np.ndarray) -> np.ndarray:
     return np.asarray(mat2quat(m))
 
 
-def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _quat_mul_xyzw_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamilton product a * b[i] of xyzw quaternions for every row of ``b`` (n, 4)."""
     ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([
+    bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    return np.stack([
         aw * bx + ax * bw + ay * bz - az * by,
         aw * by - ax * bz + ay * bw + az * bx,
         aw * bz + ax * by - ay * bx + az * bw,
         aw * bw - ax * bx - ay * by - az * bz,
-    ])
+    ], axis=1)
 
 
 def _quat_conj_xyzw(q: np.ndarray) -> np.ndarray:
@@ -275,22 +277,38 @@ class SimEnv:
             self.raw._update_observables(force=True)
             self._raw_obs = self.raw._get_observations(force_update=True)
 
+    def _body_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows of ``objects`` read from a body, their body ids), looked up once per built model."""
+        model = self.raw.sim.model
+        if getattr(self, "_rows_model", None) is not model:
+            rows = [i for i, o in enumerate(self.objects) if hasattr(o.pose, "body_name")]
+            ids = [model.body_name2id(self.objects[i].pose.body_name) for i in rows]
+            self._rows_model, self._rows = model, (np.array(rows, dtype=np.int64), np.array(ids, dtype=np.int64))
+        return self._rows
+
     def _observation(self) -> dict:
         raw = self._raw_obs
         # Read the robot from the simulator rather than robosuite's observables, which were
         # computed before the forward() in step(): proprio and object poses share one instant.
+        data = self.raw.sim.data
         eef_pos = eef_position(self.raw)
-        wxyz = self.raw.sim.data.get_body_xquat(self.raw.robots[0].robot_model.eef_name)
+        wxyz = data.get_body_xquat(self.raw.robots[0].robot_model.eef_name)
         eef_quat = np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
         gripper = finger_qpos(self.raw)
-        poses = np.zeros((len(self.objects), OBJECT_POSE_DIM), dtype=np.float32)
-        eef_inv = _quat_conj_xyzw(eef_quat)
+        n = len(self.objects)
+        pos, quat = np.zeros((n, 3)), np.zeros((n, 4))
+        rows, ids = self._body_rows()
+        if len(rows):
+            pos[rows] = data.body_xpos[ids]
+            quat[rows] = np.asarray(data.body_xquat[ids])[:, [1, 2, 3, 0]]
         for i, obj in enumerate(self.objects):
-            pos, quat = obj.pose(self.raw)
-            poses[i, 0:3] = pos
-            poses[i, 3:7] = quat
-            poses[i, 7:10] = pos - eef_pos
-            poses[i, 10:14] = _quat_mul_xyzw(eef_inv, quat)
+            if not hasattr(obj.pose, "body_name"):
+                pos[i], quat[i] = obj.pose(self.raw)
+        poses = np.empty((n, OBJECT_POSE_DIM), dtype=np.float32)
+        poses[:, 0:3] = pos
+        poses[:, 3:7] = quat
+        poses[:, 7:10] = pos - eef_pos
+        poses[:, 10:14] = _quat_mul_xyzw_rows(_quat_conj_xyzw(eef_quat), quat)
         obs = {
             "proprio": np.concatenate([eef_pos, eef_quat, gripper]).astype(np.float32),
             "object_poses": poses,
