@@ -34,7 +34,7 @@ from ops.bench.rollout_throughput import loadavg, prefect_server, save_fresh_pol
 
 DEFAULT_OUT = Path("results/orchestration/orchestration_overhead.json")
 # Metrics that measure time, not learning: they may differ between two identical runs.
-TIMING_KEYS = ("time", "_s", "per_s")
+TIMING_KEYS = ("time", "_s", "per_s", "SPS")
 
 
 def _stage_modules() -> list:

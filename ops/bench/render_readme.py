@@ -19,7 +19,9 @@ SECTIONS = [
     ("results/sft/sft_bench", "SFT base policy, 50 demos vs 1 demo (embedded TinyVLA)",
      "Behaviour cloning on expert demos of the evaluation tasks; greedy decoding; mean and std over seeds."),
     ("results/env_throughput/env_throughput", "Environment throughput",
-     "Raw robosuite/LIBERO stepping against this project's interface, same process and actions."),
+     "robosuite's own control step against the native one and the bare physics, same process, state and actions."),
+    ("results/native_equivalence/native_equivalence", "Native control step: equivalence with robosuite's",
+     "Each task's scripted expert on both control paths, and the reference episode replayed on the native one."),
     ("results/demo/demo_job", "Main job: pre-train, then adapt to a new task (`agentic-vla demo`)",
      "The README's first command as a user runs it, timed per stage; success from the environment's own check."),
     ("results/demo/demo_job_suggestions", "Main job with the suggestion recipe (`agentic-vla demo --suggestions`)",
@@ -33,7 +35,8 @@ SECTIONS = [
     ("results/suggestions/suggestion_direction_libero_object", "Suggestion following: libero_object/0",
      "The same measurement of the recipe on a LIBERO task."),
     ("results/rollout_throughput/rollout_throughput", "Rollout throughput",
-     "The rollout engine with 1 and 2 workers against raw stepping, and where an adapt run's wall time goes."),
+     "The rollout engine with 1 and 2 workers on both control paths against the old raw env, an adapt iteration "
+     "on both paths, and where an adapt run's wall time goes."),
     ("results/orchestration/orchestration_overhead", "Orchestration overhead",
      "One adapt run through Prefect against the same stages called as plain functions."),
     # Benchmark protocols (`agentic-vla bench PROTOCOL`, docs/benchmarks.md)

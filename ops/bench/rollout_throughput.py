@@ -1,22 +1,25 @@
-"""Rollout throughput: the rollout engine (1 and 2 workers) against raw stepping, and where the
-wall time of a small ``adapt`` run goes.
+"""Rollout throughput: the rollout engine (1 and 2 workers) on both control paths against the
+old single raw environment, and where the wall time of a small ``adapt`` run goes.
 
-    python -m ops.bench.rollout_throughput [--episodes 4] [--max-steps 50] [--adapt-iterations 2]
+    python -m ops.bench.rollout_throughput [--episodes 8] [--adapt-iterations 3]
 
 Part 1, per task (robosuite/lift and a LIBERO task) and observation mode (low-dimensional,
-camera): raw simulator stepping and the project's env interface (``ops.bench.env_throughput
-.measure``, same process) and then, in the same run, the ``RolloutEngine`` with 1 and 2 worker
-processes running a freshly initialised TinyVLA for ``episodes`` episodes of ``max_steps`` steps.
-Engine steps/s are env steps over the wall time of ``engine.run`` and so include resets, policy
-inference in the learner and the pipes; worker start-up (spawn, imports, building the env) is
-measured apart, on a warm-up episode. ``RolloutEngine.stats`` splits the run into policy
-inference and waiting for the workers. One engine per (mode, worker count) serves both tasks.
+camera), in one run: the old single raw environment (robosuite's own ``env.step`` on the raw
+robosuite env, one process: what every rollout used to cost), then the ``RolloutEngine`` with 1
+and 2 worker processes on each control path (``EnvConfig.control``: "robosuite" and "native"),
+running a freshly initialised TinyVLA for ``episodes`` full-length low-dim episodes (camera:
+short ones). Engine steps/s are env steps over the wall time of ``engine.run`` and so include
+resets, policy inference in the learner and the pipes; worker start-up (spawn, imports, building
+the env) is measured apart, on a warm-up episode. ``RolloutEngine.stats`` splits the run into
+policy inference and waiting for the workers.
 
-Part 2: one ``adapt`` run (``--adapt-iterations`` iterations, robosuite/lift) under a real local
-Prefect server (``ops.prefect_server.ensure_server``). The share of its wall time per stage comes
-from the durations Prefect recorded for the flow run's task runs (rollouts split into policy
-inference and env by the engine's counters), the engine's start-up from a timer, and the rest is
-orchestration: flow and task bookkeeping, loading the policy and optimizer between stages.
+Part 2: the same small ``adapt`` run (``--adapt-iterations`` iterations on ``--adapt-task``) under a
+real local Prefect server (``ops.prefect_server.ensure_server``), once per control path: the
+ratio of their per-iteration wall times (metrics.json ``charts/iteration_s``, the first iteration
+left out: it includes the workers' start-up) and, for the native run, the share of its wall time
+per stage, from the durations Prefect recorded for the flow run's task runs (rollouts split into
+policy inference and env by the engine's counters), the engine's start-up from a timer, and the
+rest as orchestration: flow and task bookkeeping, loading the policy and optimizer between stages.
 
 The machine is shared: ``os.getloadavg()`` is recorded before and after.
 """
@@ -24,18 +27,21 @@ The machine is shared: ``os.getloadavg()`` is recorded before and after.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
+
 from ops.bench.common import BenchmarkRecord
-from ops.bench.env_throughput import measure
 
 DEFAULT_OUT = Path("results/rollout_throughput/rollout_throughput.json")
 TASKS = ("robosuite/lift", "libero_object/0")
 MODES = ("lowdim", "camera")
+CONTROLS = ("robosuite", "native")
 # Prefect task names of the adapt flow -> the stage they belong to in the breakdown.
 STAGES = {"rollouts": "rollouts", "explore": "rollouts", "compute-rewards": "reward",
           "update-capabilities": "reward", "intrinsic-bonus": "reward", "grpo-update": "update",
@@ -57,15 +63,39 @@ def fresh_policy(camera: bool, seed: int = 0):
     return make_policy(TinyVLAConfig(use_images=camera))
 
 
-def engine_throughput(tasks, mode: str, workers: int, episodes: int, max_steps: int, image_size: int = 84) -> dict:
+def raw_robosuite(task: str, mode: str, steps: int, rounds: int, seed: int = 0) -> dict:
+    """Steps/s of the old single raw environment: robosuite's ``env.step`` on the raw robosuite env
+    (no project interface, no policy), median of ``rounds`` rounds from one reset each."""
+    from agentic_vla.envs import EnvConfig, make_env
+
+    env = make_env(task, EnvConfig(obs_mode=mode, image_size=84, control="robosuite", fast_reset=False))
+    actions = np.random.default_rng(seed).uniform(-0.3, 0.3, size=(steps, 7))
+    rates = []
+    try:
+        env.reset(init_state_index=0)
+        for a in actions[:10]:
+            env.raw.step(a)
+        for _ in range(rounds):
+            env.reset(init_state_index=0)
+            start = time.perf_counter()
+            for a in actions:
+                env.raw.step(a)
+            rates.append(steps / (time.perf_counter() - start))
+    finally:
+        env.close()
+    return {"steps_per_s": round(float(np.median(rates)), 1), "rounds": [round(r, 1) for r in rates]}
+
+
+def engine_throughput(tasks, mode: str, workers: int, episodes: int, max_steps: int | None, image_size: int = 84,
+                      control: str = "native") -> dict:
     """Steps/s of ``RolloutEngine.run`` over ``episodes`` episodes per task, one engine for all
     ``tasks`` (its workers cache one env per task). Before each task's measurement, a warm-up
     run of one episode per worker builds that task's env; its wall time (spawning the workers
-    included, for the first task) is ``startup_s``."""
+    included, for the first task) is ``startup_s``. ``max_steps`` None: each task's own limit."""
     from agentic_vla.envs import EnvConfig
     from agentic_vla.rollout import EpisodeRequest, RolloutEngine
 
-    config = EnvConfig(obs_mode=mode, image_size=image_size, max_steps=max_steps)
+    config = EnvConfig(obs_mode=mode, image_size=image_size, max_steps=max_steps, control=control)
     policy = fresh_policy(mode == "camera")
     out = {}
     start = time.perf_counter()
@@ -77,7 +107,7 @@ def engine_throughput(tasks, mode: str, workers: int, episodes: int, max_steps: 
             episodes_run = engine.run([EpisodeRequest(task, init_state_index=i) for i in range(episodes)])
             stats = engine.stats.to_dict()
             steps = sum(e.length for e in episodes_run)
-            out[task] = {"workers": workers, "episodes": episodes, "env_steps": steps,
+            out[task] = {"control": control, "workers": workers, "episodes": episodes, "env_steps": steps,
                          "steps_per_s": round(steps / stats["run_s"], 1), "run_s": round(stats["run_s"], 2),
                          "policy_share": round(stats["policy_s"] / stats["run_s"], 3),
                          "env_wait_share": round(stats["env_s"] / stats["run_s"], 3),
@@ -86,21 +116,24 @@ def engine_throughput(tasks, mode: str, workers: int, episodes: int, max_steps: 
     return out
 
 
-def measure_mode(tasks, mode: str, raw_steps: int, rounds: int, episodes: int, max_steps: int,
-                 worker_counts=(1, 2)) -> dict:
-    """Per task: raw and interface stepping, then the engine with each of ``worker_counts``
-    (0: in-process)."""
-    from agentic_vla.envs import EnvConfig
-
-    out = {task: {"raw": measure(task, EnvConfig(obs_mode=mode, image_size=84), raw_steps, rounds)} for task in tasks}
-    for w in worker_counts:
-        for task, result in engine_throughput(tasks, mode, w, episodes, max_steps).items():
-            out[task][f"workers_{w}"] = result
+def measure_mode(tasks, mode: str, raw_steps: int, rounds: int, episodes: int, max_steps: int | None,
+                 worker_counts=(1, 2), controls=CONTROLS) -> dict:
+    """Per task: the old raw env, then the engine on each control path with each of
+    ``worker_counts`` (0: in-process)."""
+    out = {task: {"raw_robosuite": raw_robosuite(task, mode, raw_steps, rounds)} for task in tasks}
+    for control in controls:
+        for w in worker_counts:
+            for task, result in engine_throughput(tasks, mode, w, episodes, max_steps, control=control).items():
+                out[task].setdefault(control, {})[f"workers_{w}"] = result
     for task, r in out.items():
-        first = r[f"workers_{worker_counts[0]}"]["steps_per_s"]
-        r["engine_vs_interface"] = round(first / r["raw"]["interface_steps_per_s"], 3)  # the first worker count's
-        if "workers_1" in r and "workers_2" in r:
-            r["speedup_2_vs_1_workers"] = round(r["workers_2"]["steps_per_s"] / r["workers_1"]["steps_per_s"], 3)
+        raw = r["raw_robosuite"]["steps_per_s"]
+        for control in controls:
+            runs = r[control]
+            best = max(v["steps_per_s"] for v in runs.values())
+            runs["vs_raw_robosuite"] = round(best / raw, 3)  # the most workers measured, against one raw env
+            if "workers_1" in runs and "workers_2" in runs:
+                runs["speedup_2_vs_1_workers"] = round(runs["workers_2"]["steps_per_s"] /
+                                                       runs["workers_1"]["steps_per_s"], 3)
     return out
 
 
@@ -128,7 +161,7 @@ def capture_engines():
 
 def small_adapt_config(base: str, run_dir: Path, iterations: int, task: str = "robosuite/lift",
                        max_steps: int = 40, workers: int = 2, seed: int = 0, batch_size: int = 8,
-                       group_size: int = 4, eval_episodes: int = 2):
+                       group_size: int = 4, eval_episodes: int = 2, control: str = "native"):
     """The small adapt run both benchmarks (this one and orchestration_overhead) time."""
     from flows.adapt_config import AdaptRunConfig
     from tasks.reward import RewardConfig
@@ -138,7 +171,7 @@ def small_adapt_config(base: str, run_dir: Path, iterations: int, task: str = "r
                           iterations=iterations, grpo=GRPOConfig(group_size=group_size, batch_size=batch_size,
                                                                  epochs=1),
                           reward=RewardConfig(kind="ars"), eval_episodes=eval_episodes, eval_before=False,
-                          insert_threshold=0.0, workers=workers, max_steps=max_steps, seed=seed)
+                          insert_threshold=0.0, workers=workers, max_steps=max_steps, seed=seed, control=control)
 
 
 def save_fresh_policy(directory: Path) -> str:
@@ -196,12 +229,14 @@ def prefect_server(api_url: str | None = None):
 
 
 def adapt_breakdown(base: str, run_dir: Path, iterations: int, workers: int = 2, max_steps: int = 40,
-                    prefect_api_url: str | None = None, **sizes) -> dict:
+                    prefect_api_url: str | None = None, task: str = "robosuite/lift", control: str = "native",
+                    **sizes) -> dict:
     """Where the wall time of one small ``adapt`` run under a real Prefect server goes (``sizes``:
     batch_size, group_size, eval_episodes of ``small_adapt_config``)."""
     from flows.adapt import adapt_flow
 
-    config = small_adapt_config(base, run_dir, iterations, workers=workers, max_steps=max_steps, **sizes)
+    config = small_adapt_config(base, run_dir, iterations, task=task, workers=workers, max_steps=max_steps,
+                                control=control, **sizes)
     with prefect_server(prefect_api_url) as api, capture_engines() as built:
         start = time.perf_counter()
         state = adapt_flow(config, return_state=True)
@@ -226,7 +261,8 @@ def adapt_breakdown(base: str, run_dir: Path, iterations: int, workers: int = 2,
     seconds = {**split, **{k: v for k, v in stages.items() if k != "rollouts"},
                "engine construction (spawning workers)": startup}
     seconds["orchestration (remainder)"] = wall - sum(seconds.values())
-    return {"prefect_api": api, "task": config.task, "iterations": iterations, "batch_size": config.grpo.batch_size,
+    iteration_s = [m["charts/iteration_s"] for m in json.loads((run_dir / "metrics.json").read_text())]
+    return {"prefect_api": api, "task": config.task, "control": control, "iteration_s": iteration_s, "iterations": iterations, "batch_size": config.grpo.batch_size,
             "group_size": config.grpo.group_size, "max_steps": max_steps, "workers": workers,
             "eval_episodes": config.eval_episodes, "wall_s": round(wall, 2), "env_steps": stats["env_steps"],
             "seconds": {k: round(v, 3) for k, v in seconds.items()},
@@ -235,34 +271,52 @@ def adapt_breakdown(base: str, run_dir: Path, iterations: int, workers: int = 2,
             "success_after": result["success_after"]}
 
 
-def markdown(results: dict) -> str:
-    lines = ["**Rollout engine against raw stepping** (env steps/s; engine figures include resets and policy "
-             "inference)", "",
-             "| task | obs | raw | interface | reset s | engine, 1 worker | engine, 2 workers | 2 vs 1 | "
-             "policy share (1 w) |", "|---|---|---|---|---|---|---|---|---|"]
+def steady_iteration_s(adapt: dict) -> float:
+    """Median wall time of an iteration after the first (which includes the workers' start-up)."""
+    times = adapt["iteration_s"][1:] or adapt["iteration_s"]
+    return float(np.median(times))
 
-    def cell(r: dict, key: str, field: str, fmt: str = "{}") -> str:
-        return fmt.format(r[key][field]) if key in r else "-"
+
+def markdown(results: dict) -> str:
+    lines = ["**Rollout engine on both control paths against the old single raw environment** (env steps/s; "
+             "engine figures include resets and policy inference)", "",
+             "| task | obs | raw robosuite env | path | engine, 1 worker | engine, 2 workers | 2 vs 1 | "
+             "engine / raw env | policy share (1 w) |", "|---|---|---|---|---|---|---|---|---|"]
+
+    def cell(r: dict, key: str, field: str) -> str:
+        return str(r[key][field]) if key in r else "-"
 
     for key, r in results["engine"].items():
         mode, task = key.split(":", 1)
-        speedup = f"{r['speedup_2_vs_1_workers']}x" if "speedup_2_vs_1_workers" in r else "-"
-        share = next((f"{100 * r[k]['policy_share']:.1f}%" for k in ("workers_1", "workers_0") if k in r), "-")
-        lines.append(f"| {task} | {mode} | {r['raw']['raw_steps_per_s']} | {r['raw']['interface_steps_per_s']} | "
-                     f"{r['raw']['reset_s']} | {cell(r, 'workers_1', 'steps_per_s')} | {cell(r, 'workers_2', 'steps_per_s')} | "
-                     f"{speedup} | {share} |")
+        for control in CONTROLS:
+            if control not in r:
+                continue
+            c = r[control]
+            speedup = f"{c['speedup_2_vs_1_workers']}x" if "speedup_2_vs_1_workers" in c else "-"
+            share = next((f"{100 * c[k]['policy_share']:.1f}%" for k in ("workers_1", "workers_0") if k in c), "-")
+            lines.append(f"| {task} | {mode} | {r['raw_robosuite']['steps_per_s']} | {control} | "
+                         f"{cell(c, 'workers_1', 'steps_per_s')} | {cell(c, 'workers_2', 'steps_per_s')} | {speedup} | "
+                         f"{c['vs_raw_robosuite']}x | {share} |")
     first = next(iter(results["engine"].values()))
-    episodes = next((first[k]["episodes"] for k in ("workers_1", "workers_0", "workers_2") if k in first), "?")
-    lines += ["", f"Engine runs: {episodes} episodes per measurement (camera: scaled down), short episodes, so a reset "
-                  "per episode weighs heavily (the reset column: one reset of the raw env). Raw and interface: "
-                  "medians of alternating rounds in one process. Single runs on a shared 2-core machine: the "
-                  "2-vs-1-worker ratios in particular move with the other processes' load."]
+    sample = next(v for k, v in first.items() if k in CONTROLS)
+    run = next(v for k, v in sample.items() if k.startswith("workers_"))
+    lines += ["", f"Engine runs: {run['episodes']} episodes per measurement, low-dim ones at the task's own length "
+                  "(an untrained policy runs them to the limit), camera ones shortened; a reset per episode is "
+                  "included. Raw env: robosuite's own step on the raw robosuite env in one process, medians of "
+                  "rounds. Engine / raw env uses the most workers measured. Single runs on a shared 2-core machine."]
+    if "adapt_robosuite" in results and "adapt" in results:
+        ref, nat = results["adapt_robosuite"], results["adapt"]
+        lines += ["", f"**An adapt iteration on both paths** ({nat['task']}, {nat['batch_size']} rollouts of <= "
+                      f"{nat['max_steps']} steps, {nat['workers']} workers, ARS rewards with the state critic, LGE "
+                      f"on): {steady_iteration_s(ref):.2f} s (robosuite) -> {steady_iteration_s(nat):.2f} s (native) "
+                      f"per iteration, **{results['adapt_iteration_speedup']}x**; median over iterations 2..."
+                      f"{nat['iterations']} (metrics.json `charts/iteration_s`; the first includes worker start-up)."]
     adapt = results.get("adapt")
     if adapt:
-        lines += ["", f"**Where an adapt run's wall time goes** ({adapt['task']}, {adapt['iterations']} iterations x "
-                      f"{adapt['batch_size']} rollouts of <= {adapt['max_steps']} steps, {adapt['workers']} workers, "
-                      f"{adapt['eval_episodes']} evaluation episodes; {adapt['wall_s']} s under a local Prefect "
-                      "server)", "", "| stage | s | share |", "|---|---|---|"]
+        lines += ["", f"**Where an adapt run's wall time goes** ({adapt['task']}, native path, {adapt['iterations']} "
+                      f"iterations x {adapt['batch_size']} rollouts of <= {adapt['max_steps']} steps, "
+                      f"{adapt['workers']} workers, {adapt['eval_episodes']} evaluation episodes; {adapt['wall_s']} s "
+                      "under a local Prefect server)", "", "| stage | s | share |", "|---|---|---|"]
         for name, seconds in sorted(adapt["seconds"].items(), key=lambda kv: -kv[1]):
             lines.append(f"| {name} | {seconds:.2f} | {100 * adapt['share'][name]:.1f}% |")
         lines += ["", "Rollout task per iteration (s): " + ", ".join(f"{s:.1f}" for s in adapt["rollout_task_s_per_iteration"])
@@ -273,38 +327,48 @@ def markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run(out: Path = DEFAULT_OUT, tasks=TASKS, modes=MODES, raw_steps: int = 100, rounds: int = 2, episodes: int = 4,
-        max_steps: int = 40, adapt_iterations: int = 2, adapt_max_steps: int = 40, camera_scale: float = 0.5,
-        prefect_api_url: str | None = None, worker_counts=(1, 2), adapt_workers: int = 2,
-        adapt_sizes: dict | None = None) -> dict:
+def run(out: Path = DEFAULT_OUT, tasks=TASKS, modes=MODES, raw_steps: int = 200, rounds: int = 3, episodes: int = 8,
+        max_steps: int | None = None, adapt_iterations: int = 3, adapt_max_steps: int = 100,
+        camera_scale: float = 0.25, camera_max_steps: int = 40, prefect_api_url: str | None = None,
+        worker_counts=(1, 2), adapt_workers: int = 2, adapt_sizes: dict | None = None,
+        adapt_task: str = "libero_object/0", controls=CONTROLS) -> dict:
     """Measure everything and write ``out`` (+ ``.md``); returns the written record. Camera
-    measurements run ``camera_scale`` times the steps and episodes (at least 2 episodes: one per
-    worker), since a rendered frame costs ~5x a physics step."""
+    measurements run ``camera_scale`` times the raw steps and episodes (at least 2 episodes: one
+    per worker) of at most ``camera_max_steps`` steps, since a rendered frame costs ~20x a step."""
     import torch
 
     torch.set_num_threads(1)
     record = BenchmarkRecord("rollout_throughput", notes="2-core machine shared with other processes; "
                                                          "TinyVLA freshly initialised (embedded, not OpenVLA-OFT)")
-    record.settings = {"tasks": list(tasks), "modes": list(modes), "raw_steps_per_round": raw_steps,
-                       "raw_rounds": rounds, "engine_episodes": episodes, "engine_max_steps": max_steps,
-                       "adapt_iterations": adapt_iterations, "adapt_max_steps": adapt_max_steps, "camera_size": 84,
-                       "camera_scale": camera_scale, "worker_counts": list(worker_counts),
-                       "adapt_workers": adapt_workers}
+    record.settings = {"tasks": list(tasks), "modes": list(modes), "controls": list(controls),
+                       "raw_steps_per_round": raw_steps, "raw_rounds": rounds, "engine_episodes": episodes,
+                       "engine_max_steps": max_steps or "the task's own", "camera_max_steps": camera_max_steps,
+                       "adapt_task": adapt_task, "adapt_iterations": adapt_iterations,
+                       "adapt_max_steps": adapt_max_steps, "camera_size": 84, "camera_scale": camera_scale,
+                       "worker_counts": list(worker_counts), "adapt_workers": adapt_workers}
     results: dict = {"loadavg_before": loadavg(), "engine": {}}
     for mode in modes:
         scale = camera_scale if mode == "camera" else 1.0
         measured = measure_mode(list(tasks), mode, max(1, int(raw_steps * scale)), rounds,
-                                max(min(2, episodes), int(episodes * scale)), max(1, int(max_steps * scale)),
-                                tuple(worker_counts))
+                                max(min(2, episodes), int(episodes * scale)),
+                                camera_max_steps if mode == "camera" else max_steps, tuple(worker_counts),
+                                tuple(controls))
         for task, result in measured.items():
             results["engine"][f"{mode}:{task}"] = result
             print(f"{mode}:{task}", result, flush=True)
     if adapt_iterations > 0:
         with tempfile.TemporaryDirectory(prefix="rollout-throughput-") as tmp:
             base = save_fresh_policy(Path(tmp) / "base")
-            results["adapt"] = adapt_breakdown(base, Path(tmp) / "adapt", adapt_iterations, workers=adapt_workers,
-                                               max_steps=adapt_max_steps, prefect_api_url=prefect_api_url,
+            for control in controls:
+                key = "adapt" if control == "native" else f"adapt_{control}"
+                results[key] = adapt_breakdown(base, Path(tmp) / f"adapt-{control}", adapt_iterations,
+                                               workers=adapt_workers, max_steps=adapt_max_steps,
+                                               prefect_api_url=prefect_api_url, task=adapt_task, control=control,
                                                **(adapt_sizes or {}))
+                print(key, results[key]["iteration_s"], flush=True)
+        if "adapt" in results and "adapt_robosuite" in results:
+            results["adapt_iteration_speedup"] = round(steady_iteration_s(results["adapt_robosuite"]) /
+                                                       steady_iteration_s(results["adapt"]), 2)
     results["loadavg_after"] = loadavg()
     record.results = results
     return record.write(out, markdown=markdown(results))
@@ -315,16 +379,21 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=MODES)
-    parser.add_argument("--raw-steps", type=int, default=100, help="steps per raw/interface round")
-    parser.add_argument("--rounds", type=int, default=2)
-    parser.add_argument("--episodes", type=int, default=4, help="episodes per engine measurement")
-    parser.add_argument("--max-steps", type=int, default=40, help="episode length of the engine measurements")
-    parser.add_argument("--camera-scale", type=float, default=0.5, help="camera runs take this share of the steps")
-    parser.add_argument("--adapt-iterations", type=int, default=2, help="0 skips the adapt breakdown")
-    parser.add_argument("--adapt-max-steps", type=int, default=40)
+    parser.add_argument("--controls", nargs="+", default=list(CONTROLS), choices=CONTROLS)
+    parser.add_argument("--raw-steps", type=int, default=200, help="steps per round of the raw env")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--episodes", type=int, default=8, help="episodes per engine measurement")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="low-dim episode length of the engine measurements (default: the task's own)")
+    parser.add_argument("--camera-scale", type=float, default=0.25, help="camera runs take this share of the steps")
+    parser.add_argument("--camera-max-steps", type=int, default=40)
+    parser.add_argument("--adapt-task", default="libero_object/0")
+    parser.add_argument("--adapt-iterations", type=int, default=3, help="0 skips the adapt runs")
+    parser.add_argument("--adapt-max-steps", type=int, default=100)
     args = parser.parse_args()
     run(args.out, args.tasks, args.modes, args.raw_steps, args.rounds, args.episodes, args.max_steps,
-        args.adapt_iterations, args.adapt_max_steps, args.camera_scale)
+        args.adapt_iterations, args.adapt_max_steps, args.camera_scale, args.camera_max_steps,
+        adapt_task=args.adapt_task, controls=args.controls)
 
 
 if __name__ == "__main__":

@@ -18,18 +18,23 @@ def test_rollout_throughput_writes_engine_and_adapt_breakdown(prefect_api, tmp_p
 
     out = tmp_path / "rollout_throughput.json"
     run(out, tasks=["robosuite/lift"], modes=["lowdim"], raw_steps=10, rounds=1, episodes=2, max_steps=4,
-        adapt_iterations=1, adapt_max_steps=4, worker_counts=(0,), adapt_workers=0,
+        adapt_iterations=2, adapt_max_steps=4, worker_counts=(0,), adapt_workers=0, adapt_task="robosuite/lift",
         adapt_sizes={"batch_size": 4, "group_size": 2, "eval_episodes": 1}, prefect_api_url=prefect_api)
     data = json.loads(out.read_text())
     assert {"command", "machine", "versions", "wall_time_s"} <= set(data)
     results = data["results"]
     lift = results["engine"]["lowdim:robosuite/lift"]
-    assert lift["raw"]["raw_steps_per_s"] > 0 and lift["raw"]["interface_steps_per_s"] > 0
-    engine = lift["workers_0"]
-    assert engine["env_steps"] == 8 and engine["steps_per_s"] > 0  # 2 episodes x 4 steps
-    assert 0.0 < engine["policy_share"] < 1.0 and engine["policy_share"] + engine["env_wait_share"] <= 1.0
+    assert lift["raw_robosuite"]["steps_per_s"] > 0
+    for control in ("robosuite", "native"):
+        engine = lift[control]["workers_0"]
+        assert engine["control"] == control
+        assert engine["env_steps"] == 8 and engine["steps_per_s"] > 0  # 2 episodes x 4 steps
+        assert 0.0 < engine["policy_share"] < 1.0 and engine["policy_share"] + engine["env_wait_share"] <= 1.0
+        assert lift[control]["vs_raw_robosuite"] > 0
     adapt = results["adapt"]
-    assert adapt["env_steps"] == 4 * 4  # one iteration: 4 rollouts of 4 steps, read from the engine's counters
+    assert adapt["control"] == "native" and results["adapt_robosuite"]["control"] == "robosuite"
+    assert len(adapt["iteration_s"]) == 2 and results["adapt_iteration_speedup"] > 0
+    assert adapt["env_steps"] == 2 * 4 * 4  # two iterations: 4 rollouts of 4 steps, from the engine's counters
     names = {r["name"] for r in adapt["task_runs"]}
     assert {"grpo-update", "compute-rewards", "checkpoint", "evaluate-policy"} <= names
     seconds = adapt["seconds"]
@@ -40,7 +45,8 @@ def test_rollout_throughput_writes_engine_and_adapt_breakdown(prefect_api, tmp_p
     # The stages Prefect timed fit inside the flow's wall time: what is left is orchestration.
     assert seconds["orchestration (remainder)"] > -0.5
     assert len(results["loadavg_before"]) == 3 and len(results["loadavg_after"]) == 3
-    assert "| robosuite/lift | lowdim |" in out.with_suffix(".md").read_text()
+    text = out.with_suffix(".md").read_text()
+    assert "| robosuite/lift | lowdim |" in text and "An adapt iteration on both paths" in text
 
 
 def test_orchestration_overhead_compares_prefect_with_plain_functions(prefect_api, tmp_path):
