@@ -304,8 +304,8 @@ class MappedWeights:
     """One weights file, memory-mapped read-only and parsed; its bytes are verified with ``verify``
     (or piece by piece with ``hasher`` in file order) before any tensor made from them is served."""
 
-    def __init__(self, fd: int, relpath: str):
-        self.relpath = relpath
+    def __init__(self, fd: int, relpath: str, sha: str | None = None):
+        self.relpath, self.sha = relpath, sha
         size = os.fstat(fd).st_size
         if size < 8:
             raise CorruptEntryError(f"weights file {relpath} is truncated ({size} bytes)")
@@ -314,16 +314,26 @@ class MappedWeights:
         self.view = memoryview(self._map)
         self.row = None  # the base model's row, when this file is one
         try:
-            self.specs, self.names, self.base, self.data_start = _parse(self.view, relpath)
+            layout = _LAYOUTS.get((sha, size)) if sha is not None else None
+            self.specs, self.names, self.base, self.data_start = layout or _parse(self.view, relpath)
         except BaseException:
             self.close()
             raise
 
+    def verified(self) -> None:
+        """Record that this file's bytes passed their check: the next file of the same content
+        (same sha256 and size) skips parsing its header. Only verified layouts are remembered."""
+        if self.sha is not None:
+            _LAYOUTS[(self.sha, self.size)] = (self.specs, self.names, self.base, self.data_start)
+            while len(_LAYOUTS) > _LAYOUT_CACHE:
+                _LAYOUTS.pop(next(iter(_LAYOUTS)))
+
     def digest_matches(self, sha: str, check: str | None) -> bool:
         """Whether the whole file hashes to ``check`` (XXH3-128), or to ``sha`` without a check value."""
-        if check is not None:
-            return check_digest(self.view) == check
-        return hashlib.sha256(self.view).hexdigest() == sha
+        ok = check_digest(self.view) == check if check is not None else hashlib.sha256(self.view).hexdigest() == sha
+        if ok:
+            self.verified()
+        return ok
 
     def tensor(self, spec: TensorSpec) -> torch.Tensor:
         """A read-only tensor over the mapped bytes (no copy): clone it to keep it past the file."""
@@ -343,8 +353,14 @@ class MappedWeights:
             pass
 
 
+# Parsed headers of verified files by (sha256, size): content-addressed, so a layout never changes.
+_LAYOUTS: dict[tuple[str, int], tuple] = {}
+_LAYOUT_CACHE = 256
+_ITEMSIZE = {dtype: torch.empty((), dtype=dtype).element_size() for dtype in _DTYPES.values()}
+
+
 def _itemsize(dtype: torch.dtype) -> int:
-    return torch.empty((), dtype=dtype).element_size()
+    return _ITEMSIZE[dtype]
 
 
 def _parse(view: memoryview, relpath: str) -> tuple[dict[str, TensorSpec], list[str], str | None, int]:

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import random
 import time
-from typing import Callable, TypeVar
+from collections import namedtuple
+from typing import Callable, Sequence, TypeVar
 
 import sqlalchemy as sa
 from alembic.migration import MigrationContext
@@ -65,6 +66,7 @@ class Database:
         else:
             self.engine = sa.create_engine(self.url, pool_pre_ping=True)
         self._write_engine = self.engine.execution_options(**{_WRITE_OPTION: True})
+        self._row_type = None  # see generation_and_rows
 
     def read(self, fn: Callable[[sa.Connection], T]) -> T:
         """Run ``fn`` in one read transaction (a consistent snapshot on SQLite)."""
@@ -105,6 +107,44 @@ class Database:
     def bump_generation(self, conn: sa.Connection) -> None:
         state = schema.store_state
         conn.execute(sa.update(state).where(state.c.id == 1).values(generation=state.c.generation + 1))
+
+    def generation_and_rows(self, ids: Sequence[int]) -> tuple[int, list]:
+        """(the store's generation, the active entry rows among ``ids``) in one snapshot: the hot
+        path of every search. On SQLite it runs on the driver's connection directly (SQLAlchemy's
+        statement machinery cost several times the queries themselves); the rows are namedtuples
+        whose values went through the columns' own result processors, like SQLAlchemy rows."""
+        entries, state = schema.entries, schema.store_state
+        if not self.is_sqlite:
+            def read(conn: sa.Connection):
+                generation = conn.execute(sa.select(state.c.generation).where(state.c.id == 1)).scalar_one()
+                rows = conn.execute(sa.select(entries).where(entries.c.id.in_(list(ids)), entries.c.quarantined_at.is_(None))).all() if ids else []
+                return generation, rows
+            return self.read(read)
+        if self._row_type is None:
+            dialect = self.engine.dialect
+            self._row_type = namedtuple("EntryRow", [c.name for c in entries.columns])
+            self._processors = [c.type._cached_result_processor(dialect, None) for c in entries.columns]
+            self._columns = ", ".join(f'"{c.name}"' for c in entries.columns)
+        raw = self.engine.raw_connection()
+        try:
+            cursor = raw.cursor()
+            try:
+                cursor.execute("BEGIN")
+                try:
+                    generation = cursor.execute("SELECT generation FROM store_state WHERE id = 1").fetchone()[0]
+                    found = cursor.execute(
+                        f"SELECT {self._columns} FROM entries WHERE id IN ({', '.join('?' * len(ids))}) "
+                        "AND quarantined_at IS NULL", tuple(ids)).fetchall() if ids else []
+                finally:
+                    cursor.execute("COMMIT")
+            finally:
+                cursor.close()
+        finally:
+            raw.close()
+        processors = self._processors
+        rows = [self._row_type(*(value if proc is None else proc(value) for value, proc in zip(values, processors)))
+                for values in found]
+        return int(generation), rows
 
     def has_store(self) -> bool:
         """Whether the database holds a memory store (its state table), without creating one."""

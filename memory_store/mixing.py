@@ -56,6 +56,9 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
         del views
     digests = {j: hashers[j].hexdigest() for j in hashed}
     failed = [j for j in hashed if digests[j] != checks[j]]
+    for j in hashed:
+        if j not in failed:
+            readers[j].own.verified()
     return {name: mixed[name] for name in first.names}, failed
 
 

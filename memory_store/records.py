@@ -74,15 +74,12 @@ class EntryMetadata:
 
     @classmethod
     def from_stored(cls, **fields: Any) -> "EntryMetadata":
-        """Metadata read from the database: validated where valid, else taken as stored (a
-        damaged row must still be listed; ``verify`` reports it)."""
-        try:
-            return cls(**fields)
-        except (InvalidInputError, TypeError):
-            value = object.__new__(cls)
-            for name, item in fields.items():
-                object.__setattr__(value, name, item)
-            return value
+        """Metadata read from the database, taken as stored: checked when it was written, and a
+        damaged row must still be listed (``verify`` reports it, ``problem`` says why)."""
+        value = object.__new__(cls)
+        for name, item in fields.items():
+            object.__setattr__(value, name, item)
+        return value
 
     @classmethod
     def coerce(cls, value: "EntryMetadata | dict[str, Any]") -> "EntryMetadata":

@@ -72,6 +72,7 @@ _E = schema.entries
 _B = schema.base_models
 _S = schema.store_state
 _ACTIVE = _E.c.quarantined_at.is_(None)
+_GENERATION = sa.select(_S.c.generation).where(_S.c.id == 1)
 _NAME_MAX = 200  # String(200) columns: encoder and base model names
 logger = logging.getLogger("memory_store")
 
@@ -96,8 +97,9 @@ def _validate_instruction(instruction: object) -> str:
     return _validate_text(instruction, "instruction")
 
 
-def _validate_embedding(embedding: object) -> np.ndarray:
-    """A 1-D finite non-zero float32 copy of ``embedding`` (numpy array, torch tensor or sequence)."""
+def _validate_embedding(embedding: object, check_norm: bool = True) -> np.ndarray:
+    """A 1-D finite non-zero float32 copy of ``embedding`` (numpy array, torch tensor or sequence),
+    whose float32 norm does not underflow (unless ``check_norm`` is False: the caller checks it)."""
     if isinstance(embedding, torch.Tensor):
         embedding = embedding.detach().cpu().numpy()
     array = np.asarray(embedding)
@@ -111,19 +113,28 @@ def _validate_embedding(embedding: object) -> np.ndarray:
         raise InvalidInputError("embedding contains NaN or infinite values (as float32)")
     if not np.any(vector):
         raise InvalidInputError("embedding is all zeros: it has no direction to compare by cosine")
-    if not _normalizable(vector):
-        raise InvalidInputError(
-            f"embedding's float32 norm underflows (largest |value| {float(np.abs(vector).max()):.3g}): "
-            "it cannot be normalised for cosine similarity; scale it up"
-        )
+    if check_norm and not _normalizable(vector):
+        raise _underflow(vector)
     return vector
+
+
+def _underflow(vector: np.ndarray) -> InvalidInputError:
+    return InvalidInputError(
+        f"embedding's float32 norm underflows (largest |value| {float(np.abs(vector).max()):.3g}): "
+        "it cannot be normalised for cosine similarity; scale it up"
+    )
 
 
 def _normalizable(vector: np.ndarray) -> bool:
     """Whether ``normalize`` (float32, as the index computes it) turns ``vector`` into a unit vector."""
     with np.errstate(all="ignore"):
-        unit = normalize(vector[None])
-        return bool(np.isfinite(unit).all()) and abs(float(np.linalg.norm(unit.astype(np.float64))) - 1.0) < 1e-3
+        return _is_unit(normalize(vector[None])[0])
+
+
+def _is_unit(unit: np.ndarray) -> bool:
+    with np.errstate(all="ignore"):
+        square = float(np.dot(unit.astype(np.float64), unit.astype(np.float64)))
+    return math.isfinite(square) and abs(square - 1.0) < 2e-3
 
 
 def _row_vector(blob: object, dim: int | None) -> np.ndarray | None:
@@ -233,6 +244,8 @@ class MemoryStore:
         self._index = None  # in-memory FAISS index, valid for self._index_generation
         self._index_generation: int | None = None
         self._index_encoder: str | None = None
+        self._rows: dict[int, sa.Row | None] = {}  # rows found by searches, valid for _rows_generation
+        self._rows_generation: int | None = None
 
     @property
     def url(self) -> str:
@@ -598,11 +611,16 @@ class MemoryStore:
     def _nearest(self, embedding: Any, k: int, encoder: str | None) -> tuple[list[Hit], int]:
         """(the k nearest hits, the number of indexed entries).
 
-        With an index in memory it is searched first, and the generation check and the rows of the
-        hits share one read transaction; only when the database moved on is the index synced and
+        With an index in memory it is searched first; then one query reads the store's generation.
+        If it still equals the index's, the hits' rows are those cached since then (entries never
+        change: every delete or quarantine moves the generation on), else the index is synced and
         the search repeated.
         """
-        query = _validate_embedding(embedding)
+        query = _validate_embedding(embedding, check_norm=False)
+        with np.errstate(all="ignore"):
+            unit = normalize(query[None])
+        if not _is_unit(unit[0]):
+            raise _underflow(query)
         for _ in range(3):
             if self._index is None or self._index_generation is None:
                 dim, _ = self._sync_index()
@@ -617,21 +635,21 @@ class MemoryStore:
             total = index.ntotal
             found: list[tuple[int, float]] = []
             if total:
-                cosines, ids = index.search(normalize(query[None]), min(k, total))
+                cosines, ids = index.search(unit, min(k, total))
                 found = [(int(i), float(c)) for i, c in zip(ids[0], cosines[0]) if i >= 0]
-            wanted = [i for i, _ in found]
+            if self._rows_generation != generation:
+                self._rows, self._rows_generation = {}, generation
+            missing = [i for i, _ in found if i not in self._rows]
 
-            def read(conn: sa.Connection):
-                current = conn.execute(sa.select(_S.c.generation).where(_S.c.id == 1)).scalar_one()
-                if current != generation:
-                    return None
-                return {r.id: r for r in conn.execute(sa.select(_E).where(_E.c.id.in_(wanted), _ACTIVE))} if wanted else {}
-
-            rows = self._db.read(read)
-            if rows is None:  # the database moved on since the index was synced
+            current, rows = self._db.generation_and_rows(missing)
+            if current != generation:  # the database moved on since the index was synced
                 self._sync_index()
                 continue
-            return [Hit(**self._fields(rows[i]), cosine=c) for i, c in found if i in rows], total
+            for row in rows:
+                self._rows[row.id] = row
+            for i in missing:
+                self._rows.setdefault(i, None)  # not active any more (a row deleted before this generation)
+            return [Hit(**self._fields(self._rows[i]), cosine=c) for i, c in found if self._rows.get(i) is not None], total
         raise MemoryStoreError("the store changed during three searches in a row; try again")
 
     def warm_start(
@@ -769,7 +787,7 @@ class MemoryStore:
         except CorruptEntryError as exc:
             raise CorruptEntryError(f"{what}: {exc}") from None
         try:
-            return MappedWeights(fd, relpath)
+            return MappedWeights(fd, relpath, sha)
         except CorruptEntryError as exc:
             raise CorruptEntryError(f"{what}: {exc}") from None
         finally:

@@ -10,7 +10,8 @@ folder on the local disk. How entries are made, per part:
   content-addressed weights files (the index and the database hold 100k real rows);
 * inserts: ``insert`` one at a time of a 0.5 MB policy with its own weights, each a full durable
   write (file fsync, commit, index file);
-* warm start: k=3 entries of each model size, distinct weights, files in the page cache;
+* warm start: k=3 entries of each model size, distinct weights, files in the page cache; every
+  call checks every byte it mixes against the entries' XXH3-128 check values, in the mixing pass;
 * prune: a fresh 10k-entry store (200 clustered tasks, random success rates) pruned to 100.
 """
 
@@ -31,6 +32,7 @@ from pathlib import Path
 import faiss
 import numpy as np
 import torch
+import xxhash
 
 from memory_store import EntryMetadata, MemoryStore, fingerprint
 from memory_store.index import normalize
@@ -72,6 +74,11 @@ def memcpy_gb_s() -> float:
 def sha256_gb_s() -> float:
     data = os.urandom(128 * 2**20)
     return len(data) / min(_timed(lambda: hashlib.sha256(data).digest()) for _ in range(3)) / 1e9
+
+
+def xxh3_gb_s() -> float:
+    data = os.urandom(128 * 2**20)
+    return len(data) / min(_timed(lambda: xxhash.xxh3_128_digest(data)) for _ in range(3)) / 1e9
 
 
 def _timed(fn) -> float:
@@ -137,7 +144,7 @@ def bench_inserts(root: Path, big_store: MemoryStore, rng: np.random.Generator) 
             "into_100k_store_median_ms": round(1e3 * float(np.median(big)), 1)}
 
 
-def bench_warm_start(root: Path, rng: np.random.Generator, sha_gb_s: float) -> dict:
+def bench_warm_start(root: Path, rng: np.random.Generator, check_gb_s: float, memcpy: float) -> dict:
     results = {}
     for mb in MODEL_MB:
         store = MemoryStore(root / f"warm_{mb}")
@@ -149,11 +156,12 @@ def bench_warm_start(root: Path, rng: np.random.Generator, sha_gb_s: float) -> d
         wanted = fingerprint(policies[0])
         del policies
         store.warm_start(anchor, k=3, fingerprint=wanted)  # page cache warm, as for a store in use
-        times = [_timed(lambda: store.warm_start(anchor, k=3, fingerprint=wanted)) for _ in range(3)]
+        times = [_timed(lambda: store.warm_start(anchor, k=3, fingerprint=wanted)) for _ in range(5)]
         seconds = float(np.median(times))
+        rate = 3 * size_mb / seconds
         results[f"{mb}MB"] = {"model_mb": round(size_mb, 2), "seconds": round(seconds, 4),
-                              "input_mb_per_s": round(3 * size_mb / seconds, 1),
-                              "hash_check_share": round(min(1.0, 3 * size_mb / 1e3 / sha_gb_s / seconds), 2)}
+                              "input_mb_per_s": round(rate, 1), "of_memcpy": round(rate / 1e3 / memcpy, 3),
+                              "hash_check_share": round(min(1.0, 3 * size_mb / 1e3 / check_gb_s / seconds), 2)}
         store.close()
     return results
 
@@ -193,12 +201,19 @@ def markdown(r: dict) -> str:
               f"({ins['mean_ms']} ms each); into the 100k store {r['inserts']['into_100k_store_median_ms']} ms each "
               f"(the whole flat index file is rewritten). Bulk `insert_many`: {bulk['entries_per_s']:,.0f} entries/s "
               f"({bulk['entries']:,} entries sharing {bulk['distinct_weight_files']} weights files).", "",
-              "| model size | `warm_start` k=3 | input read+mixed | est. share spent on sha256 checks |", "|---:|---:|---:|---:|"]
+              "| model size | `warm_start` k=3 | input read, checked and mixed | of memory copy (target ≥ 50%) | est. share spent on XXH3 checks |",
+        "|---:|---:|---:|---:|---:|"]
     for key, x in r["warm_start"].items():
-        lines.append(f"| {x['model_mb']} MB | {1e3 * x['seconds']:.1f} ms | {x['input_mb_per_s']:,.0f} MB/s | {x['hash_check_share']:.0%} |")
+        lines.append(f"| {x['model_mb']} MB | {1e3 * x['seconds']:.1f} ms | {x['input_mb_per_s']:,.0f} MB/s | "
+                     f"{x['of_memcpy']:.0%} | {x['hash_check_share']:.0%} |")
     p = r["prune"]
     load = r["load_average_1min"]
-    lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s; sha256: {r['sha256_gb_s']:.2f} GB/s (same run; "
+    ten_k = r["retrieval"]["10000"]["store_retrieve"]["p50_us"]
+    lines += ["", f"Targets: `retrieve` k=3 at 10,000 entries p50 {ten_k:.0f} µs (target < 1000 µs); `warm_start` at "
+              + ", ".join(f"{x['of_memcpy']:.0%}" for x in r["warm_start"].values()) + " of memory copy by model size "
+              "(target ≥ 50%)."]
+    lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s; XXH3-128: {r['xxh3_gb_s']:.1f} GB/s; "
+              f"sha256: {r['sha256_gb_s']:.2f} GB/s (same run; "
               f"load average {load['start']} → {load['end']} on {os.cpu_count()} shared cores).", "",
               f"Prune {p['entries']:,} → {p['capacity']}: {p['dry_run_s']} s scoring (dry run), {p['prune_s']} s with the deletes; "
               f"the kept entries cover {p['distinct_tasks_kept']} of 200 tasks."]
@@ -239,10 +254,11 @@ def main() -> None:
         root = Path(tmp)
         record.results["memcpy_gb_s"] = round(memcpy_gb_s(), 2)
         record.results["sha256_gb_s"] = round(sha256_gb_s(), 2)
+        record.results["xxh3_gb_s"] = round(xxh3_gb_s(), 2)
         record.results["retrieval"], big_store = bench_retrieval(root, args.queries, rng)
         record.results["inserts"] = bench_inserts(root, big_store, rng)
         big_store.close()
-        record.results["warm_start"] = bench_warm_start(root, rng, record.results["sha256_gb_s"])
+        record.results["warm_start"] = bench_warm_start(root, rng, record.results["xxh3_gb_s"], record.results["memcpy_gb_s"])
         record.results["prune"] = bench_prune(root, rng)
     record.results["load_average_1min"]["end"] = round(os.getloadavg()[0], 2)
     out = Path(args.out)

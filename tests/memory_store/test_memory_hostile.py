@@ -344,3 +344,17 @@ def test_a_store_url_that_does_not_exist_is_an_error_and_creates_nothing(tmp_pat
         MemoryStore(f"sqlite:///{empty}", weights_dir=tmp_path / "weights", create=False)
     with sa.create_engine(f"sqlite:///{empty}").connect() as conn:
         assert sa.inspect(conn).get_table_names() == []
+
+
+@pytest.mark.parametrize("where", ["header", "data"])
+def test_a_file_corrupted_after_it_was_read_once_is_still_never_served(three, where):
+    store, (bad, good1, good2), embeddings = three
+    assert len(store.warm_start(embeddings[bad - 1], k=3, fingerprint=FP).neighbors) == 3  # layouts now remembered
+    path = weights_file(store, bad)
+    data = bytearray(path.read_bytes())
+    data[20 if where == "header" else -5] ^= 0x01
+    path.write_bytes(bytes(data))
+    ws = store.warm_start(embeddings[bad - 1], k=3, fingerprint=FP)
+    assert sorted(i for i, _ in ws.neighbors) == [good1, good2]
+    with pytest.raises(CorruptEntryError):
+        store.load_state_dict(bad)
