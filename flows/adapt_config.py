@@ -94,6 +94,9 @@ class AdaptRunConfig:
         if not isinstance(self.critic, CriticConfig):
             raise ConfigError(f"AdaptRunConfig.critic must be a CriticConfig or a dict with 'kind' and 'options', "
                               f"got {self.critic!r}")
+        if self.critic.kind == "http":  # before the config is recorded anywhere: no key in its URL or api_key_env
+            from agentic_vla.critics.http_progress import HTTPProgressCritic
+            HTTPProgressCritic.check_options(self.critic.options)
         if self.intrinsic not in INTRINSICS:
             raise ConfigError(f"AdaptRunConfig.intrinsic must be one of {', '.join(INTRINSICS)}, got {self.intrinsic!r}")
         if self.intrinsic != "none" and self.explorer is not None:

@@ -137,15 +137,21 @@ class HTTPProgressCritic:
     ``last_source`` says who answered the last call: ``"http"`` or ``"state (fallback)"``.
     """
 
-    def __init__(self, **options) -> None:
+    @staticmethod
+    def check_options(options: dict) -> HTTPCriticConfig:
+        """The options as a validated config (URL without credentials, api_key_env a plain name),
+        without reading any key: for configs that record the options before a critic is made."""
         known = {f.name for f in fields(HTTPCriticConfig)}
         unknown = sorted(set(options) - known)
         if unknown:
             raise ConfigError(f"unknown http-critic option(s) {unknown}; known: {sorted(known)}")
         try:
-            self.config = HTTPCriticConfig(**options)
+            return HTTPCriticConfig(**options)
         except TypeError as exc:  # e.g. timeout_s="5 s": a comparison with a string
             raise ConfigError(f"http-critic options of the wrong type ({exc}): {sorted(options)}") from None
+
+    def __init__(self, **options) -> None:
+        self.config = self.check_options(options)
         config = self.config
         self.name = f"http (VLAC-style server at {redact_url(config.url)})"
         self.requires_env = config.fallback == "state"

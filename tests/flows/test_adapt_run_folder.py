@@ -160,3 +160,14 @@ def test_cli_unexpected_errors_are_one_line_too(tmp_path, capsys, monkeypatch):
     line = error_line(RuntimeError("first line\nsecond line\n\tthird"))
     assert line.count("\n") == 0 and line.startswith("error: RuntimeError: first line second line third")
     assert "AGENTIC_VLA_DEBUG=1" in line
+
+
+@pytest.mark.parametrize("options", [{"url": "http://127.0.0.1:1/p", "api_key_env": "ghp_0123456789abcdefABCDEF0123456789abcd"},
+                                     {"url": "http://user:hunter2-pass@127.0.0.1:1/p"}])
+def test_a_config_with_a_key_in_its_critic_options_is_refused_before_it_is_recorded(base_checkpoint, tmp_path, options):
+    from agentic_vla.critics import CriticConfig
+
+    with pytest.raises(ConfigError) as error:
+        config(base_checkpoint, tmp_path / "run", critic=CriticConfig("http", options))
+    assert "ghp_0123" not in str(error.value) and "hunter2" not in str(error.value)
+    assert not (tmp_path / "run").exists()
