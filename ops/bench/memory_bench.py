@@ -212,7 +212,9 @@ def markdown(r: dict) -> str:
     lines += ["", f"Targets: `retrieve` k=3 at 10,000 entries p50 {ten_k:.0f} µs (target < 1000 µs); `warm_start` at "
               + ", ".join(f"{x['of_memcpy']:.0%}" for x in r["warm_start"].values()) + " of memory copy by model size "
               "(target ≥ 50%)."]
-    lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s; XXH3-128: {r['xxh3_gb_s']:.1f} GB/s; "
+    lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s at the start, "
+              f"{r['memcpy_gb_s_before_warm_start']:.1f} GB/s just before the warm starts (their reference); "
+              f"XXH3-128: {r['xxh3_gb_s']:.1f} GB/s; "
               f"sha256: {r['sha256_gb_s']:.2f} GB/s (same run; "
               f"load average {load['start']} → {load['end']} on {os.cpu_count()} shared cores).", "",
               f"Prune {p['entries']:,} → {p['capacity']}: {p['dry_run_s']} s scoring (dry run), {p['prune_s']} s with the deletes; "
@@ -258,7 +260,10 @@ def main() -> None:
         record.results["retrieval"], big_store = bench_retrieval(root, args.queries, rng)
         record.results["inserts"] = bench_inserts(root, big_store, rng)
         big_store.close()
-        record.results["warm_start"] = bench_warm_start(root, rng, record.results["xxh3_gb_s"], record.results["memcpy_gb_s"])
+        # Memory copy again just before the warm starts, which are compared with it: the machine is shared.
+        record.results["memcpy_gb_s_before_warm_start"] = round(memcpy_gb_s(), 2)
+        record.results["warm_start"] = bench_warm_start(root, rng, record.results["xxh3_gb_s"],
+                                                        record.results["memcpy_gb_s_before_warm_start"])
         record.results["prune"] = bench_prune(root, rng)
     record.results["load_average_1min"]["end"] = round(os.getloadavg()[0], 2)
     out = Path(args.out)
