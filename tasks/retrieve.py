@@ -21,7 +21,7 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 
 from agentic_vla.text_encoder import get_text_encoder
-from memory_store import Entry, MemoryStore, fingerprint
+from memory_store import CorruptEntryError, Entry, MemoryStore, fingerprint
 from tasks.artifacts import publish_markdown, publish_table
 
 
@@ -64,8 +64,21 @@ def _random_mixture(store: MemoryStore, policy, k: int, seed: int) -> tuple[list
     if not candidates:
         return [], [], None
     rng = np.random.default_rng(seed)
-    entries = [candidates[i] for i in rng.choice(len(candidates), size=min(k, len(candidates)), replace=False)]
-    states = [store.load_state_dict(e.id) for e in entries]
+    drawn = [int(i) for i in rng.choice(len(candidates), size=min(k, len(candidates)), replace=False)]
+    # An entry whose weights fail their check is quarantined by the store and replaced by the next
+    # of the others in a seeded order, so a healthy store draws exactly what it always drew.
+    spare = [int(i) for i in rng.permutation(len(candidates)) if int(i) not in drawn]
+    entries, states = [], []
+    for index in drawn + spare:
+        if len(entries) == len(drawn):
+            break
+        try:
+            states.append(store.load_state_dict(candidates[index].id))
+        except CorruptEntryError:
+            continue
+        entries.append(candidates[index])
+    if not entries:
+        return [], [], None
     mixed = {name: (torch.stack([s[name].float() for s in states]).mean(0).to(tensor.dtype)
                     if tensor.is_floating_point() else tensor.clone())
              for name, tensor in states[0].items()}

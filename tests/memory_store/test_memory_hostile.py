@@ -358,3 +358,24 @@ def test_a_file_corrupted_after_it_was_read_once_is_still_never_served(three, wh
     assert sorted(i for i, _ in ws.neighbors) == [good1, good2]
     with pytest.raises(CorruptEntryError):
         store.load_state_dict(bad)
+
+
+def test_random_retrieval_replaces_a_corrupt_draw_and_a_healthy_store_draws_as_before(tmp_path):
+    from agentic_vla.policy import TinyVLAConfig, make_policy
+    from tasks.memorize import memorize_policy
+    from tasks.retrieve import retrieve_warm_start
+
+    memory = str(tmp_path / "memory")
+    stored = [make_policy(TinyVLAConfig()) for _ in range(3)]
+    for n, (policy, text) in enumerate(zip(stored, ["lift the cube", "open the drawer", "stack the blocks"])):
+        memorize_policy(policy, text, memory, 0.5, 1, 1, {"n": n}, threshold=0.1)
+    before = retrieve_warm_start(make_policy(TinyVLAConfig()), "lift the cube", memory, k=2, mode="random", seed=3)
+    victim = before.neighbours[0].id
+    with MemoryStore(memory) as store:
+        path = store.weights_dir / store.get(victim).weights.path
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0x10
+    path.write_bytes(bytes(data))
+    after = retrieve_warm_start(make_policy(TinyVLAConfig()), "lift the cube", memory, k=2, mode="random", seed=3)
+    assert after.warm and len(after.neighbours) == 2 and victim not in [n.id for n in after.neighbours]
+    assert before.neighbours[1].id in [n.id for n in after.neighbours]
