@@ -190,7 +190,7 @@ class _EnvRunner:
             if self.record_frames:
                 frames.append(obs["agentview_image"])
             if self.monitor is not None:
-                self.monitor.after_step(self._context(obs))
+                self.monitor.after_step(self._context(obs), success=bool(info["success"]))
             if terminated or truncated:
                 done = True
                 break

@@ -122,10 +122,18 @@ class ProgressTrace:
     critic: str
     steps: list[int] = field(default_factory=list)
     values: list[np.ndarray] = field(default_factory=list)
+    success_step: int | None = None  # the first step the environment reported success, if any
 
-    def record(self, step: int, values: np.ndarray) -> None:
+    def record(self, step: int, values: np.ndarray, success: bool = False) -> None:
+        """One check. ``success``: the environment reports the task done at this step, so every
+        sub-goal counts as achieved (see ``ProgressMonitor``)."""
+        values = check_progress(values, len(self.subgoals), self.critic)
+        if success:
+            values = np.ones_like(values)
+            if self.success_step is None:
+                self.success_step = int(step)
         self.steps.append(int(step))
-        self.values.append(check_progress(values, len(self.subgoals), self.critic))
+        self.values.append(values)
 
     def array(self) -> np.ndarray:
         """(T, K) progress at ``steps``."""
@@ -137,6 +145,12 @@ class ProgressMonitor:
 
     ``start`` after reset, ``after_step`` after every environment step (it checks every
     ``check_interval`` steps), ``finish`` at the end (which also scores the final state).
+
+    Success credit: a step at which the environment reports success (``after_step(...,
+    success=True)``) is checked even off the schedule, and every sub-goal is recorded there as
+    done (progress 1). The sub-goals decompose the instruction whose goal the environment checks,
+    so a goal that holds implies each step toward it was taken, or was not needed; a critic that
+    sees less than the simulator (a camera, a learned model) must not veto the task's own check.
     """
 
     def __init__(self, critic: ProgressCritic, subgoals: Sequence[SubGoal], check_interval: int = 16) -> None:
@@ -152,14 +166,16 @@ class ProgressMonitor:
         self.critic.begin_episode(context, self.subgoals)
         self._check(context)
 
-    def after_step(self, context: CriticContext) -> None:
-        if context.step % self.check_interval == 0:
-            self._check(context)
+    def after_step(self, context: CriticContext, success: bool = False) -> None:
+        """``success``: the environment's own check at this step (``info["success"]``)."""
+        first_success = success and self.trace.success_step is None
+        if first_success or context.step % self.check_interval == 0:
+            self._check(context, success)
 
-    def finish(self, context: CriticContext) -> ProgressTrace:
+    def finish(self, context: CriticContext, success: bool = False) -> ProgressTrace:
         if not self.trace.steps or self.trace.steps[-1] != context.step:
-            self._check(context)
+            self._check(context, success)
         return self.trace
 
-    def _check(self, context: CriticContext) -> None:
-        self.trace.record(context.step, self.critic.progress(context, self.subgoals))
+    def _check(self, context: CriticContext, success: bool = False) -> None:
+        self.trace.record(context.step, self.critic.progress(context, self.subgoals), success)

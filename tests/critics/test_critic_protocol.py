@@ -89,6 +89,28 @@ def test_monitor_checks_at_reset_every_interval_and_at_the_end():
     assert monitor.finish(_context(0)).steps == [0]
 
 
+def test_reported_success_is_checked_off_schedule_and_credits_every_subgoal():
+    from tasks.reward import CapabilityTracker, RewardConfig, compute_rewards
+
+    critic = CountingCritic(rate=0.01)  # 0.21 at step 21: far below the achievement threshold
+    monitor = ProgressMonitor(critic, SUBGOALS, check_interval=16)
+    monitor.start(_context(0))
+    for step in range(1, 22):
+        monitor.after_step(_context(step), success=step == 21)
+    trace = monitor.finish(_context(21), success=True)  # the engine's end of a successful episode
+    assert trace.steps == [0, 16, 21] == critic.calls and trace.success_step == 21
+    np.testing.assert_allclose(trace.array()[1], [0.16, 0.16])  # before the success: the critic's own
+    np.testing.assert_array_equal(trace.array()[-1], [1.0, 1.0])
+    batch = compute_rewards([True], [trace], RewardConfig("ars"), CapabilityTracker(SUBGOALS))
+    assert batch.achieved[0].all() and batch.rewards[0] == pytest.approx(2.0)
+
+    monitor.start(_context(0))  # an episode that never succeeds keeps the critic's values
+    for step in range(1, 22):
+        monitor.after_step(_context(step))
+    trace = monitor.finish(_context(21))
+    assert trace.success_step is None and trace.array()[-1].max() < 0.9
+
+
 # ---------------------------------------------------------------------- matcher
 SCENE = [Candidate("akita_black_bowl_1", ("akita black bowl 1",), preferred=True),
          Candidate("akita_black_bowl_2", ("akita black bowl 2",)),
