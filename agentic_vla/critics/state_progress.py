@@ -4,26 +4,41 @@ The paper scores sub-goals with VLAC, a learned vision-language progress critic.
 critic computes the same quantity, p_k in [0, 1], from ground truth (``env.privileged``) so that
 ARS runs offline; its signal is exact where VLAC's is noisy (the learned critic covers that case).
 
-Per skill (distances in metres; "start" is the value at ``begin_episode``):
+Every sub-goal has a *done* condition, the task's own predicate wherever the task defines one,
+and a *shaping* term in [0, 1] that measures the way there:
 
-* reach: 1 - (d - tol) / (d_start - tol), clipped to [0, 1], with d the distance from the gripper
-  site to the object's collision boxes (to the point itself for sites and fixed points) and
-  tol = ``reach_tolerance``; 1 when the episode starts within tol.
+    p = 1 if done, else (1 - w) * shaping,    w = ``done_weight`` (0.2)
+
+so p stays at or below 1 - w = 0.8 until the condition holds: with any achievement threshold above
+that (ARS counts p >= 0.9), a sub-goal is achieved exactly when its condition says so, never at
+90% of the way to it. Per skill (distances in metres; "start" is the value at ``begin_episode``):
+
+* reach: done when the gripper site is within ``reach_tolerance`` of the object's collision boxes
+  (a drawer's: the boxes of the drawer body its slide joint moves; sites and fixed points: the
+  point itself) or the gripper touches them (a knob pushed by a finger, a drawer pushed shut);
+  shaping 1 - (d - tol) / (d_start - tol), clipped; 1 when the episode starts within tol.
 * grasp: 1 while robosuite's grasp check holds (both finger pads touch the object), else 0.
-* lift: (z - z_start) / ``lift_height``, clipped, while the object is grasped; 0 otherwise.
-* place: (1 - w) * approach + w * settled with w = ``placed_weight``; approach is the reach formula
-  on the object-to-target distance in the horizontal plane (tol = ``place_tolerance``: LIBERO's
-  ``on`` needs < 3 cm), settled means the released object touches the target. Where the simulator
-  has its own check (LIBERO's BDDL ``on``/``in`` predicate, robosuite's task success for its bin
-  compartments) settled is that check, and it holding gives 1 outright.
-* push: the approach term alone (a predicate holding gives 1); with no target, horizontal
-  displacement / ``push_distance``.
-* open / close, turn_on / turn_off: where the joint lies between its closed (off) and open (on)
-  thresholds, LIBERO's own (drawers: slide joints ``<cabinet>_{top,middle,bottom}_level``, closed
-  above 0.0, open below -0.14; microwave door; stove knob ``flat_stove_1_button``, on from 0.5 rad)
-  or robosuite's Door hinge (open above 0.3 rad); close and turn_off are one minus that. When a
-  phrase names a fixture with several joints and no word picks one (a cabinet, no "top"/"middle"),
-  open takes the most open and close the least closed of them.
+* lift, while the object is grasped (0 otherwise): done above the height the task calls lifted
+  where the task defines one (robosuite's Lift success and Stack's lift stage: the cube's centre
+  0.04 m above the table top, which is ~0.02 m of rise), else ``lift_height`` above the start;
+  shaping is the rise over the rise needed.
+* place: done when the simulator's own check holds (LIBERO's BDDL ``on``/``in`` predicate for the
+  pair; robosuite's task success for its own placement: bin compartments, pegs, Stack's cubes),
+  otherwise when the released object touches the target; shaping is the reach formula on the
+  object-to-target distance in the horizontal plane (tol = ``place_tolerance``: LIBERO's ``on``
+  needs < 3 cm).
+* push: as place, done by the predicate or, with no check, within ``place_tolerance``; with no
+  target, shaping and done from the horizontal displacement against ``push_distance``.
+* open / close, turn_on / turn_off: shaping is where the joint lies between its closed (off) and
+  open (on) thresholds, LIBERO's own (drawers: slide joints ``<cabinet>_{top,middle,bottom}_level``,
+  closed above 0.0, open below -0.14; microwave door; stove knob ``flat_stove_1_button``, on from
+  0.5 rad) or robosuite's Door hinge (open above 0.3 rad); close and turn_off are one minus that.
+  Done is LIBERO's predicate (``open``, ``close``, ``turnon``, ``turnoff``) on the fixture or
+  drawer (its drawers count as closed only past 0.0, so a drawer resting at 0.0 is not), else
+  the joint strictly past its threshold, as robosuite's Door success compares. When a phrase
+  names a fixture with several joints and no word picks one (a cabinet, no "top"/"middle"), open
+  takes the most open and close the least closed of them, as LIBERO's predicates do (open: any
+  joint; close: all).
 
 Phrases are resolved once per task and sub-goal (``agentic_vla.critics.matching``) against the
 scene's objects plus, for LIBERO, the regions its goal names and those of its fixtures (drawers,
@@ -59,6 +74,14 @@ _LIBERO_RANGES = {
 }
 # robosuite's articulated objects: joint -> (closed, open) thresholds. Door success: hinge > 0.3 rad.
 ROBOSUITE_JOINTS = {"Door_hinge": (0.0, 0.3)}
+# robosuite tasks whose code says when an object is lifted: env name -> (object, metres of its
+# centre above the table top). Lift's success and Stack's lift stage (``staged_rewards``).
+ROBOSUITE_LIFTED = {"Lift": ("cube", 0.04), "Stack": ("cubeA", 0.04)}
+# robosuite placements between two bodies that the task's success decides (Stack: the red cube
+# lifted, touching the green one and let go); bins and pegs are fixed points, decided by it anyway.
+ROBOSUITE_PLACEMENTS = {"Stack": ("cubeA", "cubeB")}
+# LIBERO's predicate for each articulation skill.
+_LIBERO_PREDICATES = {"open": "open", "close": "close", "turn_on": "turnon", "turn_off": "turnoff"}
 # LIBERO object categories that instructions call by another name.
 NAME_ALIASES = {
     "porcelain_mug": ("white mug",),
@@ -75,7 +98,7 @@ class StateCriticConfig:
     reach_tolerance: float = 0.01  # m from the object's surface that counts as reached
     lift_height: float = 0.04  # m of height gained while grasped that completes a lift
     place_tolerance: float = 0.03  # m, horizontal; LIBERO's `on` predicate needs < 3 cm
-    placed_weight: float = 0.2  # share of place progress that needs the object settled on the target
+    done_weight: float = 0.2  # share of progress that only the sub-goal's done condition gives
     push_distance: float = 0.10  # m of displacement that completes a push with no target
     use_text_encoder: bool = True  # sentence-embedding tie-breaks (loads MiniLM on first need)
     min_similarity: float = 0.55  # cosine needed to match a phrase that shares no word with any name
@@ -84,8 +107,8 @@ class StateCriticConfig:
         for name in ("reach_tolerance", "lift_height", "place_tolerance", "push_distance"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"StateCriticConfig.{name} must be a positive distance, got {getattr(self, name)}")
-        if not 0.0 <= self.placed_weight < 1.0:
-            raise ConfigError(f"StateCriticConfig.placed_weight must lie in [0, 1), got {self.placed_weight}")
+        if not 0.0 < self.done_weight < 1.0:
+            raise ConfigError(f"StateCriticConfig.done_weight must lie in (0, 1), got {self.done_weight}")
         if not 0.0 < self.min_similarity <= 1.0:
             raise ConfigError(f"StateCriticConfig.min_similarity must lie in (0, 1], got {self.min_similarity}")
 
@@ -99,6 +122,13 @@ class Joint:
     def fraction_open(self, qpos: float) -> float:
         return float(np.clip((qpos - self.closed) / (self.open - self.closed), 0.0, 1.0))
 
+    def is_open(self, qpos: float) -> bool:
+        """Strictly past the open threshold, as the tasks' checks compare (Door: hinge > 0.3)."""
+        return (qpos - self.open) * np.sign(self.open - self.closed) > 0
+
+    def is_closed(self, qpos: float) -> bool:
+        return (self.closed - qpos) * np.sign(self.open - self.closed) > 0
+
 
 @dataclass(frozen=True)
 class Resolution:
@@ -110,7 +140,8 @@ class Resolution:
     target: str | None = None
     joints: tuple[Joint, ...] = ()
     settled_by: str | None = None  # place/push: "predicate", "success" or "contact"
-    predicate: tuple[str, ...] | None = None
+    predicate: tuple[str, ...] | None = None  # LIBERO's predicate that decides done
+    lift_to: float | None = None  # lift: the height (m, world) the task itself calls lifted
     note: str = ""  # how phrases matched, or why the sub-goal fell back
 
 
@@ -178,6 +209,7 @@ class StateProgressCritic:
         self._episode: tuple | None = None  # (env id, sub-goals) the references below belong to
         self._start: list[float | np.ndarray | None] = []
         self._geoms: dict[str, np.ndarray] = {}
+        self._gripper: frozenset[int] = frozenset()
 
     @staticmethod
     def _encode(texts: list[str]) -> np.ndarray:
@@ -191,8 +223,11 @@ class StateProgressCritic:
         resolutions = self.resolve(env, subgoals)
         entities = self._scene(env).entities
         # Collision geoms are re-read every episode: a hard reset may rebuild the model.
-        self._geoms = {r.object: self._collision_geoms(env, r.object) for r in resolutions
-                       if r.scorer == "reach" and entities[r.object].has_model}
+        self._geoms = {r.object: self._collision_geoms(env, entities[r.object]) for r in resolutions
+                       if r.scorer == "reach" and (entities[r.object].has_model or entities[r.object].joints)}
+        model = env.raw.sim.model
+        gripper = model.body_name2id(env.raw.robots[0].gripper.root_body)
+        self._gripper = frozenset(self._subtree_geoms(model, {gripper}).tolist())
         self._start = [self._reference(env, priv, r) for r in resolutions]
         self._episode = (id(env), tuple(subgoals))
 
@@ -268,9 +303,20 @@ class StateProgressCritic:
             if not joints:
                 verb = skill.replace("_", " ")
                 return Resolution(subgoal, FALLBACK, entity.key, note=f"{note}: it has no joint to {verb}")
-            return Resolution(subgoal, skill, entity.key, joints=joints, note=note)
+            # LIBERO's predicate speaks of all the entity's joints; words that picked some of them
+            # ("top" of a cabinet matched as a whole) leave done to those joints' thresholds.
+            predicate = None
+            if (entity.key in getattr(env.raw, "object_states_dict", {})
+                    and {j.name for j in joints} == set(self._joint_names(env, entity))):
+                predicate = (_LIBERO_PREDICATES[skill], entity.key)
+            return Resolution(subgoal, skill, entity.key, joints=joints, predicate=predicate, note=note)
         if skill in ("place", "push"):
             return self._resolve_target(env, scene, subgoal, entity, note)
+        if skill == "lift":
+            lifted = ROBOSUITE_LIFTED.get(env.task.metadata.get("env_name"))
+            if lifted is not None and lifted[0] == entity.key:
+                return Resolution(subgoal, skill, entity.key, lift_to=float(env.raw.table_offset[2]) + lifted[1],
+                                  note=note + "; lifted as the task defines it")
         return Resolution(subgoal, skill, entity.key, note=note)
 
     def _resolve_target(self, env, scene: _Scene, subgoal: SubGoal, entity: _Entity, note: str) -> Resolution:
@@ -294,17 +340,24 @@ class StateProgressCritic:
             predicate = (goal_targets.get(target.key, "on"), entity.key, target.key)
             return Resolution(subgoal, subgoal.skill, entity.key, target.key, settled_by="predicate",
                               predicate=predicate, note=note)
-        settled_by = "contact" if target.has_model else "success"
+        own = ROBOSUITE_PLACEMENTS.get(env.task.metadata.get("env_name")) == (entity.key, target.key)
+        settled_by = "contact" if target.has_model and not own else "success"
         return Resolution(subgoal, subgoal.skill, entity.key, target.key, settled_by=settled_by, note=note)
 
-    def _joints(self, env, entity: _Entity, skill: str, phrase: str) -> tuple[Joint, ...]:
+    @staticmethod
+    def _joint_names(env, entity: _Entity) -> list[str]:
+        """The slide and hinge joints of a drawer region or of a fixture, by name."""
+        if entity.joints:
+            return list(entity.joints)
         model = env.raw.sim.model
+        return [model.joint_id2name(j) for j in range(model.njnt) if model.jnt_type[j] in (_MJ_SLIDE, _MJ_HINGE)
+                and (model.joint_id2name(j) or "").startswith(entity.key + "_")]
+
+    def _joints(self, env, entity: _Entity, skill: str, phrase: str) -> tuple[Joint, ...]:
+        names = self._joint_names(env, entity)
         if entity.joints:  # a drawer region
-            names, fixture = list(entity.joints), entity.parent
+            fixture = entity.parent
         else:
-            names = [model.joint_id2name(j) for j in range(model.njnt)
-                     if model.jnt_type[j] in (_MJ_SLIDE, _MJ_HINGE)
-                     and (model.joint_id2name(j) or "").startswith(entity.key + "_")]
             fixture = entity.key
             # "top drawer", "middle drawer": a word of the phrase that names one of the joints.
             words = content_words(phrase)
@@ -338,15 +391,37 @@ class StateProgressCritic:
     def _target_position(self, env, priv, r: Resolution) -> np.ndarray:
         return self._position(priv, r.target, self._scene(env).entities[r.target].is_region)
 
-    @staticmethod
-    def _collision_geoms(env, key: str) -> np.ndarray:
+    @classmethod
+    def _collision_geoms(cls, env, entity: _Entity) -> np.ndarray:
+        """An object's collision geoms; a drawer's are those of the bodies its joints move (the
+        handle the gripper reaches for, not the region's centre inside the drawer)."""
         model = env.raw.sim.model
-        root = model.body_name2id(env.privileged.object_model(key).root_body)
+        if entity.has_model:
+            roots = {model.body_name2id(env.privileged.object_model(entity.key).root_body)}
+        else:
+            roots = {int(model.jnt_bodyid[model.joint_name2id(j)]) for j in entity.joints}
+        return cls._subtree_geoms(model, roots)
+
+    @staticmethod
+    def _subtree_geoms(model, roots: set[int]) -> np.ndarray:
         in_subtree = np.zeros(model.nbody, dtype=bool)
         for body in range(model.nbody):  # parents precede children in MuJoCo's body order
-            in_subtree[body] = body == root or (body > 0 and in_subtree[model.body_parentid[body]])
+            in_subtree[body] = body in roots or (body > 0 and in_subtree[model.body_parentid[body]])
         return np.array([g for g in range(model.ngeom) if in_subtree[model.geom_bodyid[g]]
                          and (model.geom_contype[g] or model.geom_conaffinity[g])], dtype=int)
+
+    def _touching(self, env, key: str) -> bool:
+        """Whether the gripper is in contact with the object's collision geoms."""
+        geoms = self._geoms.get(key)
+        if geoms is None or not len(geoms):
+            return False
+        data = env.raw.sim.data
+        mine = set(geoms.tolist())
+        for i in range(data.ncon):
+            a, b = int(data.contact[i].geom1), int(data.contact[i].geom2)
+            if (a in self._gripper and b in mine) or (b in self._gripper and a in mine):
+                return True
+        return False
 
     def _reach_distance(self, env, priv, key: str) -> float:
         point = priv.eef_pos()
@@ -372,31 +447,45 @@ class StateProgressCritic:
         return None
 
     def _score(self, env, priv, r: Resolution, start) -> float:
-        c = self.config
         if r.scorer == FALLBACK:
             return float(env.check_success())
-        if r.scorer == "reach":
-            return _approach(self._reach_distance(env, priv, r.object), start, c.reach_tolerance)
         if r.scorer == "grasp":
             return float(priv.is_grasped(r.object))
+        if r.scorer == "lift" and not priv.is_grasped(r.object):
+            return 0.0
+        shaping, done = self._shaping_and_done(env, priv, r, start)
+        return 1.0 if done else (1.0 - self.config.done_weight) * shaping
+
+    def _shaping_and_done(self, env, priv, r: Resolution, start) -> tuple[float, bool]:
+        c = self.config
+        if r.scorer == "reach":
+            distance = self._reach_distance(env, priv, r.object)
+            done = distance <= c.reach_tolerance or self._touching(env, r.object)
+            return _approach(distance, start, c.reach_tolerance), done
         if r.scorer == "lift":
-            if not priv.is_grasped(r.object):
-                return 0.0
-            return float(np.clip((priv.object_pos(r.object)[2] - start) / c.lift_height, 0.0, 1.0))
-        if r.scorer in ("open", "turn_on"):
-            return max(j.fraction_open(priv.joint_qpos(j.name)) for j in r.joints)
-        if r.scorer in ("close", "turn_off"):
-            return min(1.0 - j.fraction_open(priv.joint_qpos(j.name)) for j in r.joints)
+            height = float(priv.object_pos(r.object)[2])
+            goal = r.lift_to if r.lift_to is not None else start + c.lift_height
+            return float(np.clip((height - start) / max(goal - start, 1e-3), 0.0, 1.0)), height > goal
+        if r.scorer in ARTICULATED:
+            qpos = [priv.joint_qpos(j.name) for j in r.joints]
+            if r.scorer in ("open", "turn_on"):
+                shaping = max(j.fraction_open(q) for j, q in zip(r.joints, qpos))
+                done = any(j.is_open(q) for j, q in zip(r.joints, qpos))
+            else:
+                shaping = min(1.0 - j.fraction_open(q) for j, q in zip(r.joints, qpos))
+                done = all(j.is_closed(q) for j, q in zip(r.joints, qpos))
+            if r.predicate:
+                done = priv.eval_predicate(list(r.predicate))
+            return shaping, done
         if r.target is None:  # a push with no target
-            return float(np.clip(np.linalg.norm(priv.object_pos(r.object)[:2] - start) / c.push_distance, 0.0, 1.0))
-        distance = np.linalg.norm(priv.object_pos(r.object)[:2] - self._target_position(env, priv, r)[:2])
-        approach = _approach(float(distance), start, c.place_tolerance)
-        if r.settled_by == "predicate" and priv.eval_predicate(list(r.predicate)):
-            return 1.0
-        if r.settled_by == "success" and env.check_success():
-            return 1.0
+            moved = float(np.linalg.norm(priv.object_pos(r.object)[:2] - start))
+            return float(np.clip(moved / c.push_distance, 0.0, 1.0)), moved >= c.push_distance
+        distance = float(np.linalg.norm(priv.object_pos(r.object)[:2] - self._target_position(env, priv, r)[:2]))
+        approach = _approach(distance, start, c.place_tolerance)
+        if r.settled_by == "predicate":
+            return approach, priv.eval_predicate(list(r.predicate))
+        if r.settled_by == "success":
+            return approach, env.check_success()
         if r.scorer == "push":
-            return approach
-        settled = (r.settled_by == "contact" and priv.in_contact(r.object, r.target)
-                   and not priv.is_grasped(r.object))
-        return (1.0 - c.placed_weight) * approach + c.placed_weight * float(settled)
+            return approach, distance <= c.place_tolerance
+        return approach, priv.in_contact(r.object, r.target) and not priv.is_grasped(r.object)

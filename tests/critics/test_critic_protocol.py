@@ -56,7 +56,7 @@ def test_configs_are_picklable_and_build_critics_by_name_or_import_path():
     (lambda: CriticConfig("vlac"), "unknown critic kind"),
     (lambda: make_critic(CriticConfig("no_such_module:Critic")), "cannot import"),
     (lambda: make_critic(CriticConfig("state", {"reach_tolerence": 0.01})), "unknown state-critic option"),
-    (lambda: make_critic(CriticConfig("state", {"placed_weight": 1.0})), "placed_weight"),
+    (lambda: make_critic(CriticConfig("state", {"done_weight": 1.0})), "done_weight"),
 ])
 def test_bad_critic_configs_are_clear_errors(config, match):
     with pytest.raises(ConfigError, match=match):

@@ -114,7 +114,10 @@ def test_libero_drawer_open_fraction_follows_the_slide_joint(kitchen):
     subgoals = [open_middle, close_middle, open_top]
     obs, _ = kitchen.reset(init_state_index=0)
     critic.begin_episode(_ctx(kitchen, obs), subgoals)
-    np.testing.assert_allclose(critic.progress(_ctx(kitchen, obs), subgoals), [0.0, 1.0, 0.0], atol=0.02)
+    # At rest at 0.0 the middle drawer is all the way in, but LIBERO's `close` holds only past 0.0:
+    # full shaping (0.8), not done.
+    np.testing.assert_allclose(critic.progress(_ctx(kitchen, obs), subgoals), [0.0, 0.8, 0.0], atol=0.02)
+    assert not kitchen.privileged.eval_predicate(["close", "wooden_cabinet_1_middle_region"])
     rows = critic.describe(kitchen, subgoals)
     assert rows[0]["joints"] == ["wooden_cabinet_1_middle_level"] and rows[2]["joints"] == ["wooden_cabinet_1_top_level"]
 
@@ -125,7 +128,11 @@ def test_libero_drawer_open_fraction_follows_the_slide_joint(kitchen):
     assert kitchen.check_success()  # the task's own predicate agrees
     sim.data.qpos[sim.model.get_joint_qpos_addr("wooden_cabinet_1_middle_level")] = -0.07  # half way
     sim.forward()
-    assert critic.progress(_ctx(kitchen, obs), subgoals)[0] == pytest.approx(0.5)
+    assert critic.progress(_ctx(kitchen, obs), subgoals)[0] == pytest.approx(0.8 * 0.5)
+    # 0.139 m out is past 90% of the way to LIBERO's "open" (0.14 m) but not open: not achieved.
+    sim.data.qpos[sim.model.get_joint_qpos_addr("wooden_cabinet_1_middle_level")] = -0.139
+    sim.forward()
+    assert critic.progress(_ctx(kitchen, obs), subgoals)[0] < 0.9 and not kitchen.check_success()
 
 
 def test_libero_stove_knob_and_placement_on_the_plate(kitchen):
@@ -147,7 +154,7 @@ def test_libero_stove_knob_and_placement_on_the_plate(kitchen):
         obs, *_ = kitchen.step(NOOP_ACTION)
     assert kitchen.privileged.eval_predicate(["on", "akita_black_bowl_1", "plate_1"])
     progress = critic.progress(_ctx(kitchen, obs, 15), subgoals)
-    assert progress[0] == pytest.approx(0.5, abs=0.02)
+    assert progress[0] == pytest.approx(0.8 * 0.5, abs=0.02)  # half the shaping, not on
     assert progress[1] == 1.0  # LIBERO's `on` predicate holds
     assert critic.describe(kitchen, subgoals)[1]["settled_by"] == "predicate"
 
@@ -162,8 +169,11 @@ def test_robosuite_door_opens_with_its_hinge():
         assert critic.progress(_ctx(env, obs), subgoals)[0] == pytest.approx(0.0, abs=1e-6)
         assert critic.describe(env, subgoals)[0]["joints"] == ["Door_hinge"]
         sim = env.raw.sim
-        sim.data.qpos[sim.model.get_joint_qpos_addr("Door_hinge")] = 0.3  # robosuite's success threshold
+        sim.data.qpos[sim.model.get_joint_qpos_addr("Door_hinge")] = 0.3  # robosuite's success: hinge > 0.3
         sim.forward()
-        assert critic.progress(_ctx(env, obs), subgoals)[0] == pytest.approx(1.0)
+        assert critic.progress(_ctx(env, obs), subgoals)[0] == pytest.approx(0.8) and not env.check_success()
+        sim.data.qpos[sim.model.get_joint_qpos_addr("Door_hinge")] = 0.31
+        sim.forward()
+        assert critic.progress(_ctx(env, obs), subgoals)[0] == pytest.approx(1.0) and env.check_success()
     finally:
         env.close()
