@@ -67,6 +67,7 @@ class Database:
             self.engine = sa.create_engine(self.url, pool_pre_ping=True)
         self._write_engine = self.engine.execution_options(**{_WRITE_OPTION: True})
         self._row_type = None  # see generation_and_rows
+        self._hot = None
 
     def read(self, fn: Callable[[sa.Connection], T]) -> T:
         """Run ``fn`` in one read transaction (a consistent snapshot on SQLite)."""
@@ -124,23 +125,16 @@ class Database:
             dialect = self.engine.dialect
             self._row_type = namedtuple("EntryRow", [c.name for c in entries.columns])
             self._processors = [c.type._cached_result_processor(dialect, None) for c in entries.columns]
-            self._columns = ", ".join(f'"{c.name}"' for c in entries.columns)
-        raw = self.engine.raw_connection()
-        try:
-            cursor = raw.cursor()
-            try:
-                cursor.execute("BEGIN")
-                try:
-                    generation = cursor.execute("SELECT generation FROM store_state WHERE id = 1").fetchone()[0]
-                    found = cursor.execute(
-                        f"SELECT {self._columns} FROM entries WHERE id IN ({', '.join('?' * len(ids))}) "
-                        "AND quarantined_at IS NULL", tuple(ids)).fetchall() if ids else []
-                finally:
-                    cursor.execute("COMMIT")
-            finally:
-                cursor.close()
-        finally:
-            raw.close()
+            self._columns = ", ".join(f'e."{c.name}"' for c in entries.columns)
+        if self._hot is None:  # one driver connection kept for the searches of this (single-threaded) store
+            self._hot = self.engine.raw_connection()
+        # One statement is one snapshot (WAL), so no transaction is needed around it.
+        found = self._hot.cursor().execute(
+            f"SELECT s.generation, {self._columns} FROM store_state AS s LEFT JOIN entries AS e "
+            f"ON e.id IN ({', '.join('?' * len(ids)) or 'NULL'}) AND e.quarantined_at IS NULL WHERE s.id = 1",
+            tuple(ids)).fetchall()
+        generation = found[0][0]
+        found = [values[1:] for values in found if values[1] is not None]
         processors = self._processors
         rows = [self._row_type(*(value if proc is None else proc(value) for value, proc in zip(values, processors)))
                 for values in found]
@@ -171,4 +165,7 @@ class Database:
             migrations.upgrade(conn)
 
     def dispose(self) -> None:
+        if self._hot is not None:
+            self._hot.close()
+            self._hot = None
         self.engine.dispose()
