@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 
 
@@ -28,6 +29,7 @@ def connect_prefect(args) -> str:
     from ops.prefect_server import ensure_server, ui_url
 
     api_url = ensure_server(port=args.port)
+    one_line_tracebacks()
     disconnect_prefect()
     _server_settings = temporary_settings(updates={PREFECT_API_URL: api_url})
     _server_settings.__enter__()
@@ -52,3 +54,38 @@ def prepare_process() -> None:
 
 def print_json(data) -> None:
     print(json.dumps(data, indent=2, default=str))
+
+
+class _OneLineTracebacks(logging.Formatter):
+    """Formats like ``inner`` but puts an exception's type and message on the record's line instead
+    of its traceback (the Prefect server keeps the full record)."""
+
+    def __init__(self, inner: logging.Formatter | None) -> None:
+        super().__init__()
+        self.inner = inner or logging.Formatter()
+
+    def format(self, record: logging.LogRecord) -> str:
+        saved = record.exc_info, record.exc_text, record.stack_info
+        record.exc_info = record.exc_text = record.stack_info = None
+        try:
+            text = self.inner.format(record)
+        finally:
+            record.exc_info, record.exc_text, record.stack_info = saved
+        if saved[0] and saved[0][1] is not None:
+            error = " ".join(str(saved[0][1]).split())[:300]
+            text = " ".join(text.split("\n")) + f" [{saved[0][0].__name__}: {error}; traceback hidden, AGENTIC_VLA_DEBUG=1 shows it]"
+        return text
+
+
+def one_line_tracebacks() -> None:
+    """Prefect's console handlers print a failed run's traceback; a CLI error is one line, so they
+    print the exception on the record's own line instead (unless AGENTIC_VLA_DEBUG is set)."""
+    if os.environ.get("AGENTIC_VLA_DEBUG"):
+        return
+    from prefect.logging.handlers import PrefectConsoleHandler
+
+    for name in ("", "prefect", *logging.root.manager.loggerDict):
+        logger = logging.getLogger(name)
+        for handler in getattr(logger, "handlers", []):
+            if isinstance(handler, PrefectConsoleHandler) and not isinstance(handler.formatter, _OneLineTracebacks):
+                handler.setFormatter(_OneLineTracebacks(handler.formatter))

@@ -171,3 +171,29 @@ def test_a_config_with_a_key_in_its_critic_options_is_refused_before_it_is_recor
         config(base_checkpoint, tmp_path / "run", critic=CriticConfig("http", options))
     assert "ghp_0123" not in str(error.value) and "hunter2" not in str(error.value)
     assert not (tmp_path / "run").exists()
+
+
+def test_prefect_console_prints_a_failed_runs_exception_on_one_line(monkeypatch):
+    import io
+
+    from prefect.logging.handlers import PrefectConsoleHandler
+
+    from agentic_vla.cli._common import one_line_tracebacks
+
+    monkeypatch.delenv("AGENTIC_VLA_DEBUG", raising=False)
+    stream = io.StringIO()
+    handler = PrefectConsoleHandler(stream=stream)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
+    logger = logging.getLogger("prefect.test-one-line")
+    logger.addHandler(handler)
+    try:
+        one_line_tracebacks()
+        try:
+            raise ConfigError("the run folder belongs to\nanother run")
+        except ConfigError:
+            logger.exception("Encountered exception during execution:")
+    finally:
+        logger.removeHandler(handler)
+    text = stream.getvalue().strip()
+    assert "\n" not in text and "Traceback" not in text
+    assert "Encountered exception during execution:" in text and "ConfigError: the run folder belongs to another run" in text
