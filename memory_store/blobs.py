@@ -312,6 +312,7 @@ class MappedWeights:
         self.size = size
         self._map = mmap.mmap(fd, size, flags=mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0), prot=mmap.PROT_READ)
         self.view = memoryview(self._map)
+        self._bytes = None  # the whole map as one uint8 tensor, made on first use
         self.row = None  # the base model's row, when this file is one
         try:
             layout = _LAYOUTS.get((sha, size)) if sha is not None else None
@@ -339,13 +340,27 @@ class MappedWeights:
         """A read-only tensor over the mapped bytes (no copy): clone it to keep it past the file."""
         if spec.end == spec.start:
             return torch.empty(spec.shape, dtype=spec.dtype)
-        with warnings.catch_warnings():  # the buffer is read-only on purpose: the tensor must not be written
-            warnings.simplefilter("ignore", UserWarning)
-            flat = torch.frombuffer(self._map, dtype=spec.dtype, count=(spec.end - spec.start) // _itemsize(spec.dtype),
-                                    offset=spec.start)
-        return flat.view(spec.shape)
+        if self._bytes is None:
+            with warnings.catch_warnings():  # the buffer is read-only on purpose: the tensor must not be written
+                warnings.simplefilter("ignore", UserWarning)
+                self._bytes = torch.frombuffer(self._map, dtype=torch.uint8)
+        raw = self._bytes[spec.start : spec.end]
+        if spec.start % _itemsize(spec.dtype):  # misaligned for its dtype (not written by safetensors): copy
+            raw = raw.clone()
+        return raw.view(spec.dtype).view(spec.shape)
+
+    def flat(self, spec: TensorSpec) -> torch.Tensor:
+        """Tensor ``spec`` as a 1-D read-only view of the mapped bytes. The caller silences torch's
+        warning that the buffer is not writable (it is not, on purpose)."""
+        count = (spec.end - spec.start) // _itemsize(spec.dtype)
+        if count == 0:
+            return torch.empty(0, dtype=spec.dtype)
+        if spec.start % _itemsize(spec.dtype):
+            return self.tensor(spec).reshape(-1)
+        return torch.frombuffer(self._map, dtype=spec.dtype, count=count, offset=spec.start)
 
     def close(self) -> None:
+        self._bytes = None
         try:
             self.view.release()
             self._map.close()
@@ -446,6 +461,11 @@ class WeightsReader:
         """Tensor ``name`` over the mapped bytes (read-only, no copy)."""
         mapped, spec = self.spec(name)
         return mapped.tensor(spec)
+
+    def flat(self, name: str) -> torch.Tensor:
+        """Tensor ``name`` as a 1-D read-only view (see ``MappedWeights.flat``)."""
+        mapped, spec = self.spec(name)
+        return mapped.flat(spec)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         return {name: self.get(name) for name in self.names}

@@ -15,6 +15,8 @@ taken from the first (nearest) entry.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch
 import xxhash
@@ -24,9 +26,8 @@ from memory_store.blobs import WeightsReader
 BLOCK = 1 << 18  # elements per block: 1 MiB of float32, which stays in the cache between hashing and mixing
 
 
-def _empty(shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
-    nbytes = int(np.prod(shape, dtype=np.int64)) * torch.empty((), dtype=dtype).element_size()
-    return torch.from_numpy(np.empty(nbytes, dtype=np.uint8)).view(dtype).view(shape)
+def _empty(numel: int, dtype: torch.dtype, itemsize: int) -> torch.Tensor:
+    return torch.from_numpy(np.empty(numel * itemsize, dtype=np.uint8)).view(dtype)
 
 
 def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
@@ -48,12 +49,16 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
     else:
         names = list(first.names)
     cumulative = np.cumsum(weights)
+    ratios = [float(weights[j] / cumulative[j]) for j in range(len(weights))]
     mixed: dict[str, torch.Tensor] = {}
-    for name in names:
-        views = [reader.view(name) for reader in readers]
-        spans = {j: readers[j].own.specs[name] for j in hashed}
-        mixed[name] = _mix_tensor(views, weights, cumulative, hashers, spans, readers)
-        del views
+    with warnings.catch_warnings():  # the mapped buffers are read-only on purpose
+        warnings.simplefilter("ignore", UserWarning)
+        for name in names:
+            flats = [reader.flat(name) for reader in readers]
+            spans = {j: readers[j].own.specs[name].start for j in hashed}
+            shape = readers[0].spec(name)[1].shape
+            mixed[name] = _mix_tensor(flats, ratios, hashers, spans, readers).view(shape)
+            del flats
     digests = {j: hashers[j].hexdigest() for j in hashed}
     failed = [j for j in hashed if digests[j] != checks[j]]
     for j in hashed:
@@ -62,36 +67,33 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
     return {name: mixed[name] for name in first.names}, failed
 
 
-def _mix_tensor(views: list[torch.Tensor], weights: np.ndarray, cumulative: np.ndarray, hashers: dict,
-                spans: dict, readers: list[WeightsReader]) -> torch.Tensor:
-    head = views[0]
-    out = _empty(tuple(head.shape), head.dtype)
-    flat_out = out.view(-1)
-    flats = [v.reshape(-1) for v in views]
-    numel = flat_out.numel()
-    itemsize = head.element_size()
+def _mix_tensor(flats: list[torch.Tensor], ratios: list[float], hashers: dict, spans: dict,
+                readers: list[WeightsReader]) -> torch.Tensor:
+    """The mixture of the 1-D ``flats``; ``ratios[j]`` is w_j / W_j of the lerp chain."""
+    head = flats[0]
+    numel, itemsize = head.numel(), head.element_size()
+    out = _empty(numel, head.dtype, itemsize)
     floating = head.is_floating_point()
     native = head.dtype in (torch.float32, torch.float64)
     scratch = torch.empty(min(BLOCK, numel), dtype=torch.float32) if floating and not native else None
+    whole = numel <= BLOCK  # one block: no slicing at all
     for start in range(0, numel, BLOCK) if numel else ():
         stop = min(numel, start + BLOCK)
         for j, hasher in hashers.items():
-            offset = spans[j].start
+            offset = spans[j]
             hasher.update(readers[j].own.view[offset + start * itemsize : offset + stop * itemsize])
-        o = flat_out[start:stop]
-        if not floating:
-            o.copy_(flats[0][start:stop])
+        o = out if whole else out[start:stop]
+        blocks = flats if whole else [flat[start:stop] for flat in flats]
+        if not floating or len(blocks) == 1:
+            o.copy_(blocks[0])
         elif native:
-            if len(flats) == 1:
-                o.copy_(flats[0][start:stop])
-            else:
-                torch.lerp(flats[0][start:stop], flats[1][start:stop], float(weights[1] / cumulative[1]), out=o)
-                for j in range(2, len(flats)):
-                    o.lerp_(flats[j][start:stop], float(weights[j] / cumulative[j]))
+            torch.lerp(blocks[0], blocks[1], ratios[1], out=o)
+            for j in range(2, len(blocks)):
+                o.lerp_(blocks[j], ratios[j])
         else:
             acc = scratch[: stop - start]
-            acc.copy_(flats[0][start:stop])
-            for j in range(1, len(flats)):
-                acc.lerp_(flats[j][start:stop].float(), float(weights[j] / cumulative[j]))
+            acc.copy_(blocks[0])
+            for j in range(1, len(blocks)):
+                acc.lerp_(blocks[j].float(), ratios[j])
             o.copy_(acc)
     return out
