@@ -41,6 +41,7 @@ FORMAT = "agentic-vla-memory/1"
 _HEADER_KEY = "agentic_vla_memory"
 _SHA = re.compile(r"[0-9a-f]{64}")
 _SUBDIR = re.compile(r"[0-9a-f]{2}")
+_POPULATE_FROM = 8 * 2**20
 _MAX_HEADER = 100 * 2**20  # a safetensors header larger than this is not one of ours
 _OPEN_FLAGS = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC  # NONBLOCK: a FIFO must not hang us
 _DIR_FLAGS = os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC
@@ -310,7 +311,9 @@ class MappedWeights:
         if size < 8:
             raise CorruptEntryError(f"weights file {relpath} is truncated ({size} bytes)")
         self.size = size
-        self._map = mmap.mmap(fd, size, flags=mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0), prot=mmap.PROT_READ)
+        # Pre-faulting the page tables pays off for large files only (a small one faults in a few steps).
+        populate = getattr(mmap, "MAP_POPULATE", 0) if size >= _POPULATE_FROM else 0
+        self._map = mmap.mmap(fd, size, flags=mmap.MAP_SHARED | populate, prot=mmap.PROT_READ)
         self.view = memoryview(self._map)
         self._bytes = None  # the whole map as one uint8 tensor, made on first use
         self.row = None  # the base model's row, when this file is one
