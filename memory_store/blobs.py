@@ -9,8 +9,8 @@ make the store read, write or delete anything outside its weights folder.
 Files are parsed here (the safetensors layout: a length, a JSON header, the tensor bytes), from
 one read-only memory map whose bytes are hashed before a tensor made from them is handed out:
 the bytes checked are the bytes served. The check is an XXH3-128 digest of the whole file
-(``check``, ~15 GB/s) where the database holds one, else the sha256 (~1.5 GB/s). No pickle
-anywhere: a store cannot execute code.
+(``check``, about ten times faster than sha256; see results/memory/) where the database holds
+one, else the sha256. No pickle anywhere: a store cannot execute code.
 """
 
 from __future__ import annotations
