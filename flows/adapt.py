@@ -19,13 +19,15 @@ A checkpoint is written to a temporary folder (``state.json`` fsynced) and renam
 complete one is the state to resume from: a run killed at iteration k, started again with the
 same ``run_dir``, carries on with iteration k (a ``NNNN.partial`` folder the kill left behind is
 removed on resume). A checkpoint that cannot be read (a truncated ``state.json``, damaged weights)
-is skipped with a warning and the newest intact one before it is used.
+is skipped with a warning and the newest intact one before it is used. Each iteration draws its
+initial states, environment and exploration draws, action sampling noise and minibatch order from
+a seed derived from (``seed``, iteration), so a resumed iteration runs the rollouts an
+uninterrupted one would.
 
 A run folder knows what it belongs to: ``adapt_config.json``. Started again with settings that
 differ in anything but ``iterations`` (more, to continue) and where the rollouts run, the run is
-refused with a ConfigError that names the differences, before anything in the folder is written. Each iteration draws its initial states, environment and exploration draws, action
-sampling noise and minibatch order from a seed derived from (``seed``, iteration), so a resumed
-iteration runs the rollouts an uninterrupted one would.
+refused with a ConfigError that names the differences, before anything in the folder is written
+(``flows/run_folder.py``).
 """
 
 from __future__ import annotations
