@@ -24,9 +24,9 @@ def test_profiles_say_what_they_cut():
     assert get_profile("paper").cuts == []
     quick = get_profile("quick", protocol="main")
     text = " ".join(quick.cuts)
-    for what in ("Tasks", "Evaluation episodes per task: 8", "GRPO iterations per adaptation: 5", "Seeds: 2",
-                 "never below 1.5x the task's scripted expert"):
+    for what in ("Tasks", "GRPO iterations per adaptation: 5", "Seeds: 3", "never below 1.5x the task's scripted expert"):
         assert what in text, (what, quick.cuts)
+    assert "Evaluation episodes" not in text  # quick evaluates 50 episodes per task, as the paper does
     assert get_profile("quick", seeds=3).seeds == (0, 1, 2)
     assert get_profile("paper", seeds=5, protocol="oneshot").demos_per_task == 1
     assert get_profile("paper", seeds=5, protocol="oneshot").cuts == []  # 1 demo is the paper's one-shot setting

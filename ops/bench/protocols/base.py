@@ -15,10 +15,11 @@ command, versions, machine and wall time (``ops.bench.common.BenchmarkRecord``),
 what it cut relative to the paper's settings, the embedded stand-ins used, and the paper's numbers
 where the paper states them (``ops.bench.paper_numbers``).
 
-Cost model (``../shared/PLATFORM.md``, GRPO-on-CPU calibration): rollouts are the whole cost, about
-80 env steps/s with 2 worker processes. Failing episodes run to the step cap, so an upper bound
-of a protocol's cost is (episodes x step cap) / 80 s; ``plan_hours`` computes it and the quick
-profile is sized so that each protocol's bound is about two hours.
+Cost model: rollouts are the whole cost, at ``CALIBRATION_STEPS_PER_S`` env steps/s with 2 worker
+processes on the native control step (results/rollout_throughput). Failing episodes run to the
+step cap, so an upper bound of a protocol's cost is (episodes x step cap) / that rate;
+``plan_hours`` computes it and the quick profile is sized so that each protocol's bound is at most
+about two hours.
 """
 
 from __future__ import annotations
@@ -41,7 +42,9 @@ SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "robosu
 SUITE_LABELS = {"libero_spatial": "LIBERO-Spatial", "libero_object": "LIBERO-Object", "libero_goal": "LIBERO-Goal",
                 "libero_10": "LIBERO-Long", "robosuite": "robosuite (extra)"}
 PROTOCOLS = ("main", "oneshot", "cross_task", "efficiency", "ablation", "controls", "decomposition", "suggestions")
-CALIBRATION_STEPS_PER_S = 80.0  # env steps/s with 2 workers, PLATFORM.md's GRPO calibration
+# Env steps/s of an adapt iteration with 2 workers on the native control step, rounded down from
+# the measured rate (results/rollout_throughput); the robosuite step's calibration was 80.
+CALIBRATION_STEPS_PER_S = 320.0
 
 # The embedded defaults every protocol runs on; written into each results file.
 BACKENDS = {
@@ -240,7 +243,7 @@ _PAPER = Profile(name="paper")
 
 _QUICK = Profile(
     name="quick", tasks_per_suite=2, demos_per_task=10, sft_steps=600, iterations=5, batch_size=8, group_size=4,
-    max_steps=300, expert_step_margin=1.5, eval_episodes=8, seeds=(0, 1), workers=2,
+    max_steps=300, expert_step_margin=1.5, eval_episodes=50, seeds=(0, 1, 2), workers=2,
 )
 
 # One task, one seed, one iteration, tiny episodes: checks that every protocol runs end to end and
@@ -254,8 +257,8 @@ _SMOKE = Profile(
     seeds=(0,), workers=0,
 )
 
-# Per-protocol adjustments of the quick profile, so that each protocol's cost bound is ~2 h on 2
-# cores (the protocols differ in how many arms they run; see each module's ``plan``).
+# Per-protocol adjustments of the quick profile, so that each protocol's cost bound stays under ~2 h
+# on 2 cores (the protocols differ in how many arms they run; see each module's ``plan``).
 QUICK_OVERRIDES: dict[str, dict] = {
     "main": {},
     "oneshot": {"demos_per_task": 1},
