@@ -10,12 +10,20 @@ Per task and initial state (0..N-1):
   initial state: the largest distance, over all steps, between the two paths' positions of the
   gripper site and of every body in the scene.
 Writes ``results/native_equivalence/native_equivalence.json`` and a Markdown table.
+
+``--sensitivity`` then measures, for every replay whose difference exceeds 1e-6 m, how far the
+reference drifts from itself when its controller's torques are scaled by (1 + 2^-52), one unit
+of rounding: if that drift is as large, the difference is the reference's own sensitivity to
+rounding (a different BLAS would move it as much), not a defect of the native path.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -68,6 +76,43 @@ def measure(task, episodes: int) -> dict:
             "median_speedup": float(np.median([r["expert_episode_speedup"] for r in rows]))}
 
 
+@contextlib.contextmanager
+def rounding_perturbation(scale: float = 1.0 + 2.0**-52):
+    """robosuite's OSC torques scaled by ``scale`` (a process-wide patch of the controller class)."""
+    from robosuite.controllers.osc import OperationalSpaceController
+
+    original = OperationalSpaceController.run_controller
+    OperationalSpaceController.run_controller = lambda self: original(self) * scale
+    try:
+        yield
+    finally:
+        OperationalSpaceController.run_controller = original
+
+
+def sensitivity(path: Path, threshold: float = 1e-6) -> dict:
+    """Add ``reference_self_drift_m`` to every replay above ``threshold`` in ``path``'s results."""
+    from agentic_vla.envs import get_task
+
+    data = json.loads(path.read_text())
+    for name, r in data["results"].items():
+        for row in r["episodes"]:
+            if row["replay_max_position_diff_m"] <= threshold:
+                continue
+            task = get_task(name)
+            env = make_env(task, REFERENCE)
+            try:
+                episode = run_expert_episode(env, expert_for(task), init_state_index=row["init_state"])
+                plain = replay(env, row["init_state"], episode.actions)
+                with rounding_perturbation():
+                    perturbed = replay(env, row["init_state"], episode.actions)
+            finally:
+                env.close()
+            row["reference_self_drift_m"] = float(np.abs(plain - perturbed).max())
+            print(f"{name} init {row['init_state']}: native vs reference {row['replay_max_position_diff_m']:.1e} m, "
+                  f"reference vs itself perturbed {row['reference_self_drift_m']:.1e} m", flush=True)
+    return data
+
+
 def markdown(results: dict, episodes: int) -> str:
     lines = [f"# Native control step vs robosuite's ({episodes} initial states per task)", "",
              "| task | expert success (robosuite / native) | steps (robosuite / native) | same outcomes | "
@@ -84,6 +129,14 @@ def markdown(results: dict, episodes: int) -> str:
     lines += ["", f"Same success and episode length on both paths: {same}/{len(results)} tasks. Largest position "
                   f"difference over every replayed reference episode: {worst:.1e} m. Speed-up: seconds per step of "
                   "the expert's closed-loop episode (resets included), robosuite over native."]
+    drifts = [(name, e) for name, r in results.items() for e in r["episodes"] if "reference_self_drift_m" in e]
+    if drifts:
+        lines += ["", "Replays above 1e-6 m, against the reference's drift from itself when its torques are scaled "
+                      "by (1 + 2^-52), one unit of rounding (`--sensitivity`):", "",
+                  "| task | init state | native vs reference (m) | reference vs itself, perturbed (m) |",
+                  "|---|---|---|---|"]
+        lines += [f"| {name} | {e['init_state']} | {e['replay_max_position_diff_m']:.1e} | "
+                  f"{e['reference_self_drift_m']:.1e} |" for name, e in drifts]
     return "\n".join(lines) + "\n"
 
 
@@ -92,9 +145,22 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2, help="initial states per task (0..N-1)")
     parser.add_argument("--suites", default=",".join(SUITES), help=f"comma-separated, from {', '.join(SUITES)}")
     parser.add_argument("--out", default="results/native_equivalence/native_equivalence.json")
+    parser.add_argument("--sensitivity", action="store_true",
+                        help="add the reference's own rounding sensitivity to the replays of --out above 1e-6 m")
     args = parser.parse_args()
     import torch
     torch.set_num_threads(1)
+    if args.sensitivity:
+        out = Path(args.out)
+        data = sensitivity(out)
+        data.setdefault("settings", {})["sensitivity"] = ("reference replayed with robosuite's OSC torques scaled by "
+                                                          "(1 + 2^-52), for replays above 1e-6 m")
+        out.write_text(json.dumps(data, indent=2, default=float))
+        episodes = data["settings"]["episodes_per_task"]
+        header = out.with_suffix(".md").read_text().splitlines()[0]
+        out.with_suffix(".md").write_text(header + "\n" + markdown(data["results"], episodes))
+        print(f"updated {out}")
+        return
 
     specs = [s for suite in args.suites.split(",") for s in list_tasks(suite) if expert_for(s) is not None]
     record = BenchmarkRecord("native_equivalence", notes="one process; lowdim observations")
