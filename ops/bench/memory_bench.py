@@ -119,9 +119,29 @@ def bench_retrieval(root: Path, queries: int, rng: np.random.Generator) -> tuple
             top = top[np.argsort(-scores[top])]
             t_numpy.append(time.perf_counter() - start)
             agree += [h.id for h in hits] == [int(i) + 1 for i in top]  # ids are 1.. in insertion order
+        # Each method again in a loop of its own: interleaved, each one runs on the caches the one
+        # before it filled (the brute force's 15 MB pass evicts the index the next retrieve scans).
+        own = {name: [] for name in ("store_retrieve", "faiss_search", "numpy_brute_force")}
+        for q in qs:
+            start = time.perf_counter()
+            store.retrieve(q, k=3)
+            own["store_retrieve"].append(time.perf_counter() - start)
+        for q in qs:
+            qn = normalize(q[None])
+            start = time.perf_counter()
+            store._index.search(qn, 3)
+            own["faiss_search"].append(time.perf_counter() - start)
+        for q in qs:
+            qn = normalize(q[None])
+            start = time.perf_counter()
+            scores = unit @ qn[0]
+            top = np.argpartition(-scores, 3)[:3]
+            top = top[np.argsort(-scores[top])]
+            own["numpy_brute_force"].append(time.perf_counter() - start)
         results[str(size)] = {
             "store_retrieve": percentiles_us(t_store), "faiss_search": percentiles_us(t_faiss),
             "numpy_brute_force": percentiles_us(t_numpy), "top3_agreement": agree / queries,
+            "own_loop": {name: percentiles_us(samples) for name, samples in own.items()},
         }
     rows = sum(n for n, _ in bulk)
     results["bulk_insert_many"] = {"entries": rows, "seconds": round(sum(t for _, t in bulk), 2),
@@ -189,12 +209,17 @@ def bench_prune(root: Path, rng: np.random.Generator) -> dict:
 
 
 def markdown(r: dict) -> str:
-    lines = ["| entries | `retrieve` k=3 p50 / p99 | FAISS search p50 / p99 | numpy brute force p50 / p99 | top-3 agreement |",
-             "|---:|---:|---:|---:|---:|"]
+    lines = ["Each method in a loop of its own over the same queries, p50 / p99; then the three interleaved "
+             "per query, where each runs on the caches the one before it filled:", "",
+             "| entries | `retrieve` k=3 | FAISS search | numpy brute force | interleaved: `retrieve` / FAISS / numpy p50 | top-3 agreement |",
+             "|---:|---:|---:|---:|---:|---:|"]
     for size in RETRIEVAL_SIZES:
         x = r["retrieval"][str(size)]
+        o = x["own_loop"]
         cell = lambda d: f"{d['p50_us']:.0f} / {d['p99_us']:.0f} µs"
-        lines.append(f"| {size:,} | {cell(x['store_retrieve'])} | {cell(x['faiss_search'])} | {cell(x['numpy_brute_force'])} | {x['top3_agreement']:.0%} |")
+        lines.append(f"| {size:,} | {cell(o['store_retrieve'])} | {cell(o['faiss_search'])} | {cell(o['numpy_brute_force'])} | "
+                     f"{x['store_retrieve']['p50_us']:.0f} / {x['faiss_search']['p50_us']:.0f} / {x['numpy_brute_force']['p50_us']:.0f} µs | "
+                     f"{x['top3_agreement']:.0%} |")
     ins = r["inserts"]["fresh_store"]
     bulk = r["retrieval"]["bulk_insert_many"]
     lines += ["", f"Inserts (durable, one at a time, {ins['model_mb']} MB policy): **{ins['inserts_per_s']}/s** "
@@ -208,8 +233,9 @@ def markdown(r: dict) -> str:
                      f"{x['of_memcpy']:.0%} | {x['hash_check_share']:.0%} |")
     p = r["prune"]
     load = r["load_average_1min"]
-    ten_k = r["retrieval"]["10000"]["store_retrieve"]["p50_us"]
-    lines += ["", f"Targets: `retrieve` k=3 at 10,000 entries p50 {ten_k:.0f} µs (target < 1000 µs); `warm_start` at "
+    ten_k = r["retrieval"]["10000"]
+    lines += ["", f"Targets: `retrieve` k=3 at 10,000 entries p50 {ten_k['own_loop']['store_retrieve']['p50_us']:.0f} µs in its own "
+              f"loop, {ten_k['store_retrieve']['p50_us']:.0f} µs interleaved (target < 1000 µs); `warm_start` at "
               + ", ".join(f"{x['of_memcpy']:.0%}" for x in r["warm_start"].values()) + " of memory copy by model size "
               "(target ≥ 50%)."]
     lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s at the start, "
