@@ -182,8 +182,9 @@ class NativeOSC:
     """Steps one robosuite environment with the compiled controller; re-``bind`` after every reset.
 
     ``step`` does what robosuite's ``env.step`` does to the simulation (25 substeps of control and
-    physics, the episode clock, LIBERO's ``_post_process``) and leaves the data forwarded, but
-    updates no observables and renders nothing: the caller reads the state it needs.
+    physics, the episode clock, LIBERO's ``_post_process``) and leaves positions, velocities,
+    camera poses and contacts current (forces, accelerations and sensor data are the last
+    substep's), but updates no observables and renders nothing: the caller reads what it needs.
     """
 
     def __init__(self, raw: Any) -> None:
@@ -194,6 +195,7 @@ class NativeOSC:
         self.lib = _library()
         self.raw = raw
         self.params = _Params()
+        self._params_ref = ctypes.byref(self.params)
         self.nstep = int(raw.control_timestep / raw.model_timestep)  # robosuite's own substep count
         self.bind()
 
@@ -257,10 +259,10 @@ class NativeOSC:
         goal_pos = np.ascontiguousarray(c.goal_pos, dtype=np.float64)
         goal_ori = np.ascontiguousarray(c.goal_ori, dtype=np.float64)
         # The ramp starts as zeros(dof) and broadcasts to one value per finger on first use.
-        grip = np.broadcast_to(np.asarray(self.gripper.current_action, dtype=np.float64), (self.params.n_grip,)).copy()
-        failed = self.lib.avla_osc_step(self.model_ptr, self.data_ptr, ctypes.byref(self.params),
-                                        goal_pos.ctypes.data, goal_ori.ctypes.data, float(action[6]),
-                                        grip.ctypes.data, self.nstep)
+        grip = np.empty(self.params.n_grip)
+        grip[:] = self.gripper.current_action
+        failed = self.lib.avla_osc_step(self.model_ptr, self.data_ptr, self._params_ref, goal_pos.ctypes.data,
+                                        goal_ori.ctypes.data, float(action[6]), grip.ctypes.data, self.nstep)
         self.gripper.current_action = grip
         c.new_update = True  # a later robosuite-side update() must re-read the sim
         raw.cur_time += raw.control_timestep

@@ -251,8 +251,10 @@ int avla_osc_control(const mjModel* m, mjData* d, const avla_osc_params* p, cons
   return osc_control(m, d, p, goal_pos, goal_ori, grip_sign, grip_state);
 }
 
-/* nstep substeps of (mj_step1, controller, mj_step2), then mj_forward so that positions, contacts
- * and velocities describe the state reached (as robosuite's caller does with sim.forward()).
+/* nstep substeps of (mj_step1, controller, mj_step2), then the part of mj_forward that describes
+ * the state reached: body, site and camera poses, velocities and contacts (what observations,
+ * predicates and cameras read). Forces, accelerations and sensors stay those of the last substep;
+ * the next step recomputes everything, so the dynamics do not depend on this.
  * Returns the number of substeps whose controller failed (a singular matrix; 0 when all is well). */
 int avla_osc_step(const mjModel* m, mjData* d, const avla_osc_params* p, const double* goal_pos,
                   const double* goal_ori, double grip_command, double* grip_state, int nstep) {
@@ -263,6 +265,10 @@ int avla_osc_step(const mjModel* m, mjData* d, const avla_osc_params* p, const d
     failed += !osc_control(m, d, p, goal_pos, goal_ori, grip_sign, grip_state);
     mj_step2(m, d);
   }
-  mj_forward(m, d);
+  mj_kinematics(m, d);
+  mj_comPos(m, d);
+  mj_camlight(m, d);
+  mj_comVel(m, d);
+  mj_collision(m, d);
   return failed;
 }
