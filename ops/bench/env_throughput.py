@@ -17,6 +17,7 @@ observation and success check; reset times include the 10 settling steps.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -112,6 +113,7 @@ def main() -> None:
                        "control_freq_hz": 20, "substeps_per_control_step": 25,
                        "reset": "median of 3 resets (init states 1-3), settling steps included; native resets "
                                 "LIBERO scenes in place (fast_reset), robosuite rebuilds them"}
+    record.results["loadavg_before"] = [round(x, 2) for x in os.getloadavg()]
     rows = []
     for mode, tasks, rounds in (("lowdim", LOWDIM_TASKS, args.rounds), ("camera", CAMERA_TASKS, args.camera_rounds)):
         for task in tasks:
@@ -122,9 +124,11 @@ def main() -> None:
                         f"{r.get('native_over_bare', '-')} | {r['reset_s']['robosuite']} -> {r['reset_s']['native']} "
                         f"({r['reset_speedup']}x) |")
             print(rows[-1], flush=True)
+    record.results["loadavg_after"] = [round(x, 2) for x in os.getloadavg()]
     table = ("| task | obs | robosuite steps/s | native steps/s | bare mj_step steps/s | native / robosuite | "
              "native / bare | reset s (robosuite -> native) |\n|---|---|---|---|---|---|---|---|\n"
-             + "\n".join(rows) + "\n")
+             + "\n".join(rows) + "\n\nLoad average before/after: "
+             f"{record.results['loadavg_before']} / {record.results['loadavg_after']} (2 cores, shared).\n")
     record.write(args.out, markdown=table)
 
 
