@@ -86,7 +86,11 @@ def validate_state_dict(state_dict: object, what: str = "state_dict") -> dict[st
 
 def fingerprint(state_dict: Mapping[str, torch.Tensor]) -> str:
     """The architecture fingerprint: sha256 of the sorted (name, shape, dtype) triples."""
-    spec = sorted((name, list(t.shape), str(t.dtype).removeprefix("torch.")) for name, t in state_dict.items())
+    return _fingerprint((name, list(t.shape), t.dtype) for name, t in state_dict.items())
+
+
+def _fingerprint(triples) -> str:
+    spec = sorted((name, shape, str(dtype).removeprefix("torch.")) for name, shape, dtype in triples)
     return hashlib.sha256(json.dumps(spec, separators=(",", ":")).encode()).hexdigest()
 
 
@@ -437,6 +441,7 @@ class WeightsReader:
     def __init__(self, own: MappedWeights, base: MappedWeights | None):
         self.own, self.base = own, base
         self._own, self._base = own, base
+        self._fingerprint = None
         self.names = own.names
         if own.base is not None and base is None:
             raise CorruptEntryError(f"weights file {own.relpath} needs its base model {own.base!r}")
@@ -444,6 +449,13 @@ class WeightsReader:
             missing = [n for n in self.names if n not in own.specs and n not in base.specs]
             if missing:
                 raise CorruptEntryError(f"weights file {own.relpath} and its base lack {missing[:3]}")
+
+    def fingerprint(self) -> str:
+        """The architecture fingerprint of the state dict these files hold, from their headers."""
+        if self._fingerprint is None:
+            self._fingerprint = _fingerprint((name, list(spec.shape), spec.dtype)
+                                             for name in self.names for spec in [self.spec(name)[1]])
+        return self._fingerprint
 
     def same_layout(self, other: "WeightsReader") -> bool:
         """Whether both are plain files with the same tensors at the same offsets."""

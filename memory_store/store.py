@@ -768,6 +768,9 @@ class MemoryStore:
                     base = self._map(row.weights_sha256, row.weights_path, f"base model {w.base_model!r} of entry {entry.id}")
                     base.row = row
                 reader = WeightsReader(own, base)
+                if reader.fingerprint() != w.fingerprint:  # the file holds another architecture than its row says
+                    raise CorruptEntryError(f"entry {entry.id}: weights file {w.path} holds an architecture (fingerprint "
+                                            f"{reader.fingerprint()[:12]}) other than its row's ({str(w.fingerprint)[:12]})")
                 if verify:
                     self._verify_reader(entry, reader)
                 return reader
@@ -1049,6 +1052,8 @@ class MemoryStore:
                 return "mismatch"
             if check is not None and check_digest(mapped.view) != check:
                 return "bad_check"
+            if mapped.base is None:  # a plain file: the architecture its header holds, for the row's check
+                self._file_fingerprints[sha] = WeightsReader(mapped, None).fingerprint()
             return "ok"
         finally:
             mapped.close()
@@ -1059,6 +1064,7 @@ class MemoryStore:
         bases = {b.name: b for b in conn.execute(sa.select(_B))}
         entries = conn.execute(sa.select(_E, _ACTIVE.label("active")).order_by(_E.c.id)).all()
         file_state: dict[tuple[str, str | None], str] = {}  # each file hashed once
+        self._file_fingerprints: dict[str, str] = {}
 
         def state_of(row) -> str:
             sha, path = row.weights_sha256, row.weights_path
@@ -1075,9 +1081,10 @@ class MemoryStore:
             "not_ours": "weights file {path} is not a memory-store weights file",
             "mismatch": "{path} does not match its sha256",
             "bad_check": "{path} matches its sha256 but not the check value in its row",
+            "other_architecture": "weights file {path} holds another architecture than its row's fingerprint",
         }
         kinds = {"bad_path": "bad_path", "foreign": "bad_file", "not_ours": "bad_file", "mismatch": "hash_mismatch",
-                 "bad_check": "check_value"}
+                 "bad_check": "check_value", "other_architecture": "bad_file"}
         for e in entries:
             own = state_of(e)
             base = bases.get(e.base_model)
@@ -1090,8 +1097,10 @@ class MemoryStore:
             if not e.active:
                 continue
             bad = own if own != "ok" else base_state
+            if bad == "ok" and self._file_fingerprints.get(e.weights_sha256, e.fingerprint) != e.fingerprint:
+                bad = "other_architecture"
             if bad != "ok":
-                row = e if own != "ok" else base
+                row = e if own != "ok" or bad == "other_architecture" else base
                 path = row.weights_path if row is e else f"{row.weights_path} (base model {row.name!r})"
                 problems.append(Problem(kinds[bad], f"{which}: " + explain[bad].format(path=str(path)[:120]), e.id, str(e.weights_path)[:300]))
             elif _row_vector(e.embedding, dim) is None or e.embedding_dim != dim:

@@ -379,3 +379,22 @@ def test_random_retrieval_replaces_a_corrupt_draw_and_a_healthy_store_draws_as_b
     after = retrieve_warm_start(make_policy(TinyVLAConfig()), "lift the cube", memory, k=2, mode="random", seed=3)
     assert after.warm and len(after.neighbours) == 2 and victim not in [n.id for n in after.neighbours]
     assert before.neighbours[1].id in [n.id for n in after.neighbours]
+
+
+def test_a_file_whose_header_holds_another_architecture_than_its_row_is_refused(three):
+    import hashlib
+
+    from memory_store.blobs import check_digest, encode
+
+    store, (bad, good1, good2), embeddings = three
+    other = make_state_dict(0, hidden=3)  # a valid store file, of another shape, under a consistent row
+    data = encode(other, list(other), base=None)
+    sha = hashlib.sha256(data).hexdigest()
+    (store.weights_dir / sha[:2]).mkdir(exist_ok=True)
+    (store.weights_dir / sha[:2] / f"{sha}.safetensors").write_bytes(data)
+    edit_row(store, bad, weights_sha256=sha, weights_path=f"{sha[:2]}/{sha}.safetensors", weights_check=check_digest(data))
+    ws = store.warm_start(embeddings[bad - 1], k=3, fingerprint=FP)  # was a shape error from the mixture
+    assert sorted(i for i, _ in ws.neighbors) == [good1, good2]
+    assert any(i == bad and "architecture" in why for i, why in ws.skipped)
+    edit_row(store, bad, quarantined_at=None, quarantine_reason=None)
+    assert sorted(p.kind for p in store.verify().problems) == ["bad_file", "orphan_file"]  # its own file lost its row
