@@ -13,6 +13,9 @@ import numpy as np
 from memory_store.errors import InvalidInputError
 
 
+_INT32_MAX = 2**31 - 1
+
+
 def _utc_now() -> datetime:
     return datetime.now(timezone.utc)
 
@@ -41,6 +44,8 @@ class EntryMetadata:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise InvalidInputError(f"{name} must be an int >= {minimum}, got {value!r}")
+            if value > _INT32_MAX:  # the column is a 32-bit integer on PostgreSQL
+                raise InvalidInputError(f"{name} must be at most {_INT32_MAX}, got {value}")
         if not isinstance(self.created_at, datetime) or self.created_at.tzinfo is None:
             raise InvalidInputError(
                 f"created_at must be a timezone-aware datetime (e.g. datetime.now(timezone.utc)), got {self.created_at!r}"

@@ -224,6 +224,7 @@ def test_a_corrupted_file_is_never_served_by_warm_start_even_when_checked_during
     ("embedding", np.full(DIM, 1e-30, dtype=np.float32), "norm underflows"),
     ("embedding", np.full(DIM, 1e-45, dtype=np.float32), "norm underflows"),
     ("encoder", "e" * 201, "at most 200"),
+    ("metadata", {"success_rate": 0.5, "iterations": 2**40}, "iterations must be at most"),
 ])
 def test_text_and_underflow_are_refused_before_any_file_is_written(sqlite_location, field, value, message):
     store = sqlite_location.open()
