@@ -24,6 +24,7 @@ from memory_store.errors import DatabaseBusyError, SchemaError, StoreNotWritable
 T = TypeVar("T")
 
 BUSY_TIMEOUT_S = 30.0
+CONNECT_TIMEOUT_S = 10  # PostgreSQL: seconds to establish a connection (libpq's minimum is 2)
 WRITE_ATTEMPTS = 8
 _WRITE_OPTION = "memory_store_write"
 # PostgreSQL: serialization failure, deadlock, lock not available.
@@ -64,7 +65,9 @@ class Database:
             sa.event.listen(self.engine, "connect", _sqlite_read_only_pragmas if read_only else _sqlite_pragmas)
             sa.event.listen(self.engine, "begin", _sqlite_begin)
         else:
-            self.engine = sa.create_engine(self.url, pool_pre_ping=True)
+            # A server that accepts and never answers must not hang the store (libpq waits forever otherwise).
+            connect_args = {} if "connect_timeout" in self.url.query else {"connect_timeout": CONNECT_TIMEOUT_S}
+            self.engine = sa.create_engine(self.url, pool_pre_ping=True, connect_args=connect_args)
         self._write_engine = self.engine.execution_options(**{_WRITE_OPTION: True})
         self._row_type = None  # see generation_and_rows
         self._hot = None

@@ -399,3 +399,24 @@ def test_a_file_whose_header_holds_another_architecture_than_its_row_is_refused(
     assert any(i == bad and "architecture" in why for i, why in ws.skipped)
     edit_row(store, bad, quarantined_at=None, quarantine_reason=None)
     assert sorted(p.kind for p in store.verify().problems) == ["bad_file", "orphan_file"]  # its own file lost its row
+
+
+def test_a_database_server_that_never_answers_is_an_error_within_the_connect_timeout(tmp_path, monkeypatch, capsys):
+    import socket
+    import time
+
+    from memory_store import db
+
+    monkeypatch.setattr(db, "CONNECT_TIMEOUT_S", 2)
+    silent = socket.socket()
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(8)  # accepts connections (the kernel does) and never says a word
+    url = f"postgresql+psycopg://user:secret-pw@127.0.0.1:{silent.getsockname()[1]}/db"
+    try:
+        started = time.monotonic()
+        assert main(["memory", "ls", "--store", url, "--weights-dir", str(tmp_path)]) == 2
+        assert time.monotonic() - started < 10
+    finally:
+        silent.close()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot open the store's database" in err and "secret-pw" not in err
