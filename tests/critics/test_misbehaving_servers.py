@@ -23,7 +23,7 @@ from agentic_vla.decomposers import LLMDecomposer, RuleBasedDecomposer, parse_in
 from agentic_vla.errors import ConfigError
 
 SUBGOALS = parse_instruction("lift the cube")
-DEADLINE = 1.5
+DEADLINE = 0.8
 
 
 class RawServer:
@@ -112,8 +112,8 @@ BEHAVIOURS = {
 
 
 EXPECTED = {  # what the error says, so that each case fails for its own reason
-    "drips its headers": "within 1.5 s overall",
-    "drips its body": "within 1.5 s overall",
+    "drips its headers": f"within {DEADLINE:g} s overall",
+    "drips its body": f"within {DEADLINE:g} s overall",
     "nests JSON 100k deep": "not JSON|not a chat completion",
     "answers 100 MB": "more than 4,000,000 bytes|more than 1,000,000 bytes",
     "declares 10 GB": "announced a reply of",
