@@ -104,6 +104,7 @@ class _WorkerSetup:
     critic: CriticConfig | None = None
     explorer: ExplorationConfig | None = None
     check_interval: int = 16
+    nice: int = 5  # added to a worker process's niceness (see WORKER_NICE)
 
 
 @dataclass
@@ -231,8 +232,17 @@ class _EnvRunner:
         self.envs.clear()
 
 
+# Worker processes run at a lower CPU priority than the learner: every worker waits on the
+# learner's next batch of actions, so the learner must get a core the moment a reply arrives.
+WORKER_NICE = 5
+
+
 def _worker_main(conn, setup: _WorkerSetup) -> None:
     torch.set_num_threads(1)
+    try:
+        os.nice(setup.nice)
+    except OSError:  # a platform or sandbox that forbids it: same results, less overlap
+        pass
     runner = _EnvRunner(setup)
     try:
         while True:
@@ -320,7 +330,7 @@ class RolloutEngine:
                  temperature: float = 1.0, greedy: bool = False, seed: int = 0,
                  suggestion_fn: SuggestionFn | None = None, critic: CriticConfig | None = None,
                  explorer: ExplorationConfig | None = None, check_interval: int = 16,
-                 evaluation: bool = False) -> None:
+                 evaluation: bool = False, worker_nice: int = WORKER_NICE) -> None:
         if explorer is not None and explorer.kind == "none":
             explorer = None
         if evaluation and (explorer is not None or suggestion_fn is not None):
@@ -340,7 +350,7 @@ class RolloutEngine:
         self.explorer = explorer
         self._runs = 0  # run calls so far: without a run seed, each run's draws differ, reproducibly
         self.stats = RolloutStats()  # timing counters, read by ops/bench/rollout_throughput.py
-        setup = _WorkerSetup(self.env_config, critic, explorer, check_interval)
+        setup = _WorkerSetup(self.env_config, critic, explorer, check_interval, worker_nice)
         n = max(1, workers)
         self.workers = [(_ProcessWorker if workers > 0 else _LocalWorker)(setup) for _ in range(n)]
 
