@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 
 from agentic_vla.errors import ConfigError
+from memory_store.fileio import fsync_dir
 
 # Settings a resumed run may change: how many iterations in all, and where its rollouts run.
 RESUMABLE = ("iterations", "run_dir", "workers", "rollout_backend", "dask_address")
@@ -77,11 +78,3 @@ def write_durably(path: Path, text: str) -> None:
         os.fsync(f.fileno())
     os.replace(tmp, path)
     fsync_dir(path.parent)
-
-
-def fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
