@@ -26,7 +26,6 @@ from __future__ import annotations
 import ctypes
 import fcntl
 import hashlib
-import logging
 import os
 import platform
 import shutil
@@ -38,8 +37,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("osc_step.c")
 ABI_VERSION = 1
