@@ -103,3 +103,17 @@ def _module_argv() -> list[str]:
     if spec is not None and spec.name:
         return [spec.name, *sys.argv[1:]]
     return sys.argv
+
+
+def select_expert_tasks(suites: str, tasks: str = "") -> tuple[list, list, list[str]]:
+    """(every spec asked for, those with a scripted expert, names of those without) for a
+    benchmark's ``--suites`` / ``--tasks`` (comma-separated; ``tasks`` overrides ``suites``)."""
+    from agentic_vla.envs import get_task, list_tasks
+    from agentic_vla.experts import expert_for
+
+    if tasks:
+        specs = [get_task(name) for name in tasks.split(",")]
+    else:
+        specs = [spec for suite in suites.split(",") for spec in list_tasks(suite)]
+    with_expert = [s for s in specs if expert_for(s) is not None]
+    return specs, with_expert, [s.name for s in specs if expert_for(s) is None]

@@ -15,9 +15,9 @@ import time
 
 import numpy as np
 
-from agentic_vla.envs import list_tasks, make_env
+from agentic_vla.envs import make_env
 from agentic_vla.experts import expert_for, run_expert_episode
-from ops.bench.common import BenchmarkRecord
+from ops.bench.common import BenchmarkRecord, select_expert_tasks
 
 SUITES = ("robosuite", "libero_spatial", "libero_object", "libero_goal", "libero_10")
 
@@ -67,13 +67,7 @@ def main() -> None:
     parser.add_argument("--out", default="results/experts/expert_success.json")
     args = parser.parse_args()
 
-    if args.tasks:
-        from agentic_vla.envs import get_task
-        specs = [get_task(name) for name in args.tasks.split(",")]
-    else:
-        specs = [spec for suite in args.suites.split(",") for spec in list_tasks(suite)]
-    with_expert = [s for s in specs if expert_for(s) is not None]
-    without = [s.name for s in specs if expert_for(s) is None]
+    specs, with_expert, without = select_expert_tasks(args.suites, args.tasks)
 
     record = BenchmarkRecord("expert_success", notes="one process, one episode at a time; lowdim observations")
     record.settings = {"episodes_per_task": args.episodes, "init_states": f"0..{args.episodes - 1}",

@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agentic_vla.envs import EnvConfig, list_tasks, make_env
+from agentic_vla.envs import EnvConfig, make_env
 from agentic_vla.experts import expert_for, run_expert_episode
-from ops.bench.common import BenchmarkRecord
+from ops.bench.common import BenchmarkRecord, select_expert_tasks
 
 SUITES = ("robosuite", "libero_spatial", "libero_object", "libero_goal", "libero_10")
 REFERENCE = EnvConfig(control="robosuite", fast_reset=False)
@@ -162,7 +162,7 @@ def main() -> None:
         print(f"updated {out}")
         return
 
-    specs = [s for suite in args.suites.split(",") for s in list_tasks(suite) if expert_for(s) is not None]
+    _, specs, _ = select_expert_tasks(args.suites)
     record = BenchmarkRecord("native_equivalence", notes="one process; lowdim observations")
     record.settings = {"episodes_per_task": args.episodes, "init_states": f"0..{args.episodes - 1}",
                        "reference": "EnvConfig(control='robosuite', fast_reset=False)",

@@ -51,7 +51,7 @@ import numpy as np
 from agentic_vla.critics import CriticContext, ProgressMonitor, ProgressTrace, StateProgressCritic
 from agentic_vla.decomposers import RuleBasedDecomposer
 from agentic_vla.subgoals import SubGoal
-from ops.bench.common import BenchmarkRecord
+from ops.bench.common import BenchmarkRecord, select_expert_tasks
 from tasks.reward import RewardConfig, subgoal_achieved
 
 SUITES = ("robosuite", "libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -393,15 +393,7 @@ def main() -> None:
     parser.add_argument("--notes", default="", help="appended to the record's notes (e.g. which scorers ran)")
     args = parser.parse_args()
 
-    from agentic_vla.envs import get_task, list_tasks
-    from agentic_vla.experts import expert_for
-
-    if args.tasks:
-        specs = [get_task(name) for name in args.tasks.split(",")]
-    else:
-        specs = [spec for suite in args.suites.split(",") for spec in list_tasks(suite)]
-    with_expert = [s for s in specs if expert_for(s) is not None]
-    without = [s.name for s in specs if expert_for(s) is None]
+    specs, with_expert, without = select_expert_tasks(args.suites, args.tasks)
     record = BenchmarkRecord("subgoal_agreement",
                              notes="state critic (default options) on the rule decomposition of each task's "
                                    "instruction; scripted experts, lowdim, one process"
