@@ -137,6 +137,7 @@ class SimEnv:
         self._soft_reset = soft_reset and config.fast_reset
         self._hard_reset_done = False
         self._native = None
+        self._rows_model = None  # the model _body_rows' ids were looked up in
         self.control = config.control
         if config.control == "native":
             from agentic_vla.envs import native
@@ -169,7 +170,12 @@ class SimEnv:
         if state is None and self.init_states is not None:
             state = self.init_states[index or 0]
         if state is not None:
-            self._restore(np.asarray(state, dtype=np.float64))
+            self._restore(np.asarray(state, dtype=np.float64))  # refreshes the controller too
+        else:
+            # robosuite's controller caches its Jacobian and mass matrix when it is built, before the
+            # gripper's fingers are placed, and the first step after a reset would use that cache.
+            for robot in getattr(self.raw, "robots", ()):
+                robot.controller.update(force=True)
         if init_state is None:
             # An explicit state was captured from a settled scene and is restored exactly as is.
             for _ in range(self.config.settle_steps):
@@ -221,7 +227,8 @@ class SimEnv:
 
     # ------------------------------------------------------------------ internals
     def _advance(self, action: np.ndarray) -> None:
-        """One control step of the simulation, leaving the data forwarded."""
+        """One control step of the simulation, leaving poses and contacts current (the native step
+        leaves forces and accelerations at the last substep's; robosuite's path forwards fully)."""
         if self._native is not None:
             self._native.step(action)
             return
@@ -248,10 +255,6 @@ class SimEnv:
                 if attempt == attempts - 1:
                     raise
         self._hard_reset_done = True
-        # robosuite's controller caches its Jacobian and mass matrix when it is built, before the
-        # gripper's fingers are placed, and the first step after a reset would use that cache.
-        for robot in getattr(self.raw, "robots", ()):
-            robot.controller.update(force=True)
         if self.control == "native":
             from agentic_vla.envs.native import NativeOSC
             # A reset may rebuild the sim and always rebuilds the controller: bind to the new ones.
@@ -280,7 +283,7 @@ class SimEnv:
     def _body_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """(rows of ``objects`` read from a body, their body ids), looked up once per built model."""
         model = self.raw.sim.model
-        if getattr(self, "_rows_model", None) is not model:
+        if self._rows_model is not model:
             rows = [i for i, o in enumerate(self.objects) if hasattr(o.pose, "body_name")]
             ids = [model.body_name2id(self.objects[i].pose.body_name) for i in rows]
             self._rows_model, self._rows = model, (np.array(rows, dtype=np.int64), np.array(ids, dtype=np.int64))
