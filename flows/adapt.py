@@ -55,7 +55,7 @@ from flows.run_folder import fsync_dir, prepare_run_dir, write_durably
 from tasks.artifacts import publish_media, publish_progress, publish_table
 from tasks.decompose import decompose_task, subgoal_rows
 from tasks.evaluate import ROBOSUITE_EVAL_SEED_OFFSET, evaluate_policy_task, evaluation_init_states
-from tasks.explore import explore_rollouts_task, suggestion_rows
+from tasks.explore import explore_rollouts_task, lge_explorer, suggestion_rows
 from tasks.intrinsic import CHECKPOINT_FILE as INTRINSIC_FILE
 from tasks.intrinsic import intrinsic_config, intrinsic_rewards_task, load_intrinsic
 from tasks.memorize import memorize_policy_task
@@ -97,6 +97,8 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
     progress = publish_progress(100.0 * state.iteration / config.iterations, "adapt-iterations",
                                 f"GRPO iterations on {config.task}")
     episodes: list[Episode] = []
+    explorer, lge = lge_explorer(policy, config.explorer)  # LGE only for a base trained to follow suggestions
+    config = replace(config, explorer=explorer)
     with make_engine(policy, config) as engine:
         for i in range(state.iteration, config.iterations):
             started = time.perf_counter()
@@ -135,7 +137,7 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
                  if config.use_memory else None)
     report_task(run_dir, tracker, state.metrics, episodes)
     result = {"task": config.task, "instruction": config.instruction, "run_dir": str(run_dir),
-              "iterations": config.iterations, "subgoals": [s.to_dict() for s in tracker.subgoals],
+              "iterations": config.iterations, "subgoals": [s.to_dict() for s in tracker.subgoals], "lge": lge,
               **state.start, "success_after": success_after,
               "memory_entry": insertion.entry_id if insertion else None,
               "memory": insertion.reason if insertion else "disabled (--no-em)",

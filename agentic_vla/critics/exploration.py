@@ -59,6 +59,8 @@ from agentic_vla.subgoals import SubGoal
 logger = logging.getLogger("agentic_vla.critics")
 
 EXPLORER_KINDS = ("scene", "vlm", "none")
+# What LGE does with a base policy not trained to follow suggestions (ExplorationConfig.untrained_base).
+UNTRAINED_BASE_ACTIONS = ("disable", "refuse", "allow")
 _GERUNDS = {"grasp": "grasping", "lift": "lifting", "place": "placing", "push": "pushing"}
 GRIP_CLOSE, GRIP_OPEN = 1.0, -1.0
 
@@ -179,9 +181,12 @@ def suggestion_probability(recent_reward: float | None, p_max: float = 0.8, lam:
 
         p = p_max * exp(-lambda * R_bar)
 
-    with R_bar the recent reward: the mean ARS reward of the previous iteration's rollouts
-    (``tasks.explore.recent_reward``), None before the first iteration, which counts as R_bar = 0.
-    A policy that already earns reward is guided less. The paper's p_max = 0.8, lambda = 0.5.
+    with R_bar the recent reward *per sub-goal*: the mean ARS reward of the previous iteration's
+    rollouts divided by the run's K sub-goals (``tasks.explore.recent_reward`` divides; K = 1 for
+    the binary reward), None before the first iteration, which counts as R_bar = 0. An ARS reward
+    sums over the K sub-goals, so undivided a few sub-goals' progress would push p to near zero
+    after one iteration. A policy that already earns reward is guided less. The paper's p_max = 0.8,
+    lambda = 0.5.
     Every ``interval`` steps of a training rollout (the first at step 0), the exploration critic
     is queried with probability p and its suggestion conditions the policy until the next query.
     """
@@ -198,6 +203,11 @@ class ExplorationConfig:
     ``options`` are ``SceneCriticConfig`` fields (the VLM's fallback uses them too); ``client``
     configures the VLM's chat endpoint (kind "vlm" only; keep its ``timeout_s`` short, a few
     seconds: the query blocks one environment worker).
+
+    ``untrained_base``: what to do when the policy was not trained to follow suggestions
+    (``agentic_vla.policy.protocol.follows_suggestions``; its suggestion input is then untrained,
+    so every suggestion shifts it alike): "disable" (LGE off for the run, one warning, and the run
+    says why), "refuse" (a ConfigError) or "allow" (act on them anyway). See ``tasks.explore.lge_explorer``.
     """
 
     kind: str = "scene"  # "scene" | "vlm" | "none"
@@ -207,10 +217,14 @@ class ExplorationConfig:
     achieved_threshold: float = 0.9  # progress at which a sub-goal counts as done (RewardConfig's)
     client: ChatClientConfig | None = None
     options: dict[str, Any] = field(default_factory=dict)
+    untrained_base: str = "disable"  # "disable" | "refuse" | "allow"
 
     def __post_init__(self) -> None:
         if self.kind not in EXPLORER_KINDS:
             raise ConfigError(f"ExplorationConfig.kind must be one of {', '.join(EXPLORER_KINDS)}, got {self.kind!r}")
+        if self.untrained_base not in UNTRAINED_BASE_ACTIONS:
+            raise ConfigError(f"ExplorationConfig.untrained_base must be one of {', '.join(UNTRAINED_BASE_ACTIONS)}, "
+                              f"got {self.untrained_base!r}")
         if not 0.0 <= self.p_max <= 1.0:
             raise ConfigError(f"ExplorationConfig.p_max is a probability, in [0, 1]; got {self.p_max}")
         if not (isinstance(self.lam, (int, float)) and self.lam >= 0):

@@ -46,6 +46,10 @@ class TinyVLAConfig:
     # in the sentence embedding (docs/lge.md).
     suggestion_encoding: str = "sentence"
     max_suggestion_words: int = 12
+    # Set by ``train_supervised`` when it trains with hindsight suggestions. Without that training
+    # the suggestion input was never learnt, so LGE checks this before acting on suggestions
+    # (``ExplorationConfig.untrained_base``). Checkpoints from before the field read as False.
+    trained_with_suggestions: bool = False
 
     # --- images (camera mode only)
     use_images: bool = False
@@ -73,6 +77,9 @@ class TinyVLAConfig:
         if self.suggestion_encoding not in SUGGESTION_ENCODINGS:
             raise ConfigError(f"TinyVLAConfig.suggestion_encoding must be one of {list(SUGGESTION_ENCODINGS)}, "
                               f"got {self.suggestion_encoding!r}")
+        if not isinstance(self.trained_with_suggestions, bool):
+            raise ConfigError(f"TinyVLAConfig.trained_with_suggestions must be true or false, "
+                              f"got {self.trained_with_suggestions!r}")
         if self.max_suggestion_words < 1:
             raise ConfigError(f"TinyVLAConfig.max_suggestion_words must be positive, got {self.max_suggestion_words}")
         if self.n_action_bins < 2:

@@ -27,6 +27,11 @@ How a larger VLA (e.g. OpenVLA-OFT on a GPU) plugs in, without touching the flow
    classmethod that reads them back.
 4. ``agentic_vla.policy.register_policy(MyVLAConfig, MyVLAPolicy)``; ``load_policy(directory)`` and
    ``make_policy(config)`` then dispatch on ``config.type``.
+5. Optionally, say whether the model was trained to act on language suggestions: a
+   ``follows_suggestions`` property on the policy, or a ``trained_with_suggestions`` config field
+   saved in ``config.json`` (TinyVLA's, set by ``train_supervised``). Language-Guided Exploration
+   reads it through ``follows_suggestions(policy)``; a backend that says nothing counts as not
+   trained, and the adapt flow then runs without LGE unless ``ExplorationConfig.untrained_base="allow"``.
 
 Rollouts and GRPO updates should run with ``policy.eval()``: dropout would make the log-probs
 recorded at rollout time disagree with those recomputed in the update, and the PPO ratio noisy.
@@ -84,6 +89,16 @@ class VLAPolicy(Protocol):
 
     @classmethod
     def load(cls, directory: str | Path) -> "VLAPolicy": ...
+
+
+def follows_suggestions(policy: Any) -> bool:
+    """Whether ``policy`` was trained to act on LGE's suggestions: its own ``follows_suggestions``
+    where it has one (a backend answers for itself), else its config's ``trained_with_suggestions``,
+    else False (an unknown backend is not assumed to have learnt an input it may never have seen)."""
+    answer = getattr(policy, "follows_suggestions", None)
+    if answer is None:
+        answer = getattr(getattr(policy, "config", None), "trained_with_suggestions", False)
+    return bool(answer)
 
 
 def uniform_noise(shape: torch.Size | tuple[int, ...], generator: torch.Generator | Sequence[torch.Generator] | None,

@@ -128,7 +128,8 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
 
     Each record holds ``step``, ``loss`` and ``token_accuracy`` averaged since the previous record,
     ``lr`` and ``time_s``. Deterministic given ``config.seed`` (single-threaded CPU); leaves the
-    policy in eval mode.
+    policy in eval mode. With ``suggestion_fraction > 0`` it also sets the policy config's
+    ``trained_with_suggestions`` (where the config has that field); it never clears it.
     """
     image_keys = policy.config.image_keys if getattr(policy.config, "use_images", False) else ()
     data = build_chunk_dataset(demos, policy.config.chunk_size, policy.tokenizer, image_keys)
@@ -181,4 +182,7 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
             window = []
             bar.set_postfix(loss=f"{record['loss']:.3f}", acc=f"{record['token_accuracy']:.3f}")
     policy.eval()
+    if config.suggestion_fraction > 0 and hasattr(policy.config, "trained_with_suggestions"):
+        # Persisted with the config, so LGE can tell a base that learnt suggestions from one that did not.
+        policy.config.trained_with_suggestions = True
     return history
