@@ -12,11 +12,29 @@ then ``epochs`` passes of shuffled minibatches of decisions, each an AdamW step 
 objective (``agentic_vla.rl.grpo_loss``) with gradient-norm clipping. Log-probs are recomputed with
 ``policy.log_prob`` at the same temperature as the rollout and in eval mode (no dropout), so that
 before the first step the ratio is exactly 1; ``update/initial_approx_kl`` checks that.
+
+The recipe's mechanics beyond SimpleVLA-RL, each a ``GRPOConfig`` field whose "old" value turns it off:
+
+=====================  ==========  ==========  ==============================================
+field                  default     old         what it does
+=====================  ==========  ==========  ==============================================
+``adv_std_floor``      0.1         0           A = (R - mean) / max(std, floor): a group whose
+                                               rewards barely differ gets small advantages
+``loss_aggregation``   "episode"   "token"     each episode weighs the same in the loss, not
+                                               each token (long failures would dominate)
+``target_kl``          0.02        None        stop the update once a minibatch's approx_kl
+                                               exceeds it (CleanRL)
+=====================  ==========  ==========  ==============================================
+
+Each epoch's decisions are split into ceil(M / minibatch_size) near-equal minibatches
+(``agentic_vla.rl.schedule``), so no small remainder gets a full step. The success term of the
+dense rewards is the reward stage's (``RewardConfig.success_coef``, ``tasks/reward.py``).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Hashable, Sequence
 
@@ -27,7 +45,16 @@ from prefect.cache_policies import NO_CACHE
 
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import PolicyInput, collate
-from agentic_vla.rl import GRPOLoss, GroupStats, group_advantages
+from agentic_vla.rl import (
+    LOSS_AGGREGATIONS,
+    GRPOLoss,
+    GroupStats,
+    adv_token_net,
+    episode_weights,
+    group_advantages,
+    kl_exceeded,
+    minibatches,
+)
 from agentic_vla.rollout import Episode
 from tasks.artifacts import publish_table
 
@@ -52,6 +79,13 @@ class GRPOConfig:
     success_bounds: tuple[float, float] = (0.1, 0.9)  # SimpleVLA-RL's filter, for binary rewards
     min_group_std: float = 1e-6  # groups whose rewards differ less carry no signal
     adv_eps: float = 1e-6
+    # A = (R - mean) / max(std, adv_std_floor): a group whose rewards differ by noise keeps small
+    # advantages instead of being scaled up to a real contrast's. 0: plain GRPO.
+    adv_std_floor: float = 0.1
+    # "episode": every episode weighs the same in the loss; "token": SimpleVLA-RL's token mean.
+    loss_aggregation: str = "episode"
+    # Stop the update once a minibatch's approx_kl exceeds this (CleanRL); None: run every step.
+    target_kl: float | None = 0.02
     seed: int = 0  # minibatch shuffling
 
     def __post_init__(self) -> None:
@@ -70,6 +104,15 @@ class GRPOConfig:
                 raise ConfigError(f"GRPOConfig.{name} must be positive, got {getattr(self, name)}")
         if self.weight_decay < 0 or self.min_group_std < 0:
             raise ConfigError("GRPOConfig.weight_decay and min_group_std must be >= 0")
+        if not _is_number(self.adv_std_floor) or not 0.0 <= self.adv_std_floor < math.inf:
+            raise ConfigError(f"GRPOConfig.adv_std_floor must be a finite number >= 0 (0 turns the floor off), "
+                              f"got {self.adv_std_floor!r}")
+        if self.loss_aggregation not in LOSS_AGGREGATIONS:
+            raise ConfigError(f"GRPOConfig.loss_aggregation must be one of {', '.join(map(repr, LOSS_AGGREGATIONS))} "
+                              f"('token' is SimpleVLA-RL's token mean), got {self.loss_aggregation!r}")
+        if self.target_kl is not None and (not _is_number(self.target_kl) or not 0.0 < self.target_kl < math.inf):
+            raise ConfigError(f"GRPOConfig.target_kl must be a positive number, or None to never stop an update "
+                              f"early, got {self.target_kl!r}")
         low, high = self.success_bounds
         if not 0.0 <= low <= high <= 1.0:
             raise ConfigError(f"GRPOConfig.success_bounds must satisfy 0 <= low <= high <= 1, got {self.success_bounds}")
@@ -78,6 +121,10 @@ class GRPOConfig:
     @property
     def n_groups(self) -> int:
         return self.batch_size // self.group_size
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 @dataclass
@@ -89,18 +136,28 @@ class UpdateBatch:
     old_log_probs: torch.Tensor  # (M, H, D)
     mask: torch.Tensor  # (M, H) bool: the chunk position was executed
     advantages: torch.Tensor  # (M,) the episode's advantage
+    episode_ids: torch.Tensor  # (M,) long: index of the decision's episode in the update's episodes
+    weights: torch.Tensor | None = None  # (M,) per-token loss weight of the row (None: the token mean)
 
     def __len__(self) -> int:
         return len(self.tokens)
 
+    @property
+    def executed_tokens(self) -> torch.Tensor:
+        """(M,) the row's tokens that count: executed chunk positions x action dims."""
+        return self.mask.sum(dim=1) * self.tokens.shape[-1]
+
     def select(self, index: torch.Tensor) -> "UpdateBatch":
         return UpdateBatch(self.inputs.select(index), self.tokens[index], self.old_log_probs[index],
-                           self.mask[index], self.advantages[index])
+                           self.mask[index], self.advantages[index], self.episode_ids[index],
+                           None if self.weights is None else self.weights[index])
 
 
 def build_update_batch(episodes: Sequence[Episode], advantages: np.ndarray, keep: np.ndarray) -> UpdateBatch:
     rows = [(episode, decision, float(advantages[i])) for i, episode in enumerate(episodes) if keep[i]
             for decision in episode.decisions]
+    episode_ids = torch.tensor([i for i, episode in enumerate(episodes) if keep[i] for _ in episode.decisions],
+                               dtype=torch.long)
     if not rows:
         raise ValueError("no decisions to learn from: record the rollouts with EpisodeRequest(record=True)")
     inputs = collate([d.obs for _, d, _ in rows], [list(e.object_names) for e, _, _ in rows],
@@ -109,7 +166,7 @@ def build_update_batch(episodes: Sequence[Episode], advantages: np.ndarray, keep
     executed = torch.tensor([d.n_executed for _, d, _ in rows])
     mask = torch.arange(tokens.shape[1]).unsqueeze(0) < executed.unsqueeze(1)
     return UpdateBatch(inputs, tokens, torch.from_numpy(np.stack([d.log_probs for _, d, _ in rows])).float(),
-                       mask, torch.tensor([a for _, _, a in rows], dtype=torch.float32))
+                       mask, torch.tensor([a for _, _, a in rows], dtype=torch.float32), episode_ids)
 
 
 @dataclass
@@ -139,7 +196,7 @@ def grpo_update(policy, episodes: Sequence[Episode], rewards: Sequence[float], g
     if config.kl_coef > 0 and reference is None:
         raise ConfigError("GRPOConfig.kl_coef > 0 needs a reference policy (pass reference=...)")
     groups = group_advantages(rewards, group_ids, successes=successes, success_bounds=config.success_bounds,
-                              min_std=config.min_group_std, eps=config.adv_eps)
+                              min_std=config.min_group_std, eps=config.adv_eps, std_floor=config.adv_std_floor)
     rewards = np.asarray(rewards, dtype=np.float64)
     metrics = {
         "rollout/reward_mean": float(rewards.mean()),
@@ -148,7 +205,10 @@ def grpo_update(policy, episodes: Sequence[Episode], rewards: Sequence[float], g
         "rollout/episode_length": float(np.mean([e.length for e in episodes])),
         "groups/kept": float(groups.n_kept),
         "groups/dropped": float(len(groups.groups) - groups.n_kept),
+        # Kept groups whose advantages the std floor shrank.
+        "groups/std_floored": float(sum(g.kept and g.reward_std < config.adv_std_floor for g in groups.groups)),
         "update/steps": 0.0,
+        "update/early_stopped": 0.0,
     }
     if groups.n_kept == 0:
         logger.info("GRPO update skipped: no group has reward signal (%s)",
@@ -157,20 +217,25 @@ def grpo_update(policy, episodes: Sequence[Episode], rewards: Sequence[float], g
 
     policy.eval()  # no dropout: the recomputed log-probs must match the rollout's
     batch = build_update_batch(episodes, groups.advantages, groups.keep)
+    if config.loss_aggregation == "episode":
+        batch.weights = episode_weights(batch.episode_ids, batch.executed_tokens)
+    metrics["losses/adv_token_net"] = adv_token_net(batch.advantages, batch.executed_tokens)
     loss_fn = GRPOLoss(config.clip_low, config.clip_high, config.kl_coef)
     optimizer = optimizer or make_optimizer(policy, config)
     params = [p for group in optimizer.param_groups for p in group["params"]]
     generator = generator or torch.Generator().manual_seed(config.seed)
     logged: dict[str, list[float]] = {}
+    stopped = False
     for _epoch in range(config.epochs):
         order = torch.randperm(len(batch), generator=generator)
-        for start in range(0, len(batch), config.minibatch_size):
-            mb = batch.select(order[start:start + config.minibatch_size])
+        for index in minibatches(order, config.minibatch_size):
+            mb = batch.select(index)
             log_probs = policy.log_prob(mb.inputs, mb.tokens, config.temperature)
             with torch.no_grad():
                 entropy = policy.entropy(mb.inputs, config.temperature)
                 ref = None if reference is None else reference.log_prob(mb.inputs, mb.tokens, config.temperature)
-            loss, step_metrics = loss_fn(log_probs, mb.old_log_probs, mb.advantages, mb.mask, ref, entropy)
+            loss, step_metrics = loss_fn(log_probs, mb.old_log_probs, mb.advantages, mb.mask, ref, entropy,
+                                         weights=mb.weights)
             if not torch.isfinite(loss):  # stop before a NaN reaches the weights
                 raise FloatingPointError(f"GRPO loss is {loss.item()} (metrics {step_metrics})")
             if not logged:
@@ -181,6 +246,11 @@ def grpo_update(policy, episodes: Sequence[Episode], rewards: Sequence[float], g
             optimizer.step()
             for key, value in step_metrics.items():
                 logged.setdefault(key, []).append(value)
+            if kl_exceeded(step_metrics["losses/approx_kl"], config.target_kl):
+                stopped = True
+                break
+        if stopped:
+            break
 
     if metrics["update/initial_approx_kl"] > 1e-3:
         logger.warning("GRPO: approx_kl %.3g before the first step: the rollout log-probs disagree with the "
@@ -188,6 +258,10 @@ def grpo_update(policy, episodes: Sequence[Episode], rewards: Sequence[float], g
                        "rollout)", metrics["update/initial_approx_kl"], config.temperature)
     metrics.update({key: float(np.mean(values)) for key, values in logged.items()})
     metrics["update/steps"] = float(len(logged["losses/policy_loss"]))
+    metrics["update/early_stopped"] = float(stopped)
+    if stopped:
+        logger.info("GRPO update stopped early after %d steps: approx_kl %.3g > target_kl %.3g",
+                    len(logged["losses/policy_loss"]), logged["losses/approx_kl"][-1], config.target_kl)
     metrics["update/decisions"] = float(len(batch))
     metrics["update/tokens"] = float(batch.mask.sum() * batch.tokens.shape[-1])
     return UpdateResult(metrics, groups.groups)

@@ -2,11 +2,13 @@
 
 A group is the G rollouts that started from one initial state. Within a group,
 
-    A_i = (R_i - mean_group(R)) / (std_group(R) + eps)
+    A_i = (R_i - mean_group(R)) / (max(std_group(R), std_floor) + eps)
 
-with the unbiased standard deviation (as veRL, which SimpleVLA-RL builds on). Groups whose
-rewards do not differ carry no gradient signal and only add noise to the token mean, so they
-are dropped:
+with the unbiased standard deviation (as veRL, which SimpleVLA-RL builds on). The floor is part
+of this project's recipe, not SimpleVLA-RL's: without it a group whose dense rewards differ by
+millimetres is blown up to the same +-1 scale as a success-vs-failure contrast, so noise gets the
+weight of signal. ``std_floor=0`` is the plain GRPO form (``GRPOConfig.adv_std_floor=0``). Groups
+whose rewards do not differ at all carry no gradient signal and only add noise, so they are dropped:
 
 * every group whose reward std is ~0 (below ``min_std``): all equal, dense rewards included;
 * with ``successes`` given (the binary success reward), also every group whose success rate lies
@@ -46,9 +48,19 @@ class GroupAdvantages:
         return sum(g.kept for g in self.groups)
 
 
+def normalise_group(r: np.ndarray, std: float, eps: float = 1e-6, std_floor: float = 0.0) -> np.ndarray:
+    """A_i = (R_i - mean R) / (max(std, std_floor) + eps) for one group's rewards ``r``."""
+    std = max(std, std_floor)
+    return (r - r.mean()) / (std + eps)
+
+
 def group_advantages(rewards: Sequence[float], group_ids: Sequence[Hashable], *,
                      successes: Sequence[bool] | None = None, success_bounds: tuple[float, float] = (0.1, 0.9),
-                     min_std: float = 1e-6, eps: float = 1e-6) -> GroupAdvantages:
+                     min_std: float = 1e-6, eps: float = 1e-6, std_floor: float = 0.0) -> GroupAdvantages:
+    """Advantages per episode and which groups were kept. ``std_floor`` defaults to the plain
+    GRPO form here; the update's recipe passes ``GRPOConfig.adv_std_floor``."""
+    if not std_floor >= 0:
+        raise ValueError(f"std_floor must be >= 0, got {std_floor}")
     rewards = np.asarray(rewards, dtype=np.float64)
     ids = list(group_ids)
     if rewards.ndim != 1 or len(ids) != len(rewards):
@@ -72,7 +84,7 @@ def group_advantages(rewards: Sequence[float], group_ids: Sequence[Hashable], *,
             reason = f"success rate outside [{low}, {high}]"
         else:
             reason = "kept"
-            advantages[members] = (r - r.mean()) / (std + eps)
+            advantages[members] = normalise_group(r, std, eps, std_floor)
             keep[members] = True
         stats.append(GroupStats(group, len(r), float(r.mean()), std, rate, reason == "kept", reason))
     return GroupAdvantages(advantages.astype(np.float32), keep, stats)

@@ -33,13 +33,14 @@ def _log_probs(policy, batch, tokens) -> torch.Tensor:
 
 
 # One step (ratio exactly 1), and four epochs at a step size that takes a third of the tokens past
-# the clip bounds, so that the ratio and the clipped objective are in play too.
+# the clip bounds, so that the ratio and the clipped objective are in play too (target_kl off: it
+# would stop those epochs before the clip is reached).
 @pytest.mark.parametrize("epochs, lr", [(1, 1e-3), (4, 1e-2)])
 def test_an_update_raises_positive_and_lowers_negative_advantage_tokens(epochs, lr):
     policy, episodes, batch, tokens = _batch()
     before = _log_probs(policy, batch, tokens)
     config = GRPOConfig(group_size=4, batch_size=8, epochs=epochs, minibatch_size=64, lr=lr,
-                        temperature=TEMPERATURE)
+                        temperature=TEMPERATURE, target_kl=None)
     metrics = grpo_update(policy, episodes, REWARDS, GROUPS, config).metrics
     assert metrics["groups/kept"] == 2 and metrics["update/steps"] == epochs
     assert metrics["update/initial_approx_kl"] == pytest.approx(0.0, abs=1e-6)  # the ratio starts at 1
