@@ -181,7 +181,7 @@ def bench_warm_start(root: Path, rng: np.random.Generator, check_gb_s: float, me
         rate = 3 * size_mb / seconds
         results[f"{mb}MB"] = {"model_mb": round(size_mb, 2), "seconds": round(seconds, 4),
                               "input_mb_per_s": round(rate, 1), "of_memcpy": round(rate / 1e3 / memcpy, 3),
-                              "hash_check_share": round(min(1.0, 3 * size_mb / 1e3 / check_gb_s / seconds), 2)}
+                              "hash_check_share": round(3 * size_mb / 1e3 / check_gb_s / seconds, 2)}
         store.close()
     return results
 
@@ -245,6 +245,12 @@ def markdown(r: dict) -> str:
               f"load average {load['start']} → {load['end']} on {os.cpu_count()} shared cores).", "",
               f"Prune {p['entries']:,} → {p['capacity']}: {p['dry_run_s']} s scoring (dry run), {p['prune_s']} s with the deletes; "
               f"the kept entries cover {p['distinct_tasks_kept']} of 200 tasks."]
+    # An estimate from two separate measurements, so it is shown unclipped: above 100% it says the
+    # standalone hash rate understates the one inside warm_start, not that hashing took over 100%.
+    lines += ["", "The XXH3 share is an estimate: the bytes checked divided by the standalone XXH3 rate above, over "
+              "the warm start's time. It is not clipped; a value above 100% would mean the standalone rate "
+              "understates the rate inside `warm_start` (the machine is shared), not that checking took longer "
+              "than the whole call."]
     return "\n".join(lines) + "\n"
 
 

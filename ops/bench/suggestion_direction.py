@@ -211,21 +211,24 @@ def _fmt(m: dict) -> str:
 
 
 def render_markdown(data: dict) -> str:
+    # Pooled over the six directions every action is scored along d and along -d, which fixes the
+    # instruction-only, orthogonal and opposite columns: they are not shown as if measured.
     lines = ["Share of first actions moving in direction d (positive projection) / mean projection "
              "(action units), greedy, pooled over the 6 directions and all probe states.", "",
-             "| variant | demos | suggestion_fraction | task | states | instruction only | suggested | opposite | "
-             "orthogonal | gain (share) | chunk mean: suggested vs instruction only | success |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| variant | demos | suggestion_fraction | task | states | suggested | chunk mean, suggested | success |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, v in data["variants"].items():
         for task, r in v["following"]["tasks"].items():
             o = r["all"]["overall"]
             n = ", ".join(f"{k} {c}" for k, c in sorted(r["n_states"].items()))
             success = v.get("success", {}).get(task)
             lines.append(f"| {name} | {v['demos']} | {v['suggestion_fraction']} | {task} | {n} | "
-                         f"{_fmt(o['instruction_only'])} | {_fmt(o['suggested'])} | {_fmt(o['opposite'])} | "
-                         f"{_fmt(o['orthogonal'])} | {o['gain']['follow_first']:+.2f} | "
-                         f"{o['suggested']['follow_chunk']:.2f} vs {o['instruction_only']['follow_chunk']:.2f} | "
+                         f"{_fmt(o['suggested'])} | {o['suggested']['follow_chunk']:.2f} | "
                          f"{'' if success is None else f'{success:.2f}'} |")
+    lines += ["", "Not shown, fixed by construction when pooled (each action is scored along d and along -d): "
+              "instruction only and the perpendicular phrases give 0.50 / +0.00, the opposite phrase 1 - suggested "
+              "and minus its projection (less where an action's projection is exactly 0); the per-direction "
+              "instruction-only shares below are the baseline. The JSON keeps every condition."]
     lines += ["", "Per direction (all tasks and probe states), share of first actions moving that way, "
               "suggested vs instruction only:", "",
               "| variant | " + " | ".join(SUGGESTED_DIRECTIONS) + " |", "|---|" + "---|" * len(SUGGESTED_DIRECTIONS)]

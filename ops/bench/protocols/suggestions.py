@@ -98,14 +98,23 @@ def measure(ctx: BenchContext) -> dict:
             "tasks": tasks, "suite": profile.long_suite, "rollout_steps": list(rollout_steps(cap))}
 
 
+# Pooled over the six directions, each action is scored along d and -d alike, so these columns
+# carry no information: instruction_only and orthogonal are 0.50, opposite is 1 - suggested.
+FIXED_BY_CONSTRUCTION = ("instruction_only", "opposite", "orthogonal")
+SHOWN = tuple(c for c in CONDITIONS if c not in FIXED_BY_CONSTRUCTION)
+
+
 def markdown(payload: dict) -> str:
     lines = [f"# Suggestion following: {SUITE_LABELS.get(payload['suite'], payload['suite'])}", "",
-             "| SFT variant | " + " | ".join(CONDITIONS) + " |", "|---|" + "---|" * len(CONDITIONS)]
+             "| SFT variant | " + " | ".join(SHOWN) + " |", "|---|" + "---|" * len(SHOWN)]
     for variant in dict.fromkeys(r["variant"] for r in payload["rows"]):
         cells = {r["condition"]: r["value"] for r in payload["rows"] if r["variant"] == variant}
         lines.append(f"| {variant} | " + " | ".join(
             "n/a" if cells[c]["mean"] is None else f"{cells[c]['mean']:+.2f} ± {cells[c]['std']:.2f}"
-            if c == "gain" else f"{cells[c]['mean']:.2f} ± {cells[c]['std']:.2f}" for c in CONDITIONS) + " |")
+            if c == "gain" else f"{cells[c]['mean']:.2f} ± {cells[c]['std']:.2f}" for c in SHOWN) + " |")
+    lines += ["", "Not shown, fixed by construction when pooled over the six directions (each action is scored "
+              "along d and along -d): instruction_only and orthogonal are 0.50 and opposite is 1 - suggested, so "
+              "gain is suggested - 0.50 (the JSON keeps all four)."]
     lines += ["", f"Metric: {payload['metric']}; mean ± std over seeds, pooled over six directions, held-out initial "
               f"states and the states the policy's own rollout reaches after {payload['rollout_steps']} steps, on "
               f"{', '.join(payload['tasks'])}. plain: SFT on the expert's demos, no suggestion; relabel: the same demos with "
