@@ -6,6 +6,11 @@ Task order, instructions, BDDL goals and the 50 initial states per task are LIBE
 
 Max episode length follows the OpenVLA / VLA-RL evaluation protocol:
 spatial 220, object 280, goal 300, libero_10 520 steps (after 10 settling no-op steps).
+
+Besides the 50 fixed states (``init_state_index`` 0..49), an index from ``SAMPLED_STATE_OFFSET``
+on is a fresh scene: LIBERO's own reset draws the placements (its region samplers and the robot's
+joint noise, from numpy's global RNG seeded with the index) and that state is then used exactly
+as a fixed one would be, so training can start from scenes the evaluation never uses.
 """
 
 from __future__ import annotations
@@ -26,6 +31,12 @@ LIBERO_SUITES = {
     "libero_goal": 300,
     "libero_10": 520,
 }
+# init_state_index >= this: a placement LIBERO's reset draws with that seed, never a fixed state.
+# Far above the 50 fixed states so that an off-by-one index still fails loudly.
+SAMPLED_STATE_OFFSET = 1_000_000
+# Robosuite's "default" joint noise: LIBERO's 50 fixed states carry it (std ~0.02 rad per arm joint),
+# while its ControlEnv builds robots without noise. Restoring a fixed state overwrites the joints.
+ROBOT_INIT_NOISE = {"magnitude": 0.02, "type": "gaussian"}
 # Fixtures that are only the support surface: not an object the policy reasons about.
 _SURFACE_FIXTURES = {"table", "kitchen_table", "living_room_table", "study_table", "floor"}
 
@@ -136,6 +147,7 @@ def _factory(suite: str, index: int):
                 use_camera_obs=config.use_camera,
                 has_offscreen_renderer=config.use_camera,
                 ignore_done=True,
+                initialization_noise=dict(ROBOT_INIT_NOISE),
             )
         # OffScreenRenderEnv forces an offscreen renderer; without cameras we do not want one.
         if not config.use_camera:
@@ -157,7 +169,8 @@ def _factory(suite: str, index: int):
             model = raw.objects_dict.get(raw_name) or raw.fixtures_dict.get(raw_name)
             objects.append(ObjectRef(name, raw_name, body_pose(model.root_body), _object_model(raw_name)))
         return SimEnv(task, config, raw, objects, init_states=init_states(suite, index),
-                      after_state_restore=_after_restore, handle=control_env, soft_reset=True)
+                      after_state_restore=_after_restore, handle=control_env, soft_reset=True,
+                      sampled_states_from=SAMPLED_STATE_OFFSET)
     return factory
 
 

@@ -116,6 +116,7 @@ class SimEnv:
         after_state_restore: Callable[[Any], None] | None = None,
         handle: Any = None,
         soft_reset: bool = False,
+        sampled_states_from: int | None = None,
     ) -> None:
         self.task = task
         self.config = config
@@ -124,6 +125,8 @@ class SimEnv:
         self.objects = objects
         self.object_names = tuple(o.name for o in objects)
         self.init_states = init_states
+        # With fixed initial states, indices from here on draw a fresh placement (the seed is the index).
+        self.sampled_states_from = sampled_states_from
         self._success_fn = success_fn or (lambda raw: bool(raw._check_success()))
         self._after_state_restore = after_state_restore
         self.max_steps = config.max_steps or task.max_steps
@@ -153,22 +156,29 @@ class SimEnv:
         """Reset to a reproducible initial state.
 
         ``init_state_index`` picks one of LIBERO's fixed initial states (or, for robosuite tasks,
-        the placement drawn with that seed); ``init_state`` restores a flattened MuJoCo state
-        (``get_state()``) exactly, with no settling steps, which is how a GRPO group shares one
-        initial state.
+        the placement drawn with that seed); for LIBERO, an index of ``sampled_states_from`` or more
+        is a fresh placement drawn by LIBERO's own reset with that seed (``info["sampled"]``).
+        ``init_state`` restores a flattened MuJoCo state (``get_state()``) exactly, with no settling
+        steps, which is how a GRPO group shares one initial state.
         """
         index = init_state_index if init_state_index is not None else seed
+        sampled = False
         if self.init_states is not None and index is not None:
             n = len(self.init_states)
-            if not 0 <= index < n:
-                raise IndexError(f"{self.task.name} has {n} initial states; init_state_index must lie in [0, {n - 1}]")
-        # robosuite's placement samplers and initialisation noise draw from numpy's global RNG.
+            sampled = self.sampled_states_from is not None and index >= self.sampled_states_from
+            if not (sampled or 0 <= index < n):
+                extra = f" (or >= {self.sampled_states_from} for a sampled placement)" if self.sampled_states_from else ""
+                raise IndexError(f"{self.task.name} has {n} initial states; init_state_index must lie in "
+                                 f"[0, {n - 1}]{extra}")
+        # robosuite's and LIBERO's placement samplers and joint noise draw from numpy's global RNG.
         if index is not None:
             np.random.seed(index)
         self._raw_obs = self._reset_raw()
         state = init_state
         if state is None and self.init_states is not None:
-            state = self.init_states[index or 0]
+            # A sampled placement is the state the reset just drew; restoring it like a fixed state
+            # makes everything after this point the same code path as LIBERO's set_init_state.
+            state = self.get_state() if sampled else self.init_states[index or 0]
         if state is not None:
             self._restore(np.asarray(state, dtype=np.float64))  # refreshes the controller too
         else:
@@ -181,7 +191,7 @@ class SimEnv:
             for _ in range(self.config.settle_steps):
                 self._advance(NOOP_ACTION)
         self.steps = 0
-        return self._observation(), {"init_state_index": index, "success": self.check_success()}
+        return self._observation(), {"init_state_index": index, "sampled": sampled, "success": self.check_success()}
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
