@@ -32,6 +32,19 @@ pipeline: critic deltas Delta_k, R = sum_k w_k Delta_k, the capability tracker u
 policy; only the weights differ (``reward_weights``). ARS's w_k = 1 - c_k lives in
 ``CapabilityTracker.weights`` only.
 
+The success term (this project's recipe, not the paper's equation): every dense kind adds the
+environment's success,
+
+    R = success_coef * success + R_dense        (R_dense: sum_k w_k Delta_k, or summed progress)
+
+(``with_success_term``; ``RewardConfig.success_coef``, default 1). Without it a success is ranked
+only by the progress its critic saw: a failure that came close scores about as much, and with a
+critic that misjudges progress, more. With it a success outranks every failure whose dense reward
+exceeds the success's by less than ``success_coef`` (with weights summing to at most 1, as
+``uniform``'s, every failure), and succeeding is the largest contrast a group can hold.
+``success_coef=0`` is the paper's R alone (the old behaviour); ``binary`` has no dense part and is
+unchanged. ``RewardBatch.dense_rewards`` keeps R_dense.
+
 Algorithm 1's order: rewards use the capabilities of the iteration *before* the update; the
 capability update (``update_capabilities``) runs after the policy update.
 """
@@ -64,6 +77,8 @@ class RewardConfig:
     success_threshold: float = 0.9  # progress at which a sub-goal counts as achieved
     check_interval: int = 16  # env steps between progress checks (paper, Table 8)
     milestone_interval: int = 64  # env steps between milestones: achievement checks (paper, Table 8)
+    # Dense kinds: R = success_coef * success + R_dense (the recipe's success term; 0: the paper's R).
+    success_coef: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in REWARD_KINDS:
@@ -76,6 +91,10 @@ class RewardConfig:
             raise ConfigError(f"RewardConfig.schedule_floor is a weight in [0, 1], got {self.schedule_floor}")
         if not 0.0 <= self.lp_epsilon <= 1.0:
             raise ConfigError(f"RewardConfig.lp_epsilon is a mixing share in [0, 1], got {self.lp_epsilon}")
+        if isinstance(self.success_coef, bool) or not isinstance(self.success_coef, (int, float)) \
+                or not 0.0 <= self.success_coef < float("inf"):
+            raise ConfigError(f"RewardConfig.success_coef must be a finite number >= 0 (0 leaves the dense reward "
+                              f"without a success term), got {self.success_coef!r}")
         for name in ("check_interval", "milestone_interval", "lp_window"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
@@ -133,6 +152,11 @@ def progress_reward(deltas: np.ndarray) -> float:
 def binary_reward(success: bool) -> float:
     """R = 1 on success, else 0 (SimpleVLA-RL)."""
     return float(bool(success))
+
+
+def with_success_term(dense: np.ndarray, successes: np.ndarray, coef: float) -> np.ndarray:
+    """R = coef * success + R_dense per episode (the recipe's success term on a dense reward)."""
+    return coef * np.asarray(successes, dtype=np.float64) + np.asarray(dense, dtype=np.float64)
 
 
 def uniform_weights(n_subgoals: int) -> np.ndarray:
@@ -259,6 +283,7 @@ class RewardBatch:
     weights: np.ndarray | None = None  # (K,) used for this batch
     subgoals: tuple[SubGoal, ...] = field(default_factory=tuple)
     kind: str = ""  # the RewardConfig.kind that computed it
+    dense_rewards: np.ndarray | None = None  # (N,) dense kinds: R_dense, before the success term
 
     def rows(self) -> list[dict]:
         """Per sub-goal: mean gain, achievement rate and weight (for the UI)."""
@@ -287,10 +312,11 @@ def compute_rewards(successes: Sequence[bool], traces: Sequence[ProgressTrace] |
     achieved = np.stack([subgoal_achieved(t, config) for t in traces])
     weights = reward_weights(config, tracker, len(subgoals), iteration, total_iterations)
     if config.kind == "progress":
-        rewards = np.array([progress_reward(d) for d in deltas])
+        dense = np.array([progress_reward(d) for d in deltas])
     else:
-        rewards = np.array([ars_reward(d, weights) for d in deltas])
-    return RewardBatch(rewards, successes, deltas, achieved, weights, subgoals, config.kind)
+        dense = np.array([ars_reward(d, weights) for d in deltas])
+    rewards = with_success_term(dense, successes, config.success_coef)
+    return RewardBatch(rewards, successes, deltas, achieved, weights, subgoals, config.kind, dense)
 
 
 def update_capabilities(tracker: CapabilityTracker, batch: RewardBatch) -> np.ndarray:
