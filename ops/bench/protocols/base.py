@@ -469,6 +469,8 @@ def _adapt_config(ctx: BenchContext, arm: str, task: str, base: str, seed: int, 
     kwargs = {"task": task, "base_checkpoint": base, "run_dir": str(ctx.arm_dir(arm, task, seed)),
               "memory": str(ctx.memory_dir(arm, seed)), "iterations": profile.iterations,
               "grpo": GRPOConfig(**grpo), "eval_episodes": profile.eval_episodes, "eval_before": False,
+              # LIBERO groups start from sampled placements, never one of the 50 evaluation states.
+              "train_states": "sampled",
               "workers": profile.resolved_workers(), "max_steps": profile.step_cap(task), "seed": seed}
     kwargs.update(overrides)
     return AdaptRunConfig(**kwargs)
