@@ -36,6 +36,7 @@ class CollectReport:
     # Perturbed collection with counterfactual branches: the file of branch segments (not demos).
     branches_path: str | None = None
     branches: int = 0
+    expert_version: int | None = None  # agentic_vla.experts.EXPERT_VERSION of the expert that ran
 
 
 def demo_path(data_dir: str | os.PathLike, task_name: str, obs_mode: str) -> Path:
@@ -115,7 +116,7 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
     suggestions, into a file of their own (``<task>-perturbed-<tag>.hdf5``); its counterfactual branch
     segments, if any, go to ``<task>-perturbed-<tag>-branches.hdf5`` (``CollectReport.branches_path``)."""
     from agentic_vla.data import read_demos, write_demos
-    from agentic_vla.experts import has_expert
+    from agentic_vla.experts import EXPERT_VERSION, has_expert
 
     spec = get_task(task_name)
     if n_demos < 1:
@@ -132,7 +133,8 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
     report_path = path.with_suffix(".json")
     if path.exists() and report_path.exists() and not overwrite:
         cached = CollectReport(**json.loads(report_path.read_text()))
-        if cached.kept >= n_demos and len(read_demos(path, limit=n_demos)) >= n_demos:
+        if cached.expert_version == EXPERT_VERSION and cached.kept >= n_demos \
+                and len(read_demos(path, limit=n_demos)) >= n_demos:
             return cached
 
     env_config = EnvConfig(obs_mode=obs_mode, image_size=image_size)
@@ -178,7 +180,7 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
                                                   "env_kwargs": {"obs_mode": obs_mode, "image_size": image_size}}))
     report = CollectReport(spec.name, str(path), n_demos, len(kept), attempted,
                            len(demos) / attempted, sorted(failed), time.perf_counter() - start,
-                           branches_path, len(segments))
+                           branches_path, len(segments), EXPERT_VERSION)
     report_path.write_text(json.dumps(asdict(report), indent=2))
     return report
 

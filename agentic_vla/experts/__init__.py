@@ -6,4 +6,8 @@
 
 from agentic_vla.experts.base import ExpertEpisode, ScriptedExpert, expert_for, has_expert, run_expert_episode
 
-__all__ = ["ExpertEpisode", "ScriptedExpert", "expert_for", "has_expert", "run_expert_episode"]
+# Bumped whenever an expert's behaviour changes, so that demo files written by an older one are
+# collected again instead of reused (tasks/collect.py). 2: finger Holds end when the fingers stop.
+EXPERT_VERSION = 2
+
+__all__ = ["EXPERT_VERSION", "ExpertEpisode", "ScriptedExpert", "expert_for", "has_expert", "run_expert_episode"]

@@ -369,20 +369,35 @@ def push(name: str, direction: Sequence[float], distance: float, gripper: float 
 
 
 class Hold(Phase):
-    """Keep the gripper where the phase started for ``steps`` steps, commanding the fingers.
+    """Keep the gripper where the phase started, commanding the fingers, for at most ``steps`` steps.
 
-    Closing (``gripper=CLOSE``, ~12 steps) and releasing (``OPEN``, ~10 steps) are Holds; so is
-    waiting for an object to settle.
+    Closing (``gripper=CLOSE``) and releasing (``OPEN``) are Holds; so is waiting for an object to
+    settle (``settle=False``: the full ``steps``). A finger Hold ends as soon as the fingers have
+    stopped (gap change under ``settle_tol`` metres over the last step, after ``min_steps``): a
+    fixed timer leaves states where the fingers are already still and the expert sometimes waits,
+    sometimes moves on, which a policy that sees only the state cannot imitate.
     """
 
-    def __init__(self, name: str, steps: int, gripper: float) -> None:
+    def __init__(self, name: str, steps: int, gripper: float, settle: bool = True, min_steps: int = 3,
+                 settle_tol: float = 5e-4) -> None:
         super().__init__(name, steps)
         self.gripper = gripper
+        self.settle, self.min_steps, self.settle_tol = settle, min_steps, settle_tol
         self._pos: np.ndarray | None = None
+        self._gaps: list[float] = []
 
     def start(self, ctx: Context) -> None:
         super().start(ctx)
         self._pos = ctx.eef()
+        self._gaps = []
+
+    def finished(self, ctx: Context) -> bool:
+        if not self.settle:
+            return False
+        qpos = np.asarray(ctx.priv.gripper_qpos(), dtype=np.float64)
+        self._gaps.append(float(qpos[0] - qpos[-1]) if qpos.size > 1 else float(qpos[0]))
+        return (self.t >= self.min_steps and len(self._gaps) > 1
+                and abs(self._gaps[-1] - self._gaps[-2]) < self.settle_tol)
 
     def action(self, ctx: Context) -> np.ndarray:
         return ctx.action(self._pos, self.gripper)
