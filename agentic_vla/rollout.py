@@ -19,7 +19,9 @@ so the engine keeps every core stepping physics:
   steps 0, ``interval``, 2 ``interval``... (a chunk is cut short at a query step), each query acted
   on with probability p (``agentic_vla.critics.exploration.suggestion_probability``), and the
   suggestion travels back with the observation to condition the policy until the next query.
-  Evaluation (``evaluation=True``) refuses every source of suggestions.
+  Evaluation (``evaluation=True``) refuses every source of suggestions; ``run(evaluation=True)``
+  runs one batch of episodes that way on an engine built for training (its workers keep their
+  environments), with neither critic nor suggestions and its own decoding.
 
 ``workers=0`` runs the same loop in-process, which tests and debugging use.
 No Ray: ``multiprocessing`` pipes are all this needs on one machine; for several machines the
@@ -159,7 +161,8 @@ class _EnvRunner:
         self.active: Suggestion | None = None
         self.suggestions: list[tuple[int, Suggestion]] = []
 
-    def reset(self, request: EpisodeRequest, suggestion_p: float, seed: int):
+    def reset(self, request: EpisodeRequest, suggestion_p: float, seed: int, plain: bool = False):
+        """``plain``: the instruction alone and no critic for this episode (an evaluation)."""
         from agentic_vla.envs import make_env
 
         if request.task_name not in self.envs:
@@ -173,11 +176,11 @@ class _EnvRunner:
         self.steps, self.active, self.suggestions = 0, None, []
         context = self._context(obs)
         self.monitor = None
-        if self.critic is not None:
+        if self.critic is not None and not plain:
             self.monitor = ProgressMonitor(self.critic, self.subgoals, self.setup.check_interval)
             self.monitor.start(context)
         self.schedule = None
-        if self.explorer is not None:
+        if self.explorer is not None and not plain:
             self.explorer.begin_episode(context, self.subgoals)
             self.schedule = SuggestionSchedule(suggestion_p, self.setup.explorer.interval, np.random.default_rng(seed))
         return obs, self.env.object_names, self.env.task.instruction, frames, info, self._suggestion(context)
@@ -366,8 +369,13 @@ class RolloutEngine:
         self.workers = []
 
     def run(self, requests: list[EpisodeRequest], progress: Callable[[Episode], None] | None = None,
-            recent_reward: float | None = None, seed: int | None = None) -> list[Episode]:
+            recent_reward: float | None = None, seed: int | None = None, *, evaluation: bool = False,
+            greedy: bool | None = None, temperature: float | None = None) -> list[Episode]:
         """Run every request; episodes come back in request order.
+
+        ``evaluation=True`` runs these episodes as an evaluation engine would: no critic, no
+        explorer or ``suggestion_fn`` (the instruction alone), requests need no sub-goals.
+        ``greedy`` and ``temperature`` override the engine's decoding for this call.
 
         ``recent_reward`` is R_bar, the mean reward of the previous iteration (None before the
         first): with an explorer, it sets how often suggestions are acted on.
@@ -380,12 +388,13 @@ class RolloutEngine:
         from agentic_vla.policy import collate
 
         started = time.perf_counter()
-        if self.critic is not None or self.explorer is not None:
+        decoding = (self.greedy if greedy is None else greedy, self.temperature if temperature is None else temperature)
+        if not evaluation and (self.critic is not None or self.explorer is not None):
             missing = [r.task_name for r in requests if r.subgoals is None]
             if missing:
                 raise ConfigError(f"this engine runs a critic or an explorer, which score and advise per sub-goal, "
                                   f"but {len(missing)} request(s) ({missing[0]}, ...) have no subgoals")
-        p = self.explorer.probability(recent_reward) if self.explorer is not None else 0.0
+        p = self.explorer.probability(recent_reward) if self.explorer is not None and not evaluation else 0.0
         run_id, self._runs = self._runs, self._runs + 1
         run_key = [seed] if seed is not None else [self.seed, run_id]
         pending = deque(enumerate(requests))
@@ -404,7 +413,7 @@ class RolloutEngine:
             action_seed = int(np.random.SeedSequence([*run_key, index, 1]).generate_state(1)[0])
             generators[index] = torch.Generator().manual_seed(action_seed)
             # The tag stays here: it is the caller's, and need not be picklable.
-            self._send(w, "reset", replace(request, tag=None), p, env_seed)
+            self._send(w, "reset", replace(request, tag=None), p, env_seed, evaluation)
             active[w] = (index, None, None, None)
             awaiting[w] = "reset"
 
@@ -448,7 +457,7 @@ class RolloutEngine:
                         active[w] = (index, episode, obs, suggestion)
                         needs_action.append(w)
             if needs_action:
-                self._act(needs_action, active, awaiting, collate, generators)
+                self._act(needs_action, active, awaiting, collate, generators, decoding, evaluation)
         self.stats.run_s += time.perf_counter() - started
         return results  # type: ignore[return-value]
 
@@ -466,19 +475,21 @@ class RolloutEngine:
         return [conns[c] for c in wait(list(conns))]
 
     @torch.no_grad()
-    def _act(self, worker_ids, active, awaiting, collate, generators: dict[int, torch.Generator]) -> None:
+    def _act(self, worker_ids, active, awaiting, collate, generators: dict[int, torch.Generator],
+             decoding: tuple[bool, float], plain: bool = False) -> None:
         t0 = time.perf_counter()
         episodes = [active[w][1] for w in worker_ids]
         episode_generators = [generators[active[w][0]] for w in worker_ids]
         observations = [active[w][2] for w in worker_ids]
-        suggestions = None
-        if self.explorer is not None:  # computed in the worker, next to the scene
+        suggestions = None  # and always so in an evaluation (plain): the instruction alone
+        if not plain and self.explorer is not None:  # computed in the worker, next to the scene
             suggestions = [active[w][3] for w in worker_ids]
-        elif self.suggestion_fn is not None:
+        elif not plain and self.suggestion_fn is not None:
             suggestions = [self.suggestion_fn(ep, obs) for ep, obs in zip(episodes, observations)]
         batch = collate(observations, [list(ep.object_names) for ep in episodes],
                         [ep.instruction for ep in episodes], suggestions)
-        out = self.policy.act(batch, temperature=self.temperature, greedy=self.greedy, generator=episode_generators)
+        greedy, temperature = decoding
+        out = self.policy.act(batch, temperature=temperature, greedy=greedy, generator=episode_generators)
         n_steps = int(getattr(self.policy.config, "n_action_steps", out.actions.shape[1]))
         actions = out.actions[:, :n_steps].cpu().numpy()
         tokens = out.tokens.cpu().numpy()

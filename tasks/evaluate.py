@@ -2,7 +2,9 @@
 
 Success is always the environment's own check, never a critic. LIBERO tasks are evaluated on
 their fixed initial states 0..M-1 (all 50 by default, as in the paper); robosuite tasks on
-placement seeds from 100000 on, disjoint from the seeds demos are collected on.
+placement seeds from 100000 on, disjoint from the seeds demos are collected on. LIBERO training
+starts from sampled placements (``init_state_index >= SAMPLED_STATE_OFFSET``), which no
+evaluation uses.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from prefect.cache_policies import NO_CACHE
 from tqdm.auto import tqdm
 
 from agentic_vla.envs import EnvConfig, get_task
+from agentic_vla.errors import ConfigError
 from agentic_vla.rollout import EpisodeRequest, RolloutEngine
 from tasks.artifacts import publish_media, publish_table
 
@@ -75,10 +78,16 @@ def write_gif(frames: list[np.ndarray], path: Path, fps: int = 20) -> Path:
 
 def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_config: EnvConfig | None = None,
                     workers: int = 0, greedy: bool = True, temperature: float = 1.0, seed: int = 0,
-                    video_dir: str | Path | None = None, checkpoint: str = "", progress: bool = True) -> Evaluation:
+                    video_dir: str | Path | None = None, checkpoint: str = "", progress: bool = True,
+                    engine: RolloutEngine | None = None) -> Evaluation:
     """Run ``n_episodes`` per task and report success per episode (greedy decoding by default,
     as OpenVLA's LIBERO evaluation does). Never with language-guided exploration: the engine is an
-    evaluation engine, which refuses explorers and suggestions, and this function takes none."""
+    evaluation engine, which refuses explorers and suggestions, and this function takes none.
+
+    ``engine``: run on that live engine's workers (and the environments they keep) instead of
+    starting new ones, ``policy`` standing in for its own for this call; its critic and explorer
+    sit out (``RolloutEngine.run(evaluation=True)``). Greedy episodes are the same either way;
+    sampled ones draw from (``seed``, request) there, from (``seed``, 0, request) on a new engine."""
     torch.set_num_threads(1)
     env_config = env_config or EnvConfig()
     record_video = video_dir is not None and env_config.use_camera
@@ -88,10 +97,25 @@ def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_con
             requests.append(EpisodeRequest(name, index, record_frames=record_video and k == 0, tag=name))
     start = time.perf_counter()
     bar = tqdm(total=len(requests), desc="evaluate", disable=not progress, leave=False)
+    was_training = policy.training
     policy.eval()
-    with RolloutEngine(policy, env_config, workers=workers, temperature=temperature, greedy=greedy, seed=seed,
-                       evaluation=True) as engine:
-        episodes = engine.run(requests, progress=lambda ep: bar.update(1))
+    if engine is None:
+        with RolloutEngine(policy, env_config, workers=workers, temperature=temperature, greedy=greedy, seed=seed,
+                           evaluation=True) as fresh:
+            episodes = fresh.run(requests, progress=lambda ep: bar.update(1))
+    else:
+        if engine.env_config != env_config:
+            raise ConfigError(f"evaluate_policy: the engine's environments are built with {engine.env_config}, "
+                              f"not the {env_config} asked for")
+        own = engine.policy
+        engine.policy = policy
+        try:
+            episodes = engine.run(requests, progress=lambda ep: bar.update(1), seed=seed, evaluation=True,
+                                  greedy=greedy, temperature=temperature)
+        finally:
+            engine.policy = own
+            # A caller may pass the learner's own policy: it must find its mode as it left it.
+            policy.train(was_training)
     bar.close()
     result = Evaluation(checkpoint=checkpoint, wall_time_s=time.perf_counter() - start,
                         env_steps=int(sum(e.length for e in episodes)))
@@ -124,13 +148,16 @@ def summarize_over_seeds(evaluations: list[Evaluation]) -> list[dict]:
 
 @task(name="evaluate-policy", cache_policy=NO_CACHE, task_run_name="evaluate {checkpoint}")
 def evaluate_policy_task(checkpoint: str, task_names: list[str], n_episodes: int, env_config: EnvConfig,
-                         workers: int, output_path: str, greedy: bool = True, seed: int = 0) -> dict:
+                         workers: int, output_path: str, greedy: bool = True, seed: int = 0,
+                         engine: RolloutEngine | None = None) -> dict:
+    """``evaluate_policy`` of the checkpoint, written to ``output_path`` and published; ``engine``:
+    a live engine to run on (``workers`` is then the engine's)."""
     from agentic_vla.policy import load_policy
 
     policy = load_policy(checkpoint)
     video_dir = Path(output_path).parent / "videos" if env_config.use_camera else None
     evaluation = evaluate_policy(policy, task_names, n_episodes, env_config, workers, greedy=greedy,
-                                 seed=seed, video_dir=video_dir, checkpoint=checkpoint)
+                                 seed=seed, video_dir=video_dir, checkpoint=checkpoint, engine=engine)
     Path(output_path).parent.mkdir(parents=True, exist_ok=True)
     Path(output_path).write_text(json.dumps(evaluation.to_dict(), indent=2))
     publish_table([{"task": t.task_name, "success_rate": t.success_rate, "episodes": len(t.successes),
