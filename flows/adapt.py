@@ -47,6 +47,7 @@ from prefect.cache_policies import NO_CACHE
 from safetensors.torch import load_file, save_file
 
 from agentic_vla.envs import get_task
+from agentic_vla.envs.libero_tasks import SAMPLED_STATE_OFFSET
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import load_policy
 from agentic_vla.rollout import Episode, EpisodeRequest, RolloutEngine
@@ -64,6 +65,8 @@ from tasks.reward import CapabilityTracker, compute_rewards_task, plot_capabilit
 from tasks.update import grpo_update_task, make_optimizer
 
 logger = logging.getLogger("flows.adapt")
+# LIBERO training seeds: SAMPLED_STATE_OFFSET onwards, this many (a draw rarely repeats one).
+SAMPLED_TRAIN_SEEDS = 100_000
 METRICS_SHOWN = ("rollout/reward_mean", "rollout/success_rate", "losses/clipfrac", "losses/approx_kl",
                  "losses/entropy", "groups/kept")
 
@@ -73,6 +76,7 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
     run_dir = prepare_run_dir(config)
 
     policy, state = resume_task(run_dir)
+    evaluate_first = state is None and config.eval_before
     if state is None:
         # ARS, step 1: instruction -> sub-goals (tasks/decompose.py).
         subgoals = decompose_task(config.instruction, config.decomposer)
@@ -83,9 +87,6 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
         state = LoopState(0, CapabilityTracker(subgoals, config.reward.alpha), [], None,
                           {"retrieval": retrieval.to_dict() if retrieval else "disabled (--no-em)"})
         checkpoint_task(run_dir, policy, None, state)  # iterations/0000: what evaluation and a resume read
-        if config.eval_before:
-            state.start["success_before"] = _success(evaluate_checkpoint(config, run_dir, 0, "before"))
-            checkpoint_task(run_dir, policy, None, state)
     if state.iteration > config.iterations:
         raise ConfigError(f"{run_dir} already holds {state.iteration} iterations: pass iterations >= "
                           f"{state.iteration} to continue it, or a new run_dir for a shorter run")
@@ -100,6 +101,12 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
     explorer, lge = lge_explorer(policy, config.explorer)  # LGE only for a base trained to follow suggestions
     config = replace(config, explorer=explorer)
     with make_engine(policy, config) as engine:
+        # Evaluations run on the loop's workers, whose environments stay built (Dask: the engine is
+        # an idle in-process one, so they get workers of their own).
+        evaluator = engine if config.rollout_backend == "local" else None
+        if evaluate_first:
+            state.start["success_before"] = _success(evaluate_checkpoint(config, run_dir, 0, "before", evaluator))
+            checkpoint_task(run_dir, policy, None, state)
         for i in range(state.iteration, config.iterations):
             started = time.perf_counter()
             seed = iteration_seed(config.seed, i)
@@ -130,15 +137,15 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
                                   "charts/SPS": env_steps / seconds})
             checkpoint_task(run_dir, policy, optimizer, state, intrinsic)
             progress(100.0 * (i + 1) / config.iterations)
+        success_after = _success(evaluate_checkpoint(config, run_dir, config.iterations, "after", evaluator))
 
-    success_after = _success(evaluate_checkpoint(config, run_dir, config.iterations, "after"))
     insertion = (memorize_policy_task(policy, config.instruction, config.memory, success_after, config.iterations,
                                       len(tracker.subgoals), memory_tags(config), config.insert_threshold)
                  if config.use_memory else None)
     report_task(run_dir, tracker, state.metrics, episodes)
     result = {"task": config.task, "instruction": config.instruction, "run_dir": str(run_dir),
               "iterations": config.iterations, "subgoals": [s.to_dict() for s in tracker.subgoals], "lge": lge,
-              **state.start, "success_after": success_after,
+              **state.start, "success_after": success_after, **training_states_record(config),
               "memory_entry": insertion.entry_id if insertion else None,
               "memory": insertion.reason if insertion else "disabled (--no-em)",
               "capabilities": tracker.capabilities.tolist()}
@@ -197,18 +204,38 @@ def group_requests(config: AdaptRunConfig, tracker: CapabilityTracker, iteration
 
 def group_init_states(config: AdaptRunConfig, seed: int) -> list[int]:
     """The initial state of each GRPO group of one iteration. Robosuite placements are drawn below
-    the evaluation seeds (never shared with evaluation); LIBERO's among its 50 fixed states, all of
-    them (``train_states="all"``, as in SimpleVLA-RL, where the 50 evaluation trials use every
-    state) or those the evaluation does not use (``"held_out"``)."""
+    the evaluation seeds (never shared with evaluation). LIBERO's are fresh placements from LIBERO's
+    own sampler, seeded from a range no evaluation uses (``train_states="sampled"``), or among its
+    50 fixed states: all of them (``"all"``, as in SimpleVLA-RL, where the 50 evaluation trials use
+    every state) or those the evaluation does not use (``"held_out"``)."""
     spec = get_task(config.task)
     if spec.n_init_states is None:
         pool = np.arange(ROBOSUITE_EVAL_SEED_OFFSET)
+    elif config.train_states == "sampled":
+        pool = np.arange(SAMPLED_STATE_OFFSET, SAMPLED_STATE_OFFSET + SAMPLED_TRAIN_SEEDS)
     elif config.train_states == "held_out":
         pool = np.setdiff1d(np.arange(spec.n_init_states), evaluation_init_states(config.task, config.eval_episodes))
     else:
         pool = np.arange(spec.n_init_states)
     n_groups = config.grpo.n_groups
     return [int(s) for s in np.random.default_rng(seed).choice(pool, size=n_groups, replace=n_groups > len(pool))]
+
+
+def training_init_states(config: AdaptRunConfig) -> list[list[int]]:
+    """The initial state of each GRPO group, per iteration, as the loop draws them (the same seeded
+    draw): LIBERO fixed-state indices 0..49, sampled-placement seeds from ``SAMPLED_STATE_OFFSET``
+    on, or robosuite placement seeds."""
+    return [group_init_states(config, iteration_seed(config.seed, i)) for i in range(config.iterations)]
+
+
+def training_states_record(config: AdaptRunConfig) -> dict:
+    """What training started from and which of those states the evaluation also uses (empty unless
+    ``train_states="all"``), for the result files."""
+    train = training_init_states(config)
+    evaluated = set(evaluation_init_states(config.task, config.eval_episodes))
+    return {"train_states": config.train_states, "train_init_states": train,
+            "eval_init_states": sorted(evaluated),
+            "train_eval_overlap": sorted({s for states in train for s in states} & evaluated)}
 
 
 def rollouts(engine: RolloutEngine, config: AdaptRunConfig, run_dir: Path, requests: list[EpisodeRequest],
@@ -227,10 +254,13 @@ def rollouts(engine: RolloutEngine, config: AdaptRunConfig, run_dir: Path, reque
     return rollouts_task(engine, requests, iteration, seed)
 
 
-def evaluate_checkpoint(config: AdaptRunConfig, run_dir: Path, iteration: int, when: str) -> dict:
+def evaluate_checkpoint(config: AdaptRunConfig, run_dir: Path, iteration: int, when: str,
+                        engine: RolloutEngine | None = None) -> dict:
+    """Success of the checkpoint after ``iteration`` iterations, greedy, on the evaluation states;
+    on ``engine``'s workers when given (the loop's), else on new ones."""
     return evaluate_policy_task(str(checkpoint_dir(run_dir, iteration) / "policy"), [config.task],
                                 config.eval_episodes, config.env_config(), config.workers,
-                                str(run_dir / f"eval_{when}.json"), seed=config.seed)
+                                str(run_dir / f"eval_{when}.json"), seed=config.seed, engine=engine)
 
 
 def _success(evaluation: dict) -> float:

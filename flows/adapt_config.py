@@ -32,7 +32,7 @@ from tasks.reward import RewardConfig
 from tasks.update import GRPOConfig
 
 RETRIEVALS = ("similarity", "random")
-TRAIN_STATES = ("all", "held_out")
+TRAIN_STATES = ("sampled", "all", "held_out")
 INTRINSICS = ("none", "rnd", "icm")
 ROLLOUT_BACKENDS = ("local", "dask")
 
@@ -55,10 +55,12 @@ class AdaptRunConfig:
     k: int = 3  # neighbours mixed by the warm start
     tau: float = 0.1  # softmax temperature over the neighbours' cosine similarities
     eval_episodes: int = 50  # per evaluation, as in the paper
-    # LIBERO initial states GRPO groups start from: "all" 50 (the evaluation's 50 trials use them too, as
-    # in SimpleVLA-RL) or "held_out": only those the evaluation does not use, so success after
-    # adaptation is measured on states training never started from.
-    train_states: str = "all"
+    # Where LIBERO's GRPO groups start: "sampled", fresh placements drawn by LIBERO's own sampler
+    # from seeds no evaluation uses, so all 50 fixed states stay for evaluation and none is trained
+    # on; "all" 50 fixed states (the evaluation's trials use them too, as in SimpleVLA-RL); or
+    # "held_out", the fixed states the evaluation does not use (needs eval_episodes < 50).
+    # Robosuite tasks always draw placements from seeds below the evaluation's.
+    train_states: str = "sampled"
     eval_before: bool = True  # also evaluate the starting (warm-started) policy
     # Stored only when the adapted success rate is at least this: a policy that never succeeded
     # carries no evidence of having learnt the task and would only dilute a later warm start.
@@ -126,7 +128,7 @@ class AdaptRunConfig:
         n_states = get_task(self.task).n_init_states
         if self.train_states == "held_out" and n_states is not None and self.eval_episodes >= n_states:
             raise ConfigError(f"AdaptRunConfig.train_states='held_out' needs eval_episodes < {n_states} (the task's "
-                              f"initial states), got {self.eval_episodes}: evaluate on fewer states or train on 'all'")
+                              f"initial states), got {self.eval_episodes}: evaluate on fewer states or train on 'sampled'")
         if self.retrieval not in RETRIEVALS:
             raise ConfigError(f"AdaptRunConfig.retrieval must be one of {', '.join(RETRIEVALS)}, got {self.retrieval!r}")
         if not self.tau > 0:

@@ -23,16 +23,19 @@ Why these defaults (``DemoConfig``):
 * Rollouts are the whole cost on CPU (PLATFORM.md: ~80-90 env steps/s with 2 workers), so the
   budget goes to few, short episodes: 4 groups x 4 rollouts per iteration, 8 iterations, episodes
   capped at ``max_steps=240`` of LIBERO's 280 (the expert needs ~140 steps on this task, the base's
-  successes took 171 and 230), and 20 evaluation episodes before and after. About 11-12 minutes
-  on an otherwise idle 2-core machine by step count; results/demo/demo_job.md has a measured run.
+  successes took 171 and 230), and 50 evaluation episodes before and after (all 50 fixed initial
+  states, the paper's protocol). results/demo/demo_job.md has a measured run, made with 20
+  evaluation episodes before the default became 50.
 
 Evaluation protocol (what the success numbers mean): the environment's own success check, greedy
-decoding, the new task's fixed LIBERO initial states ``0..eval_episodes-1``, the same states
-before and after. The pre-training demos come from other tasks, so no demo shares a scene with the
-evaluation, and the GRPO groups start only from the other 30 states (``train_states="held_out"``),
+decoding, the new task's fixed LIBERO initial states ``0..eval_episodes-1`` (all 50 by default),
+the same states before and after. The pre-training demos come from other tasks, so no demo shares
+a scene with the evaluation, and the GRPO groups start only from fresh placements drawn by
+LIBERO's own placement sampler (the distribution the 50 fixed states come from) with seeds from
+``SAMPLED_STATE_OFFSET`` on (``train_states="sampled"``), never from one of the 50 fixed states,
 so success after adaptation is measured on scenes training never started from; the summary
-lists the training states and their overlap with evaluation (``train_init_states``,
-``train_eval_overlap``: empty unless ``train_states="all"``).
+lists the training states (sampled-placement seeds) and their overlap with evaluation
+(``train_init_states``, ``train_eval_overlap``: empty unless ``train_states="all"``).
 
 LGE runs (the scene critic's suggestions are sampled and acted on), but a base pre-trained on plain
 demos ignores suggestions (results/suggestions: 0.50, no effect); ``suggestions=True`` (CLI
@@ -66,7 +69,7 @@ from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.training import TrainConfig
-from flows.adapt import adapt_flow, group_init_states, iteration_seed
+from flows.adapt import adapt_flow, training_init_states, training_states_record  # noqa: F401 (re-exported)
 from flows.adapt_config import AdaptRunConfig
 from flows.config import SFTRunConfig, default_run_dir
 from flows.sft import sft_flow
@@ -102,7 +105,7 @@ class DemoConfig:
     iterations: int = 8  # GRPO iterations on the new task
     group_size: int = 4  # rollouts per initial state (GRPO group)
     batch_size: int = 16  # rollouts per iteration: batch_size / group_size groups
-    eval_episodes: int = 20  # before and after, on initial states 0..eval_episodes-1
+    eval_episodes: int = 50  # before and after, on the fixed initial states 0..eval_episodes-1
     max_steps: int | None = 240  # episode cap for rollouts and evaluation (None: the task's own)
     workers: int = 2  # environment worker processes (0: in-process)
     insert_threshold: float = 0.1  # store the adapted policy only at this success rate or more
@@ -114,7 +117,7 @@ class DemoConfig:
     # took 928 s) and, at this SFT budget, left the base at 0.00 on the new task instead of 0.15
     # (results/demo/demo_job_suggestions.md). Without it the policy ignores the suggestions LGE gives.
     suggestions: bool = False
-    train_states: str = "held_out"  # GRPO groups never start from an evaluation state (AdaptRunConfig)
+    train_states: str = "sampled"  # GRPO groups start from fresh placements, never an evaluation state
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -173,24 +176,16 @@ class DemoConfig:
 
 
 # ---------------------------------------------------------------------- plain functions
-def training_init_states(config: AdaptRunConfig) -> list[list[int]]:
-    """The initial state of each GRPO group, per iteration, as the adapt flow draws them (the same
-    seeded draw), so the summary can say which evaluation states training saw (robosuite: none)."""
-    if get_task(config.task).n_init_states is None:
-        return []
-    return [group_init_states(config, iteration_seed(config.seed, i)) for i in range(config.iterations)]
-
-
 def ui_pointers(ui_url: str, flow_runs: dict[str, str]) -> dict:
     return {"url": ui_url, "flow_runs": flow_runs, "artifacts": dict(UI_ARTIFACTS)}
 
 
 def build_summary(config: DemoConfig, sft: dict, adapt: dict, stages: dict[str, float], ui: dict) -> dict:
     """The job's result in one dict: what was learnt from what, success before -> after, the memory."""
-    adapt_config = config.adapt_config(sft["checkpoints"][0])
-    train_states = training_init_states(adapt_config)
-    eval_states = evaluation_init_states(config.task, config.eval_episodes)
-    overlap = sorted({s for states in train_states for s in states} & set(eval_states))
+    # The adapt flow records what its groups started from; recomputed (the same seeded draw) for a
+    # result written before it did.
+    states = {k: adapt[k] for k in ("train_states", "train_init_states", "train_eval_overlap") if k in adapt} \
+        or training_states_record(config.adapt_config(sft["checkpoints"][0]))
     return {
         "pretrain_tasks": config.pretrain_tasks,
         "demos_per_task": config.demos_per_task,
@@ -200,9 +195,10 @@ def build_summary(config: DemoConfig, sft: dict, adapt: dict, stages: dict[str, 
         "success_before": adapt.get("success_before"),
         "success_after": adapt["success_after"],
         "eval_episodes": config.eval_episodes,
-        "eval_init_states": eval_states,
-        "train_init_states": train_states,
-        "train_eval_overlap": overlap,
+        "eval_init_states": evaluation_init_states(config.task, config.eval_episodes),
+        "train_states": states["train_states"],
+        "train_init_states": states["train_init_states"],
+        "train_eval_overlap": states["train_eval_overlap"],
         "iterations": config.iterations,
         "rollouts_per_iteration": config.batch_size,
         "max_steps": config.max_steps,

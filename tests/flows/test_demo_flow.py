@@ -8,6 +8,7 @@ import json
 import pytest
 
 from agentic_vla.errors import ConfigError
+from agentic_vla.envs.libero_tasks import SAMPLED_STATE_OFFSET
 from flows.demo import UI_ARTIFACTS, DemoConfig, format_summary, training_init_states
 
 
@@ -54,7 +55,8 @@ def test_demo_pretrains_adapts_to_a_new_task_and_writes_the_memory(prefect_harne
     # The overlap the summary reports is exactly the training groups' states that are evaluation states.
     trained = {s for states in summary["train_init_states"] for s in states}
     assert len(summary["train_init_states"]) == 1 and len(summary["train_init_states"][0]) == 2
-    assert summary["train_eval_overlap"] == sorted(trained & {0, 1}) == []  # train_states="held_out"
+    assert summary["train_eval_overlap"] == sorted(trained & {0, 1}) == []  # train_states="sampled"
+    assert summary["train_states"] == "sampled" and min(trained) >= SAMPLED_STATE_OFFSET
     assert summary["retrieval"]["cold_start_reason"].startswith("the memory at")  # a fresh store per run
     assert summary["ui"]["url"].startswith("http://127.0.0.1:")
     assert set(summary["ui"]["flow_runs"]) == {"demo", "sft", "adapt"}
@@ -98,21 +100,27 @@ def test_training_states_follow_the_adapt_flows_draw(tmp_path):
     assert training_init_states(config) == drawn
 
 
-def test_held_out_training_states_never_start_from_an_evaluation_state(tmp_path):
+def test_demo_training_never_starts_from_an_evaluation_state(tmp_path):
+    """The demo evaluates on all 50 fixed states and trains on sampled placements only."""
     from dataclasses import replace
 
     from agentic_vla.errors import ConfigError
     from agentic_vla.policy import TinyVLAConfig, make_policy
-    from flows.adapt import group_init_states
+    from flows.adapt import group_init_states, training_states_record
     from flows.adapt_config import AdaptRunConfig
 
     make_policy(TinyVLAConfig()).save(tmp_path / "policy")
     config = DemoConfig(run_dir=str(tmp_path), iterations=40).adapt_config(str(tmp_path / "policy"))
-    assert config.train_states == "held_out"
-    held_out = {s for states in training_init_states(config) for s in states}
-    assert held_out and held_out.isdisjoint(range(config.eval_episodes)) and max(held_out) < 50
+    assert config.train_states == "sampled" and config.eval_episodes == 50
+    record = training_states_record(config)
+    trained = {s for states in record["train_init_states"] for s in states}
+    assert record["train_init_states"] == training_init_states(config)
+    assert record["train_eval_overlap"] == [] and min(trained) >= SAMPLED_STATE_OFFSET
     every = {s for i in range(40) for s in group_init_states(replace(config, train_states="all"), i)}
     assert every & set(range(config.eval_episodes))  # "all" does draw evaluation states
+    held_out = replace(config, train_states="held_out", eval_episodes=20)
+    drawn = {s for states in training_init_states(held_out) for s in states}
+    assert drawn and drawn.isdisjoint(range(20)) and max(drawn) < 50
     with __import__("pytest").raises(ConfigError, match="eval_episodes < 50"):
         AdaptRunConfig(task="libero_object/4", base_checkpoint=str(tmp_path / "policy"), train_states="held_out",
                        eval_episodes=50)
