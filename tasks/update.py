@@ -156,7 +156,7 @@ class UpdateBatch:
 def build_update_batch(episodes: Sequence[Episode], advantages: np.ndarray, keep: np.ndarray) -> UpdateBatch:
     rows = [(episode, decision, float(advantages[i])) for i, episode in enumerate(episodes) if keep[i]
             for decision in episode.decisions]
-    episode_ids = torch.tensor([i for i, episode in enumerate(episodes) if keep[i] for _ in episode.decisions],
+    episode_ids = torch.tensor([i for i, episode in enumerate(episodes) for _ in episode.decisions if keep[i]],
                                dtype=torch.long)
     if not rows:
         raise ValueError("no decisions to learn from: record the rollouts with EpisodeRequest(record=True)")
