@@ -173,12 +173,14 @@ class SimEnv:
         # robosuite's and LIBERO's placement samplers and joint noise draw from numpy's global RNG.
         if index is not None:
             np.random.seed(index)
+        if sampled and init_state is None:
+            self._reset_sampled()
+            self.steps = 0
+            return self._observation(), {"init_state_index": index, "sampled": True, "success": self.check_success()}
         self._raw_obs = self._reset_raw()
         state = init_state
         if state is None and self.init_states is not None:
-            # A sampled placement is the state the reset just drew; restoring it like a fixed state
-            # makes everything after this point the same code path as LIBERO's set_init_state.
-            state = self.get_state() if sampled else self.init_states[index or 0]
+            state = self.init_states[index or 0]
         if state is not None:
             self._restore(np.asarray(state, dtype=np.float64))  # refreshes the controller too
         else:
@@ -191,7 +193,25 @@ class SimEnv:
             for _ in range(self.config.settle_steps):
                 self._advance(NOOP_ACTION)
         self.steps = 0
-        return self._observation(), {"init_state_index": index, "sampled": sampled, "success": self.check_success()}
+        return self._observation(), {"init_state_index": index, "sampled": False, "success": self.check_success()}
+
+    def _reset_sampled(self, attempts: int = 10, max_shift: float = 0.3) -> None:
+        """A fresh placement from the seeded global RNG: the state LIBERO's reset draws, restored
+        and settled exactly like a fixed initial state (LIBERO's set_init_state path). Objects are
+        dropped from a few cm up; where one lands on another and is thrown more than ``max_shift``
+        across the table, off it as a rule (the fixed states' own settling shifts stay under about
+        15 cm), the scene is drawn again from the same RNG stream, so a seed still gives one scene."""
+        for _ in range(attempts):
+            self._raw_obs = self._reset_raw()
+            self._restore(self.get_state())
+            before = self._movable_positions()
+            for _ in range(self.config.settle_steps):
+                self._advance(NOOP_ACTION)
+            shift = np.linalg.norm((self._movable_positions() - before)[:, :2], axis=1)  # the drop is in z
+            if not len(shift) or shift.max() <= max_shift:
+                return
+        log.warning("%s: every one of %d sampled placements threw an object; using the last",
+                    self.task.name, attempts)
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
@@ -289,6 +309,12 @@ class SimEnv:
         if self._native is None:
             self.raw._update_observables(force=True)
             self._raw_obs = self.raw._get_observations(force_update=True)
+
+    def _movable_positions(self) -> np.ndarray:
+        """World positions (n, 3) of the scene's movable objects (LIBERO's ``objects_dict``)."""
+        model, data = self.raw.sim.model, self.raw.sim.data
+        ids = [model.body_name2id(o.root_body) for o in getattr(self.raw, "objects_dict", {}).values()]
+        return np.array(data.body_xpos[ids]).reshape(-1, 3)
 
     def _body_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """(rows of ``objects`` read from a body, their body ids), looked up once per built model."""

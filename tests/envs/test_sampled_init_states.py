@@ -72,3 +72,22 @@ def test_indices_between_the_fixed_states_and_the_sampled_range_are_refused():
                 env.reset(init_state_index=index)
     finally:
         env.close()
+
+
+def test_a_placement_that_throws_an_object_off_the_table_is_drawn_again():
+    """On libero_spatial/0 the first draw of this seed drops a bowl onto its neighbour, which throws
+    it off the table (1.2 m away); the scene is drawn again from the same RNG stream."""
+    env = make_env("libero_spatial/0", EnvConfig(max_steps=5))
+    try:
+        fixed = []
+        for i in range(0, 50, 5):
+            env.reset(init_state_index=i)
+            fixed.append(env._movable_positions())
+        centre = np.mean(fixed, axis=0)
+        env.reset(init_state_index=SAMPLED_STATE_OFFSET + 8)
+        state = env.get_state()
+        assert np.linalg.norm((env._movable_positions() - centre)[:, :2], axis=1).max() < 0.2
+        env.reset(init_state_index=SAMPLED_STATE_OFFSET + 8)
+        np.testing.assert_array_equal(env.get_state(), state)
+    finally:
+        env.close()
