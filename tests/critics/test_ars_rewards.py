@@ -81,10 +81,13 @@ def test_compute_rewards_for_every_kind_and_the_capability_update(tmp_path):
     tracker = CapabilityTracker(SUBGOALS)
     tracker.capabilities = np.array([0.8, 0.2])  # reach mastered, grasp not: w = [0.2, 0.8]
 
-    ars = compute_rewards(successes, traces, RewardConfig("ars"), tracker)
+    # success_coef=0: the paper's R alone (the recipe's success term is pinned in tests/rl)
+    ars = compute_rewards(successes, traces, RewardConfig("ars", success_coef=0.0), tracker)
     np.testing.assert_allclose(ars.rewards, [0.2 + 0.8, 0.2 * 0.5])
-    np.testing.assert_allclose(compute_rewards(successes, traces, RewardConfig("progress")).rewards, [2.0, 0.5])
-    np.testing.assert_allclose(compute_rewards(successes, traces, RewardConfig("uniform")).rewards, [1.0, 0.25])
+    np.testing.assert_allclose(compute_rewards(successes, traces, RewardConfig("progress", success_coef=0.0)).rewards,
+                               [2.0, 0.5])
+    np.testing.assert_allclose(compute_rewards(successes, traces, RewardConfig("uniform", success_coef=0.0)).rewards,
+                               [1.0, 0.25])
     binary = compute_rewards(successes, None, RewardConfig("binary"))
     np.testing.assert_allclose(binary.rewards, [1.0, 0.0])
     assert binary.deltas is None

@@ -101,7 +101,7 @@ def test_reported_success_is_checked_off_schedule_and_credits_every_subgoal():
     assert trace.steps == [0, 16, 21] == critic.calls and trace.success_step == 21
     np.testing.assert_allclose(trace.array()[1], [0.16, 0.16])  # before the success: the critic's own
     np.testing.assert_array_equal(trace.array()[-1], [1.0, 1.0])
-    batch = compute_rewards([True], [trace], RewardConfig("ars"), CapabilityTracker(SUBGOALS))
+    batch = compute_rewards([True], [trace], RewardConfig("ars", success_coef=0.0), CapabilityTracker(SUBGOALS))
     assert batch.achieved[0].all() and batch.rewards[0] == pytest.approx(2.0)
 
     monitor.start(_context(0))  # an episode that never succeeds keeps the critic's values

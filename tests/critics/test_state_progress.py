@@ -82,7 +82,7 @@ def test_monitor_trace_of_a_scripted_pick_gives_the_ars_reward(lift):
     _scripted_pick(lift, obs, lambda t, o: monitor.after_step(_ctx(lift, o, t)))
     trace = monitor.finish(_ctx(lift, lift._observation(), 75))
     assert trace.steps == [0, 16, 32, 48, 64, 75]
-    rewards = compute_rewards([lift.check_success()], [trace], RewardConfig("ars"), CapabilityTracker(trace.subgoals))
+    rewards = compute_rewards([lift.check_success()], [trace], RewardConfig("ars", success_coef=0.0), CapabilityTracker(trace.subgoals))
     np.testing.assert_allclose(rewards.deltas[0], [1.0, 1.0, 1.0])
     assert rewards.rewards[0] == pytest.approx(3.0) and rewards.achieved[0].all()
 
