@@ -43,9 +43,24 @@ class SFTRunConfig:
     # PerturbationConfig fields (agentic_vla.experts.perturb; {} for its defaults): collect perturbed
     # expert demos (detours, DART noise) so that suggestions can be learnt; None: plain demos.
     perturbation: dict | None = None
+    # DAggerConfig fields (agentic_vla.policy.dagger; {} for its defaults): after cloning the demos,
+    # rounds of the policy's own episodes labelled by the scripted expert; None: demos only.
+    dagger: dict | None = None
 
     def __post_init__(self) -> None:
         self.tasks = _check_tasks(self.tasks, "SFTRunConfig")
+        if self.dagger is not None:
+            from dataclasses import asdict
+
+            from agentic_vla.policy.dagger import DAggerConfig
+
+            if not isinstance(self.dagger, dict):
+                raise ConfigError(f"SFTRunConfig.dagger must be a dict of DAggerConfig fields (or None), got {self.dagger!r}")
+            unknown = sorted(set(self.dagger) - set(DAggerConfig.__dataclass_fields__))
+            if unknown:
+                raise ConfigError(f"SFTRunConfig.dagger: unknown DAggerConfig field(s) {unknown}; known: "
+                                  f"{sorted(DAggerConfig.__dataclass_fields__)}")
+            self.dagger = asdict(DAggerConfig(**self.dagger))
         if self.perturbation is not None:
             from agentic_vla.experts.perturb import PerturbationConfig
 

@@ -33,7 +33,8 @@ def sft_flow(config: SFTRunConfig) -> dict:
     branch_files = {r.task_name: r.branches_path for r in reports if r.branches_path}
     summaries = [train_base_policy_task(demo_files, config.demos_per_task, config.policy,
                                         replace(config.train, seed=seed), config.checkpoint_dir(seed),
-                                        branch_files=branch_files or None)
+                                        branch_files=branch_files or None, dagger=config.dagger,
+                                        workers=max(1, config.collect_workers or 2))
                  for seed in config.seeds]
     result = {"run_dir": str(run_dir), "checkpoints": [s["checkpoint"] for s in summaries],
               "demos": [vars(r) for r in reports], "training": summaries}

@@ -107,10 +107,12 @@ class ExpertEpisode:
     states: list[np.ndarray] = field(default_factory=list)
     phases: list[str] = field(default_factory=list)
 
-    def to_demo(self) -> Demo:
+    def to_demo(self, require_success: bool = True) -> Demo:
+        """The recorded episode as a Demo; ``require_success=False`` also takes a failed one (DAgger
+        keeps the expert's labels of every state the policy reached)."""
         if not self.actions:
             raise ValueError("this episode was run with record=False: nothing to turn into a Demo")
-        if not self.success:
+        if require_success and not self.success:
             raise ValueError(f"{self.task_name} episode (init state {self.init_state_index}) failed: "
                              "a Demo holds a successful episode only")
         keys = self.obs[0].keys()

@@ -409,17 +409,21 @@ def _write_json(path: Path, data: dict) -> None:
 
 # ---------------------------------------------------------------------- building blocks
 def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed: int,
-             train: dict | None = None, perturbation: dict | None = None) -> str:
+             train: dict | None = None, perturbation: dict | None = None, dagger: dict | None = None) -> str:
     """A base policy trained by the ``sft`` flow on ``tasks``; cached by its settings, so every
     protocol asking for the same base (same tasks, demos, steps, seed) reuses one checkpoint.
     ``train``: further ``TrainConfig`` fields (e.g. ``suggestion_fraction``); ``perturbation``:
-    ``PerturbationConfig`` fields for perturbed demos with counterfactual branches (docs/lge.md)."""
+    ``PerturbationConfig`` fields for perturbed demos with counterfactual branches (docs/lge.md);
+    ``dagger``: ``DAggerConfig`` fields (expert-labelled rounds of the policy's own episodes)."""
+    from agentic_vla.experts import EXPERT_VERSION
     from flows.config import SFTRunConfig
     from flows.sft import sft_flow
     from agentic_vla.policy.training import TrainConfig
 
     settings = {"tasks": sorted(tasks), "demos_per_task": demos_per_task, "sft_steps": ctx.profile.sft_steps,
-                "seed": seed, "obs_mode": "lowdim", "policy": {}}
+                "seed": seed, "obs_mode": "lowdim", "policy": {}, "expert_version": EXPERT_VERSION}
+    if dagger is not None:
+        settings["dagger"] = dict(sorted(dagger.items()))
     if train:
         settings["train"] = dict(sorted(train.items()))
     if perturbation is not None:  # absent from plain bases' settings, so their cached checkpoints stay valid
@@ -435,7 +439,7 @@ def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed:
     workers = ctx.profile.resolved_workers()
     config = SFTRunConfig(tasks=list(tasks), demos_per_task=demos_per_task, seeds=[seed], run_dir=str(run_dir),
                           data_dir=str(ctx.data_dir), train=TrainConfig(steps=ctx.profile.sft_steps, seed=seed, **(train or {})),
-                          collect_workers=max(1, workers), perturbation=perturbation)
+                          collect_workers=max(1, workers), perturbation=perturbation, dagger=dagger)
     sft_flow(config)
     _write_json(run_dir / "bench_sft.json", settings)  # written last: the cache entry is complete
     return str(checkpoint)

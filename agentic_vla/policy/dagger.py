@@ -1,0 +1,103 @@
+"""DAgger for the base policy: the scripted expert labels the states the policy itself visits.
+
+Behaviour cloning from demos alone sees only the expert's own states; the policy's small errors
+take it to states no demo covers, and its errors there compound (Ross et al., 2011). Every task
+here has a scripted expert that reads privileged state, so it can say what it would do from any
+state the policy reaches. One DAgger round:
+
+    for each initial state of the demos (the demo-count knob stays what limits the scenes seen):
+        run the current policy (greedy, chunks as deployed); with probability ``beta`` per chunk
+        the expert's actions are executed instead; at every step record the expert's action
+    aggregate those labelled episodes with the demos, then train on the aggregate
+
+The expert runs alongside on the executed trajectory, so its phases advance as the policy's
+motion meets their conditions; a labelled episode is kept whether or not it succeeded (the labels
+are the expert's, the states the policy's). ``PolicyDrivenExpert`` plugs into
+``run_expert_episode`` through the ``label`` attribute, as the perturbed expert does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from agentic_vla.data.demo import Demo
+from agentic_vla.errors import ConfigError
+from agentic_vla.experts.base import ScriptedExpert, run_expert_episode
+from agentic_vla.policy.batch import collate
+
+
+@dataclass(frozen=True)
+class DAggerConfig:
+    rounds: int = 2
+    episodes_per_state: int = 1  # labelled policy episodes per demo initial state and round
+    beta: float = 0.5  # chance that a chunk is the expert's in round 0 ...
+    beta_decay: float = 0.5  # ... times this each later round
+    steps_per_round: int = 1000  # training steps on the aggregate after each round
+    max_steps: int | None = None  # episode cap (None: the task's own)
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "episodes_per_state", "steps_per_round"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"DAggerConfig.{name} must be a positive integer, got {getattr(self, name)}")
+        if not 0.0 <= self.beta <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
+            raise ConfigError(f"DAggerConfig.beta and beta_decay are probabilities in [0, 1], got "
+                              f"{self.beta}, {self.beta_decay}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ConfigError(f"DAggerConfig.max_steps must be positive or None, got {self.max_steps}")
+
+    def beta_at(self, round_index: int) -> float:
+        return self.beta * self.beta_decay ** round_index
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class PolicyDrivenExpert(ScriptedExpert):
+    """Executes the policy's chunks (the expert's with probability ``beta`` per chunk) and exposes
+    the expert's own action of every step as ``label``."""
+
+    def __init__(self, expert: ScriptedExpert, policy, beta: float, seed: int) -> None:
+        self.expert, self.policy, self.beta = expert, policy, beta
+        self.rng = np.random.default_rng(seed)
+        self.label: np.ndarray | None = None
+        self._queue: list[np.ndarray] = []
+        self._expert_chunk = False
+        self.expert_steps = 0
+
+    @property
+    def phase(self) -> str:  # type: ignore[override]
+        return self.expert.phase
+
+    def reset(self, env, obs: dict) -> None:
+        self.expert.reset(env, obs)
+        self._names, self._instruction = list(env.object_names), env.task.instruction
+        self._queue, self.label, self.expert_steps = [], None, 0
+
+    def act(self, env, obs: dict) -> np.ndarray:
+        self.label = np.clip(np.asarray(self.expert.act(env, obs), dtype=np.float32), -1.0, 1.0)
+        if not self._queue:
+            batch = collate([obs], [self._names], [self._instruction])
+            chunk = self.policy.act(batch, greedy=True).actions[0].numpy()
+            n = int(getattr(self.policy.config, "n_action_steps", len(chunk)))
+            self._queue = list(chunk[:n])
+            self._expert_chunk = bool(self.rng.random() < self.beta)
+        policy_action = self._queue.pop(0)
+        if self._expert_chunk:
+            self.expert_steps += 1
+            return self.label
+        return np.asarray(policy_action, dtype=np.float32)
+
+
+def labelled_episode(env, expert: ScriptedExpert, policy, init_state_index: int, beta: float, seed: int) -> tuple[Demo, bool]:
+    """One policy-driven episode from ``init_state_index``: (its states with the expert's labels,
+    whether the executed trajectory succeeded)."""
+    torch.manual_seed(seed)
+    driver = PolicyDrivenExpert(expert, policy, beta, seed)
+    episode = run_expert_episode(env, driver, init_state_index=init_state_index, record=True)
+    demo = episode.to_demo(require_success=False)
+    demo.attrs.update({"source": "dagger", "beta": float(beta), "success": bool(episode.success),
+                       "expert_steps": int(driver.expert_steps)})
+    return demo, bool(episode.success)
