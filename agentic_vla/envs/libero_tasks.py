@@ -35,8 +35,9 @@ LIBERO_SUITES = {
 # Far above the 50 fixed states so that an off-by-one index still fails loudly.
 SAMPLED_STATE_OFFSET = 1_000_000
 # Robosuite's "default" joint noise: LIBERO's 50 fixed states carry it (std ~0.02 rad per arm joint),
-# while its ControlEnv builds robots without noise. Restoring a fixed state overwrites the joints.
-ROBOT_INIT_NOISE = {"magnitude": 0.02, "type": "gaussian"}
+# while its ControlEnv builds robots without noise. Only sampled resets add it: the reset's joints
+# also become the controller's nullspace target, which a fixed state's restore does not overwrite.
+ROBOT_INIT_NOISE_MAGNITUDE = 0.02
 # Fixtures that are only the support surface: not an object the policy reasons about.
 _SURFACE_FIXTURES = {"table", "kitchen_table", "living_room_table", "study_table", "floor"}
 
@@ -138,6 +139,12 @@ def _factory(suite: str, index: int):
         _ensure_libero_config()
         from libero.libero.envs import OffScreenRenderEnv
 
+        # The robots keep this very dict (through every rebuild): the switch below sets its magnitude.
+        noise = {"magnitude": 0.0, "type": "gaussian"}
+
+        def joint_noise(on: bool) -> None:
+            noise["magnitude"] = ROBOT_INIT_NOISE_MAGNITUDE if on else 0.0
+
         with _quiet():
             control_env = OffScreenRenderEnv(
                 bddl_file_name=bddl_path(suite, index),
@@ -147,7 +154,7 @@ def _factory(suite: str, index: int):
                 use_camera_obs=config.use_camera,
                 has_offscreen_renderer=config.use_camera,
                 ignore_done=True,
-                initialization_noise=dict(ROBOT_INIT_NOISE),
+                initialization_noise=noise,
             )
         # OffScreenRenderEnv forces an offscreen renderer; without cameras we do not want one.
         if not config.use_camera:
@@ -170,7 +177,7 @@ def _factory(suite: str, index: int):
             objects.append(ObjectRef(name, raw_name, body_pose(model.root_body), _object_model(raw_name)))
         return SimEnv(task, config, raw, objects, init_states=init_states(suite, index),
                       after_state_restore=_after_restore, handle=control_env, soft_reset=True,
-                      sampled_states_from=SAMPLED_STATE_OFFSET)
+                      sampled_states_from=SAMPLED_STATE_OFFSET, sampled_joint_noise=joint_noise)
     return factory
 
 

@@ -117,6 +117,7 @@ class SimEnv:
         handle: Any = None,
         soft_reset: bool = False,
         sampled_states_from: int | None = None,
+        sampled_joint_noise: Callable[[bool], None] | None = None,
     ) -> None:
         self.task = task
         self.config = config
@@ -127,6 +128,7 @@ class SimEnv:
         self.init_states = init_states
         # With fixed initial states, indices from here on draw a fresh placement (the seed is the index).
         self.sampled_states_from = sampled_states_from
+        self._sampled_joint_noise = sampled_joint_noise  # switches the robot's reset noise on and off
         self._success_fn = success_fn or (lambda raw: bool(raw._check_success()))
         self._after_state_restore = after_state_restore
         self.max_steps = config.max_steps or task.max_steps
@@ -202,7 +204,13 @@ class SimEnv:
         across the table, off it as a rule (the fixed states' own settling shifts stay under about
         15 cm), the scene is drawn again from the same RNG stream, so a seed still gives one scene."""
         for _ in range(attempts):
-            self._raw_obs = self._reset_raw()
+            if self._sampled_joint_noise is not None:
+                self._sampled_joint_noise(True)
+            try:
+                self._raw_obs = self._reset_raw()
+            finally:
+                if self._sampled_joint_noise is not None:
+                    self._sampled_joint_noise(False)
             self._restore(self.get_state())
             before = self._movable_positions()
             for _ in range(self.config.settle_steps):
