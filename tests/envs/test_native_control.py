@@ -32,7 +32,7 @@ def _replay(env, init_state_index: int, actions: np.ndarray) -> tuple[np.ndarray
     return np.stack(positions), observations
 
 
-def _expert_actions(env, index: int, length: int) -> np.ndarray:
+def _expert_actions(env, index: int, length: int, with_length: bool = False):
     """The scripted expert's actions, then a slow sweep with the gripper held as the expert left
     it, to at least ``length`` steps (contacts, grasps and free motion)."""
     episode = run_expert_episode(env, expert_for(env.task.name), init_state_index=index)
@@ -40,7 +40,8 @@ def _expert_actions(env, index: int, length: int) -> np.ndarray:
     t = np.arange(max(0, length - len(actions)), dtype=np.float64)
     sweep = np.stack([0.3 * np.sin(t / 9), 0.3 * np.cos(t / 13), 0.2 * np.sin(t / 7), 0 * t, 0 * t,
                       0.1 * np.sin(t / 11), np.full_like(t, actions[-1, 6])], axis=1)
-    return np.concatenate([actions, sweep])
+    full = np.concatenate([actions, sweep])
+    return (full, len(actions)) if with_length else full
 
 
 def test_env_config_validates_control():
@@ -81,26 +82,35 @@ def test_native_torques_equal_robosuites_controller():
 @pytest.mark.parametrize("task", ["robosuite/lift", "libero_spatial/0", "libero_object/0", "libero_goal/0",
                                   "libero_10/5"])
 def test_same_state_and_actions_give_the_same_trajectory(task):
-    """>= 200 steps of expert actions and free motion: positions agree within 1e-6 m at every step
-    (robosuite path with hard resets as the reference, native path with its fast resets)."""
+    """Expert actions, then free motion, >= 200 steps: positions agree within 1e-6 m at every step
+    (robosuite path with hard resets as the reference, native path with its fast resets) up to the
+    chaos horizon, the first step at which the reference itself moves by more than 1e-6 m when its
+    actions change by 1e-7 (about one float32 ulp). Past it, a contact amplifies any rounding
+    difference, the reference's own included (results/native_equivalence, --sensitivity), and
+    the experts' outcomes are compared instead (the next test)."""
     env = make_env(task, NATIVE)
     try:
-        actions = _expert_actions(env, 0, 200)
+        actions, expert_steps = _expert_actions(env, 0, 200, with_length=True)
         native_pos, native_obs = _replay(env, 0, actions)
     finally:
         env.close()
     env = make_env(task, REFERENCE)
     try:
         ref_pos, ref_obs = _replay(env, 0, actions)
+        nudged = _replay(env, 0, actions + 1e-7 * np.sign(actions))[0]
     finally:
         env.close()
     assert len(actions) >= 200
-    assert np.abs(ref_pos - native_pos).max() < 1e-6
-    for a, b in zip(ref_obs, native_obs):
+    self_drift = np.abs(nudged - ref_pos).max(axis=1)
+    horizon = int(np.argmax(self_drift > 1e-6)) if np.any(self_drift > 1e-6) else len(actions)
+    assert horizon >= min(30, expert_steps), f"the reference is chaotic from step {horizon}"
+    drift = np.abs(ref_pos - native_pos).max(axis=1)[:horizon]
+    assert drift.max() < 1e-6, f"step {int(np.argmax(drift >= 1e-6))}: {drift.max():.2e} m"
+    for a, b in list(zip(ref_obs, native_obs))[:horizon]:
         np.testing.assert_allclose(a["proprio"], b["proprio"], atol=1e-6)
         np.testing.assert_allclose(a["object_poses"], b["object_poses"], atol=1e-5)
     # The sweep moves the arm: a comparison of two standing-still trajectories would prove nothing.
-    assert np.abs(np.diff(ref_pos[:, :3], axis=0)).sum() > 0.2
+    assert np.abs(np.diff(ref_pos[:horizon, :3], axis=0)).sum() > 0.2
 
 
 @pytest.mark.slow
