@@ -130,7 +130,9 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
             # Capabilities: c_k <- alpha c_k + (1 - alpha) s_k, after the update (tasks/reward.py).
             if config.reward.needs_critic:
                 update_capabilities_task(tracker, batch)
-            state.iteration, state.rewards = i + 1, batch.rewards.tolist()
+            # R_bar for LGE is the paper's reward, without the recipe's success term
+            recent = batch.dense_rewards if batch.dense_rewards is not None else batch.rewards
+            state.iteration, state.rewards = i + 1, recent.tolist()
             seconds, env_steps = time.perf_counter() - started, sum(e.length for e in episodes)
             state.metrics.append({"iteration": i, "seed": seed, **metrics, **bonus_metrics,
                                   "charts/iteration_s": seconds, "charts/env_steps": env_steps,

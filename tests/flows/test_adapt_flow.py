@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from agentic_vla.errors import ConfigError
+from agentic_vla.critics.exploration import ExplorationConfig
 from flows.adapt_config import AdaptRunConfig
 from tasks.reward import RewardConfig
 from tasks.update import GRPOConfig
@@ -38,7 +39,9 @@ def test_adapt_writes_a_memory_entry_then_warm_starts_from_it(prefect_harness, b
     from memory_store import MemoryStore
 
     memory = tmp_path / "memory"
-    first = adapt_flow(tiny_config(base_checkpoint, tmp_path / "first", memory, eval_before=True))
+    # "allow": the fixture's base was not trained on suggestions, and this run checks the LGE stage's name
+    first = adapt_flow(tiny_config(base_checkpoint, tmp_path / "first", memory, eval_before=True,
+                                   explorer=ExplorationConfig(untrained_base="allow")))
     assert first["retrieval"]["cold_start_reason"].startswith("the memory at")
     assert 0.0 <= first["success_before"] <= 1.0 and 0.0 <= first["success_after"] <= 1.0
     for k in range(3):  # the start and both iterations
