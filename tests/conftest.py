@@ -26,3 +26,57 @@ def prefect_harness():
 
     with prefect_test_harness(server_startup_timeout=120):
         yield str(get_current_settings().api.url)
+
+
+# The fast lane, `pytest -m "not integration"`, runs the unit tests in under 3 minutes on 2 cores.
+# A test is `integration` when it is marked `slow`, when it uses a fixture that starts a server
+# (below), or when it lives under one of these folders or in one of these modules: they build real
+# simulator environments (make_env, RolloutEngine, collect_demos, expert episodes), run Prefect
+# flows (adapt_flow, sft_flow, demo_flow, curriculum), start worker processes or servers, or train
+# and evaluate policies end to end. Chosen from the code (grep for those names) and checked against
+# the durations of a fast-lane run: no module left in the fast lane takes seconds per test.
+INTEGRATION_DIRS = (
+    "tests/bench/",  # benchmark protocols end to end
+    "tests/cli/",  # the CLI in subprocesses
+    "tests/envs/",  # real robosuite/LIBERO environments
+    "tests/experts/",  # scripted experts driving real environments
+    "tests/flows/",  # Prefect flows on the session's Prefect server
+    "tests/ops/",  # deployments served in subprocesses, bench scripts, the Prefect server
+    "tests/rollout/",  # RolloutEngine with worker processes
+)
+INTEGRATION_MODULES = (
+    "tests/critics/test_http_progress.py",  # make_env + RolloutEngine against a local server
+    "tests/critics/test_learned_progress.py",  # expert demos, training, a spawned RolloutEngine worker
+    "tests/critics/test_lge_gating.py",  # trains bases and runs adapt_flow
+    "tests/critics/test_state_progress.py",  # make_env on robosuite and LIBERO scenes
+    "tests/exploration/test_engine_critics.py",  # RolloutEngine, one with a worker process
+    "tests/exploration/test_perturbed_demos.py",  # collect_demos with worker processes
+    "tests/exploration/test_scene_critic.py",  # make_env on LIBERO
+    "tests/memory_store/test_memory_concurrency.py",  # writer subprocesses
+    "tests/memory_store/test_memory_crash.py",  # subprocesses killed mid-write
+    "tests/policy/test_dagger.py",  # make_env + expert episodes
+)
+# Fixtures that start a server for the session: Prefect's test server, a PostgreSQL cluster.
+SERVER_FIXTURES = ("prefect_harness", "postgres_server")
+
+
+def _is_integration(item, rel: str) -> bool:
+    if item.get_closest_marker("slow") is not None:
+        return True
+    if rel.startswith(INTEGRATION_DIRS) or rel in INTEGRATION_MODULES:
+        return True
+    if any(name in item.fixturenames for name in SERVER_FIXTURES):
+        return True
+    # The memory store's `location` fixture starts the PostgreSQL cluster on its "postgresql" leg.
+    callspec = getattr(item, "callspec", None)
+    return callspec is not None and callspec.params.get("location") == "postgresql"
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        try:
+            rel = item.path.relative_to(config.rootpath).as_posix()
+        except ValueError:  # a test file outside the repository
+            continue
+        if _is_integration(item, rel):
+            item.add_marker(pytest.mark.integration)
