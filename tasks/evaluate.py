@@ -97,7 +97,8 @@ def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_con
             requests.append(EpisodeRequest(name, index, record_frames=record_video and k == 0, tag=name))
     start = time.perf_counter()
     bar = tqdm(total=len(requests), desc="evaluate", disable=not progress, leave=False)
-    was_training = policy.training
+    # policies behind the protocol need only eval(); torch modules also carry a training mode
+    was_training = getattr(policy, "training", None)
     policy.eval()
     if engine is None:
         with RolloutEngine(policy, env_config, workers=workers, temperature=temperature, greedy=greedy, seed=seed,
@@ -115,7 +116,8 @@ def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_con
         finally:
             engine.policy = own
             # A caller may pass the learner's own policy: it must find its mode as it left it.
-            policy.train(was_training)
+            if was_training is not None:
+                policy.train(was_training)
     bar.close()
     result = Evaluation(checkpoint=checkpoint, wall_time_s=time.perf_counter() - start,
                         env_steps=int(sum(e.length for e in episodes)))
