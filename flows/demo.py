@@ -68,6 +68,7 @@ from prefect.cache_policies import NO_CACHE
 from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
+from agentic_vla.stats import difference_interval, verdict, wilson_interval
 from agentic_vla.policy.training import TrainConfig
 from flows.adapt import adapt_flow, training_init_states, training_states_record  # noqa: F401 (re-exported)
 from flows.adapt_config import AdaptRunConfig
@@ -101,10 +102,11 @@ class DemoConfig:
     pretrain_tasks: list[str] = field(default_factory=lambda: list(PRETRAIN_TASKS))
     task: str = NEW_TASK  # the new task: no demos of it are collected
     demos_per_task: int = 5
-    sft_steps: int = 1000
-    iterations: int = 8  # GRPO iterations on the new task
-    group_size: int = 4  # rollouts per initial state (GRPO group)
-    batch_size: int = 16  # rollouts per iteration: batch_size / group_size groups
+    sft_steps: int = 3000
+    iterations: int = 20  # GRPO iterations on the new task
+    group_size: int = 8  # rollouts per initial state (GRPO group)
+    batch_size: int = 32  # rollouts per iteration: batch_size / group_size groups
+    temperature: float = 0.5  # rollout sampling temperature (GRPOConfig.temperature)
     eval_episodes: int = 50  # before and after, on the fixed initial states 0..eval_episodes-1
     max_steps: int | None = 240  # episode cap for rollouts and evaluation (None: the task's own)
     workers: int = 2  # environment worker processes (0: in-process)
@@ -152,7 +154,7 @@ class DemoConfig:
         return self.memory or str(Path(self.run_dir) / "memory")
 
     def grpo_config(self) -> GRPOConfig:
-        return GRPOConfig(group_size=self.group_size, batch_size=self.batch_size)
+        return GRPOConfig(group_size=self.group_size, batch_size=self.batch_size, temperature=self.temperature)
 
     def sft_config(self) -> SFTRunConfig:
         return SFTRunConfig(tasks=self.pretrain_tasks, demos_per_task=self.demos_per_task, seeds=[self.seed],
@@ -194,6 +196,7 @@ def build_summary(config: DemoConfig, sft: dict, adapt: dict, stages: dict[str, 
         "base_checkpoint": sft["checkpoints"][0],
         "success_before": adapt.get("success_before"),
         "success_after": adapt["success_after"],
+        **success_intervals(adapt.get("success_before"), adapt["success_after"], config.eval_episodes),
         "eval_episodes": config.eval_episodes,
         "eval_init_states": evaluation_init_states(config.task, config.eval_episodes),
         "train_states": states["train_states"],
@@ -215,9 +218,27 @@ def build_summary(config: DemoConfig, sft: dict, adapt: dict, stages: dict[str, 
     }
 
 
+def success_intervals(before: float | None, after: float, n: int) -> dict:
+    """95% Wilson intervals of both rates and Newcombe's interval of the gain; the gain is a verdict
+    ("higher"/"lower") only when that interval excludes zero, else "within"."""
+    k_after = round(after * n)
+    out = {"success_after_ci95": list(wilson_interval(k_after, n))}
+    if before is not None:
+        k_before = round(before * n)
+        out.update({"success_before_ci95": list(wilson_interval(k_before, n)), "gain": after - before,
+                    "gain_ci95": list(difference_interval(k_after, n, k_before, n)),
+                    "gain_verdict": verdict(k_after, n, k_before, n)})
+    return out
+
+
+def _ci(interval) -> str:
+    return f"[{interval[0]:.2f}, {interval[1]:.2f}]"
+
+
 def format_summary(summary: dict) -> str:
     """The lines the CLI prints at the end (also the ``demo-summary`` artifact)."""
     before = summary["success_before"]
+    before_text = "" if before is None else f"{before:.2f} {_ci(summary['success_before_ci95'])}"
     n = summary["eval_episodes"]
     lines = [
         f"pre-trained on {', '.join(summary['pretrain_tasks'])} ({summary['demos_per_task']} expert demos each)",
@@ -225,7 +246,10 @@ def format_summary(summary: dict) -> str:
         f"({summary['iterations']} GRPO iterations x {summary['rollouts_per_iteration']} rollouts, "
         f"episodes capped at {summary['max_steps'] or 'the task length'} steps)",
         f"success on {n} fixed initial states (0..{n - 1}), environment's own check: "
-        f"{'not evaluated' if before is None else f'{before:.2f}'} before -> {summary['success_after']:.2f} after"
+        f"{'not evaluated' if before is None else before_text} before -> "
+        f"{summary['success_after']:.2f} {_ci(summary['success_after_ci95'])} after (95% Wilson)"
+        + (f"; gain {summary['gain']:+.2f}, 95% CI {_ci(summary['gain_ci95'])}: {summary['gain_verdict']}"
+           if "gain" in summary else "")
         + (f"  [training groups also started from evaluation states {summary['train_eval_overlap']}]"
            if summary["train_eval_overlap"] else ""),
         f"memory: {summary['memory']}" + (f" (entry id {summary['memory_entry']})"

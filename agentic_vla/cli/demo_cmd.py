@@ -30,6 +30,9 @@ def register(subparsers) -> None:
     p.add_argument("--suggestions", action="store_true", default=None,
                    help="pre-train with the suggestion recipe (perturbed demos + relabelling, docs/lge.md) so that "
                         "LGE's suggestions change the policy's actions; slower collection")
+    p.add_argument("--seed", type=int, default=None, help="seed of pre-training, rollouts and evaluation (default 0)")
+    p.add_argument("--temperature", type=float, default=None,
+                   help="rollout sampling temperature of the GRPO iterations (default: DemoConfig's)")
     p.add_argument("--quick", action="store_true",
                    help="CI smoke: 1 pre-training task, 2 demos, 1 iteration, 16-step episodes (about a minute; "
                         "the numbers mean nothing)")
@@ -44,7 +47,8 @@ def config_from_args(args):
         ("run_dir", args.run_dir), ("pretrain_tasks", args.pretrain_tasks), ("task", args.task),
         ("demos_per_task", args.demos), ("sft_steps", args.sft_steps), ("iterations", args.iterations),
         ("eval_episodes", args.eval_episodes), ("max_steps", args.max_steps), ("workers", args.workers),
-        ("memory", args.memory), ("data_dir", args.data_dir), ("suggestions", args.suggestions)) if value is not None}
+        ("memory", args.memory), ("data_dir", args.data_dir), ("suggestions", args.suggestions),
+        ("seed", args.seed), ("temperature", args.temperature)) if value is not None}
     return DemoConfig.quick(**overrides) if args.quick else DemoConfig(**overrides)
 
 
