@@ -50,3 +50,11 @@ def test_dagger_config_validates_itself():
     for bad in ({"rounds": 0}, {"beta": 1.5}, {"beta_decay": -0.1}, {"max_steps": 0}):
         with pytest.raises(ConfigError):
             DAggerConfig(**bad)
+
+
+def test_sft_run_config_checks_its_dagger_fields():
+    from flows.config import SFTRunConfig
+
+    assert SFTRunConfig(tasks=["robosuite/lift"], dagger={"rounds": 1}).dagger["rounds"] == 1
+    with pytest.raises(ConfigError, match="unknown DAggerConfig"):
+        SFTRunConfig(tasks=["robosuite/lift"], dagger={"round": 1})
