@@ -65,7 +65,9 @@ logger = logging.getLogger(__name__)
 class GRPOConfig:
     group_size: int = 8  # rollouts per initial state
     batch_size: int = 32  # rollouts per iteration (batch_size / group_size groups)
-    temperature: float = 1.2  # rollout sampling temperature; the update recomputes log-probs at it
+    # Rollout sampling temperature; the update recomputes log-probs at it. Sampled rollouts should
+    # succeed about as often as the greedy policy evaluation runs (results/recipe/rollout_temperature).
+    temperature: float = 0.5
     # 1e-4 for the ~0.7M-parameter TinyVLA (the CPU calibration run in PLATFORM.md: KL ~0.02 per
     # iteration); SimpleVLA-RL's 5e-6 is for a 7B model.
     lr: float = 1e-4

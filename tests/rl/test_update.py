@@ -114,7 +114,7 @@ def test_grpo_config_validates_itself(kwargs, match):
 
 def test_grpo_config_defaults_follow_the_paper_and_simplevla_rl():
     c = GRPOConfig()
-    assert (c.group_size, c.batch_size, c.temperature, c.clip_low, c.clip_high, c.kl_coef) == (8, 32, 1.2, 0.2, 0.28, 0.0)
+    assert (c.group_size, c.batch_size, c.temperature, c.clip_low, c.clip_high, c.kl_coef) == (8, 32, 0.5, 0.2, 0.28, 0.0)
     assert c.n_groups == 4 and c.success_bounds == (0.1, 0.9)
 
 

@@ -11,7 +11,7 @@ from tasks.update import GRPOConfig, grpo_update
 
 from grpo_helpers import inputs, observation, recorded_episode, sample, tiny_policy
 
-TEMPERATURE = 1.2  # the default rollout temperature, at which the update must recompute log-probs
+TEMPERATURE = GRPOConfig().temperature  # the default rollout temperature, at which the update must recompute log-probs
 # Two groups of four; within each, two rewarded and two not: advantages of +-0.866, opposite in
 # position between the groups so that neither position nor group decides the sign.
 REWARDS = [1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0]

@@ -1,0 +1,124 @@
+"""The base policy's behaviour-cloning recipe, one ingredient at a time (issue #20).
+
+    python -m ops.bench.bc_recipe [--tasks robosuite/lift libero_object/0] [--variants bc-1500 bc-5000 ...]
+                                  [--demo-counts 50] [--episodes 50] [--seeds 0] [--workers 2]
+
+Each (task, variant, demo count, seed) trains one TinyVLA on that task's scripted-expert demos
+(placement seeds 0..N-1) and evaluates it greedily on ``--episodes`` episodes from placement seeds
+from 100000, which no demo starts from. Success is the environment's own check, with a 95%
+Wilson interval. Robosuite tasks only for now: LIBERO demos are collected from its fixed states
+0..N-1, the very states its evaluation uses, so a LIBERO row would not be held out. Embedded stand-in throughout: TinyVLA on
+low-dim observations, not OpenVLA-OFT.
+
+Variants (``VARIANTS``): training steps and learning rate, receding-horizon execution
+(``n_action_steps`` of the 8-step chunk run before the policy is asked again), and DAgger rounds
+(``agentic_vla.policy.dagger``: the expert labels the policy's own states).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+VARIANTS: dict[str, dict] = {
+    "bc-1500": {"steps": 1500},  # the previous sft_bench setting
+    "bc-5000": {"steps": 5000},
+    "bc-5000-exec4": {"steps": 5000, "n_action_steps": 4},
+    "bc-1500-lr3e-3": {"steps": 1500, "lr": 3e-3},
+    "bc-3000-lr2e-3": {"steps": 3000, "lr": 2e-3},
+    "bc-1500+dagger2": {"steps": 1500, "dagger": {"rounds": 2, "steps_per_round": 1000}},
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="+", default=["robosuite/lift"])
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--demo-counts", type=int, nargs="+", default=[50])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--work-dir", default="runs/bench-bc")
+    parser.add_argument("--out", default="results/bc_recipe/bc_recipe.json")
+    args = parser.parse_args()
+    import torch
+
+    from agentic_vla.envs import EnvConfig
+    from agentic_vla.experts import EXPERT_VERSION
+    from agentic_vla.policy import load_policy
+    from agentic_vla.policy.training import TrainConfig
+    from agentic_vla.stats import rate_summary
+    from ops.bench.common import BenchmarkRecord
+    from tasks.collect import collect_demos
+    from tasks.evaluate import evaluate_policy
+    from tasks.sft import train_base_policy
+
+    torch.set_num_threads(1)
+    from agentic_vla.envs import get_task
+    libero = [t for t in args.tasks if get_task(t).n_init_states is not None]
+    if libero:
+        parser.error(f"{', '.join(libero)}: LIBERO demos come from the evaluation's fixed states; use robosuite tasks")
+    record = BenchmarkRecord("bc_recipe", notes="embedded stand-in: TinyVLA + scripted-expert demos, low-dim, "
+                                                "not OpenVLA-OFT; success from the environment's check, greedy")
+    record.settings = vars(args) | {"variants_defined": {v: VARIANTS[v] for v in args.variants},
+                                    "expert_version": EXPERT_VERSION, "decoding": "greedy"}
+    out = Path(args.out)
+    previous = json.loads(out.read_text())["results"].get("runs", []) if out.is_file() else []
+    done = {(r["task"], r["variant"], r["demos"], r["seed"]): r for r in previous
+            if r.get("expert_version") == EXPERT_VERSION}
+    runs = list(done.values())
+    work = Path(args.work_dir)
+    for task in args.tasks:
+        report = collect_demos(task, max(args.demo_counts), "data/demos", progress=False)
+        for n_demos in args.demo_counts:
+            for variant in args.variants:
+                for seed in args.seeds:
+                    if (task, variant, n_demos, seed) in done:
+                        continue
+                    spec = VARIANTS[variant]
+                    checkpoint = work / task.replace("/", "_") / f"{variant}-d{n_demos}-s{seed}-e{EXPERT_VERSION}"
+                    if (checkpoint / "training.json").is_file():
+                        summary = json.loads((checkpoint / "training.json").read_text())
+                    else:
+                        train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed)
+                        summary = train_base_policy({task: report.path}, n_demos, {}, train, checkpoint,
+                                                    progress=False, dagger=spec.get("dagger"), workers=args.workers)
+                    policy = load_policy(checkpoint)
+                    if "n_action_steps" in spec:
+                        policy.config.n_action_steps = spec["n_action_steps"]
+                    evaluation = evaluate_policy(policy, [task], args.episodes, EnvConfig(), workers=args.workers,
+                                                 seed=seed, progress=False)
+                    t = evaluation.tasks[0]
+                    row = {"task": task, "variant": variant, "demos": n_demos, "seed": seed,
+                           "expert_version": EXPERT_VERSION,
+                           "success": rate_summary(int(sum(t.successes)), len(t.successes)),
+                           "mean_length": float(sum(t.lengths) / len(t.lengths)),
+                           "sft_wall_time_s": round(summary["wall_time_s"], 1),
+                           "final_loss": round(summary["final_loss"], 4),
+                           "final_token_accuracy": round(summary["final_token_accuracy"], 4),
+                           "dagger_rounds": summary.get("dagger_rounds", [])}
+                    runs.append(row)
+                    print(f"{task} {variant} demos={n_demos} seed={seed}: {row['success']['rate']:.2f} "
+                          f"{row['success']['ci95']} (loss {row['final_loss']}, acc {row['final_token_accuracy']})",
+                          flush=True)
+                    record.results["runs"] = runs
+                    record.write(out, markdown=markdown(runs, args.episodes))
+
+
+def markdown(runs: list[dict], episodes: int) -> str:
+    lines = ["# Behaviour-cloning recipe of the base policy (embedded TinyVLA, low-dim)", "",
+             f"Greedy success on {episodes} evaluation episodes per row, from states no demo starts from; "
+             "95% Wilson interval.", "",
+             "| task | variant | demos | seed | success | 95% CI | token acc. | SFT s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in sorted(runs, key=lambda r: (r["task"], r["demos"], r["variant"], r["seed"])):
+        s = r["success"]
+        lines.append(f"| {r['task']} | {r['variant']} | {r['demos']} | {r['seed']} | {s['successes']}/{s['episodes']} "
+                     f"({s['rate']:.2f}) | {s['ci95'][0]:.2f}-{s['ci95'][1]:.2f} | {r['final_token_accuracy']:.2f} | "
+                     f"{r['sft_wall_time_s']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
