@@ -20,12 +20,13 @@ Why these defaults (``DemoConfig``):
   GRPO only ARS's dense progress to climb in a handful of iterations. (With one demo of the new
   task added to tasks 0-3, the one-shot setting, the base already solved 10/10: nothing left to
   adapt.)
-* Rollouts are the whole cost on CPU (PLATFORM.md: ~80-90 env steps/s with 2 workers), so the
-  budget goes to few, short episodes: 4 groups x 4 rollouts per iteration, 8 iterations, episodes
-  capped at ``max_steps=240`` of LIBERO's 280 (the expert needs ~140 steps on this task, the base's
-  successes took 171 and 230), and 50 evaluation episodes before and after (all 50 fixed initial
-  states, the paper's protocol). results/demo/demo_job.md has a measured run, made with 20
-  evaluation episodes before the default became 50.
+* The recipe's operating point (docs/recipe.md): 3000 SFT steps (1000 left the base under-fitted),
+  20 GRPO iterations of 4 groups x 8 rollouts at rollout temperature 0.5 (sampled rollouts then
+  succeed about as often as the greedy policy; at the old 1.2 about a tenth as often), episodes
+  capped at ``max_steps=240`` of LIBERO's 280 (the expert needs ~140 steps on this task), and 50
+  evaluation episodes before and after (all 50 fixed initial states, the paper's protocol). The
+  native control step makes that fit in about 12-13 minutes on 2 cores: results/demo/demo_seeds.md
+  has one measured run per seed.
 
 Evaluation protocol (what the success numbers mean): the environment's own success check, greedy
 decoding, the new task's fixed LIBERO initial states ``0..eval_episodes-1`` (all 50 by default),
@@ -37,10 +38,10 @@ so success after adaptation is measured on scenes training never started from; t
 lists the training states (sampled-placement seeds) and their overlap with evaluation
 (``train_init_states``, ``train_eval_overlap``: empty unless ``train_states="all"``).
 
-LGE runs (the scene critic's suggestions are sampled and acted on), but a base pre-trained on plain
-demos ignores suggestions (results/suggestions: 0.50, no effect); ``suggestions=True`` (CLI
-``--suggestions``) pre-trains with the recipe that makes it follow them, at the cost described at
-the field.
+LGE needs a base trained to follow suggestions: a base pre-trained on plain demos ignores them
+(results/suggestions: 0.50, no effect), so the adapt flow turns LGE off for it and says so
+(``"lge"`` in the summary). ``suggestions=True`` (CLI ``--suggestions``) pre-trains with the recipe
+that makes it follow them, at the cost described at the field.
 
 The memory is a fresh store in ``run_dir/memory`` by default, so that one demo does not warm-start
 from another and "before" is the base policy's success; the retrieval is then a cold start, and
