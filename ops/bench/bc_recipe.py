@@ -24,7 +24,7 @@ from pathlib import Path
 VARIANTS: dict[str, dict] = {
     "bc-1500": {"steps": 1500},  # the previous sft_bench setting
     "bc-5000": {"steps": 5000},
-    "bc-5000-exec4": {"steps": 5000, "n_action_steps": 4},
+    "bc-5000-exec4": {"steps": 5000, "n_action_steps": 4, "checkpoint_of": "bc-5000"},
     "bc-1500-lr3e-3": {"steps": 1500, "lr": 3e-3},
     "bc-3000-lr2e-3": {"steps": 3000, "lr": 2e-3},
     "bc-1500+dagger2": {"steps": 1500, "dagger": {"rounds": 2, "steps_per_round": 1000}},
@@ -77,7 +77,9 @@ def main() -> None:
                     if (task, variant, n_demos, seed) in done:
                         continue
                     spec = VARIANTS[variant]
-                    checkpoint = work / task.replace("/", "_") / f"{variant}-d{n_demos}-s{seed}-e{EXPERT_VERSION}"
+                    # execution-only variants evaluate the checkpoint of the variant they name
+                    trained_as = spec.get("checkpoint_of", variant)
+                    checkpoint = work / task.replace("/", "_") / f"{trained_as}-d{n_demos}-s{seed}-e{EXPERT_VERSION}"
                     if (checkpoint / "training.json").is_file():
                         summary = json.loads((checkpoint / "training.json").read_text())
                     else:
