@@ -12,7 +12,7 @@ def register(subparsers) -> None:
     p.add_argument("--task", action="append", required=True, dest="tasks", help="task name; repeat for several")
     p.add_argument("--demos", type=int, default=50, help="demos per task (1 = the paper's one-shot setting)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
-    p.add_argument("--steps", type=int, default=2000, help="gradient steps")
+    p.add_argument("--steps", type=int, default=None, help="gradient steps (default: TrainConfig.steps)")
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--obs-mode", choices=["lowdim", "camera"], default="lowdim")
@@ -39,8 +39,9 @@ def run(args) -> int:
         kwargs["perturbation"] = {"branches": args.branches}
     fraction = args.suggestion_fraction if args.suggestions else 0.0
     config = SFTRunConfig(tasks=args.tasks, demos_per_task=args.demos, seeds=args.seeds, data_dir=args.data_dir,
-                          obs_mode=args.obs_mode, train=TrainConfig(steps=args.steps, batch_size=args.batch_size,
-                                                                    lr=args.lr, suggestion_fraction=fraction),
+                          obs_mode=args.obs_mode, train=TrainConfig(**({} if args.steps is None else {"steps": args.steps}),
+                                                                    batch_size=args.batch_size, lr=args.lr,
+                                                                    suggestion_fraction=fraction),
                           **kwargs)
     connect_prefect(args)
     from flows.sft import sft_flow

@@ -33,7 +33,8 @@ from agentic_vla.policy.tokenizer import ActionTokenizer
 
 @dataclass
 class TrainConfig:
-    steps: int = 2000
+    # fewer steps leave TinyVLA under-fitting its demos (results/bc_recipe)
+    steps: int = 5000
     batch_size: int = 64
     lr: float = 1e-3
     weight_decay: float = 1e-4
