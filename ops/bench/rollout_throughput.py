@@ -249,11 +249,16 @@ def adapt_breakdown(base: str, run_dir: Path, iterations: int, workers: int = 2,
         stages[stage] = stages.get(stage, 0.0) + run["seconds"]
     engine, startup = built[0]
     stats = engine.stats.to_dict()
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    training_steps = sum(m["charts/env_steps"] for m in metrics)
     rollout_s = stages.get("rollouts", 0.0)
-    # The engine's counters split the rollout tasks' time; what they leave is the engine's own
-    # bookkeeping plus the task's, reported with the rollouts.
-    split = {"rollouts: policy inference": stats["policy_s"], "rollouts: env (waiting for workers)": stats["env_s"],
-             "rollouts: engine bookkeeping": max(0.0, rollout_s - stats["policy_s"] - stats["env_s"])}
+    # The evaluations run on the loop's engine too, so its counters hold their steps as well: the
+    # rollouts' share of them is taken in proportion to env steps. What the counters leave of the
+    # rollout tasks' time is the engine's own bookkeeping plus the task's.
+    share = training_steps / stats["env_steps"] if stats["env_steps"] else 1.0
+    policy_s, env_s = share * stats["policy_s"], share * stats["env_s"]
+    split = {"rollouts: policy inference": policy_s, "rollouts: env (waiting for workers)": env_s,
+             "rollouts: engine bookkeeping": max(0.0, rollout_s - policy_s - env_s)}
     # Process workers import torch and build their env on their first command, so that start-up
     # lands in the first rollout task: the later iterations show the steady state.
     per_iteration = [r["seconds"] for r in sorted((r for r in runs if STAGES.get(r["name"]) == "rollouts"),
@@ -261,10 +266,11 @@ def adapt_breakdown(base: str, run_dir: Path, iterations: int, workers: int = 2,
     seconds = {**split, **{k: v for k, v in stages.items() if k != "rollouts"},
                "engine construction (spawning workers)": startup}
     seconds["orchestration (remainder)"] = wall - sum(seconds.values())
-    iteration_s = [m["charts/iteration_s"] for m in json.loads((run_dir / "metrics.json").read_text())]
+    iteration_s = [m["charts/iteration_s"] for m in metrics]
     return {"prefect_api": api, "task": config.task, "control": control, "iteration_s": iteration_s, "iterations": iterations, "batch_size": config.grpo.batch_size,
             "group_size": config.grpo.group_size, "max_steps": max_steps, "workers": workers,
-            "eval_episodes": config.eval_episodes, "wall_s": round(wall, 2), "env_steps": stats["env_steps"],
+            "eval_episodes": config.eval_episodes, "wall_s": round(wall, 2), "env_steps": training_steps,
+            "engine_env_steps_with_evaluation": stats["env_steps"],
             "seconds": {k: round(v, 3) for k, v in seconds.items()},
             "share": {k: round(v / wall, 4) for k, v in seconds.items()},
             "rollout_task_s_per_iteration": per_iteration, "task_runs": runs,
