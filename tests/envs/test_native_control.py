@@ -97,12 +97,13 @@ def test_same_state_and_actions_give_the_same_trajectory(task):
     env = make_env(task, REFERENCE)
     try:
         ref_pos, ref_obs = _replay(env, 0, actions)
-        nudged = _replay(env, 0, actions + 1e-7 * np.sign(actions))[0]
+        horizon = len(actions)
+        if np.abs(ref_pos - native_pos).max() >= 1e-6:  # only then is the reference's own drift needed
+            self_drift = np.abs(_replay(env, 0, actions + 1e-7 * np.sign(actions))[0] - ref_pos).max(axis=1)
+            horizon = int(np.argmax(self_drift > 1e-6)) if np.any(self_drift > 1e-6) else len(actions)
     finally:
         env.close()
     assert len(actions) >= 200
-    self_drift = np.abs(nudged - ref_pos).max(axis=1)
-    horizon = int(np.argmax(self_drift > 1e-6)) if np.any(self_drift > 1e-6) else len(actions)
     assert horizon >= min(30, expert_steps), f"the reference is chaotic from step {horizon}"
     drift = np.abs(ref_pos - native_pos).max(axis=1)[:horizon]
     assert drift.max() < 1e-6, f"step {int(np.argmax(drift >= 1e-6))}: {drift.max():.2e} m"
