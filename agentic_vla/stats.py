@@ -5,7 +5,8 @@
   where evaluation success rates of robot policies often sit.
 * ``difference_interval(k1, n1, k2, n2)``: Newcombe's hybrid score interval (method 10) for
   p1 - p2 of two independent proportions, built from the two Wilson intervals.
-* ``verdict(...)``: "higher" / "lower" when the difference interval excludes zero, else "within".
+* ``verdict(...)``: "higher" / "lower" when the difference interval excludes zero, else "within";
+  ``gain_summary(...)`` gives the difference, its interval and the verdict together.
 """
 
 from __future__ import annotations
@@ -38,8 +39,14 @@ def difference_interval(k1: int, n1: int, k2: int, n2: int, z: float = Z95) -> t
 
 
 def verdict(k1: int, n1: int, k2: int, n2: int) -> str:
+    return gain_summary(k1, n1, k2, n2)["verdict"]
+
+
+def gain_summary(k1: int, n1: int, k2: int, n2: int) -> dict:
+    """{"gain": p1 - p2, "ci95": (low, high), "verdict"} of rate 1 over rate 2, one interval computed."""
     low, high = difference_interval(k1, n1, k2, n2)
-    return "higher" if low > 0 else "lower" if high < 0 else "within"
+    return {"gain": k1 / n1 - k2 / n2, "ci95": (low, high),
+            "verdict": "higher" if low > 0 else "lower" if high < 0 else "within"}
 
 
 def rate_summary(successes: int, n: int) -> dict:

@@ -69,7 +69,7 @@ from prefect.cache_policies import NO_CACHE
 from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
-from agentic_vla.stats import difference_interval, verdict, wilson_interval
+from agentic_vla.stats import gain_summary, wilson_interval
 from agentic_vla.policy.training import TrainConfig
 from flows.adapt import adapt_flow, training_init_states, training_states_record  # noqa: F401 (re-exported)
 from flows.adapt_config import AdaptRunConfig
@@ -228,9 +228,9 @@ def success_intervals(before: float | None, after: float, n: int) -> dict:
     out = {"success_after_ci95": list(wilson_interval(k_after, n))}
     if before is not None:
         k_before = round(before * n)
+        gain = gain_summary(k_after, n, k_before, n)
         out.update({"success_before_ci95": list(wilson_interval(k_before, n)), "gain": after - before,
-                    "gain_ci95": list(difference_interval(k_after, n, k_before, n)),
-                    "gain_verdict": verdict(k_after, n, k_before, n)})
+                    "gain_ci95": list(gain["ci95"]), "gain_verdict": gain["verdict"]})
     return out
 
 

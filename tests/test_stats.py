@@ -32,3 +32,11 @@ def test_bad_counts_are_refused():
     with pytest.raises(ValueError):
         wilson_interval(5, 4)
     assert rate_summary(5, 10)["ci95"][0] < 0.5 < rate_summary(5, 10)["ci95"][1]
+
+
+def test_gain_summary_carries_the_difference_its_interval_and_the_verdict():
+    from agentic_vla.stats import gain_summary
+
+    summary = gain_summary(56, 70, 48, 80)
+    assert summary["gain"] == pytest.approx(0.2)
+    assert summary["ci95"] == difference_interval(56, 70, 48, 80) and summary["verdict"] == "higher"

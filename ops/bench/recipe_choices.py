@@ -50,7 +50,7 @@ def main() -> None:
     import torch
 
     from agentic_vla.critics.exploration import ExplorationConfig
-    from agentic_vla.stats import difference_interval, rate_summary, verdict
+    from agentic_vla.stats import gain_summary, rate_summary
     from flows.adapt import adapt_flow
     from flows.adapt_config import AdaptRunConfig
     from ops.bench.common import BenchmarkRecord
@@ -78,9 +78,10 @@ def main() -> None:
             n = args.eval_episodes
             k0, k1 = round(result["success_before"] * n), round(result["success_after"] * n)
             metrics = json.loads((run_dir / "metrics.json").read_text())
+            gain = gain_summary(k1, n, k0, n)
             rows.append({"arm": arm, "seed": seed, "before": rate_summary(k0, n), "after": rate_summary(k1, n),
-                         "gain": (k1 - k0) / n, "gain_ci95": [round(v, 4) for v in difference_interval(k1, n, k0, n)],
-                         "verdict": verdict(k1, n, k0, n), "lge": result.get("lge"),
+                         "gain": (k1 - k0) / n, "gain_ci95": [round(v, 4) for v in gain["ci95"]],
+                         "verdict": gain["verdict"], "lge": result.get("lge"),
                          "training_success": [round(m["rollout/success_rate"], 3) for m in metrics],
                          "update_steps": [m["update/steps"] for m in metrics],
                          "wall_time_s": round(time.perf_counter() - start, 1), "run_dir": str(run_dir)})
