@@ -1,6 +1,10 @@
-"""Copy the benchmark tables from results/ into the README's Results section (generated, not typed).
+"""Render results/ into docs/results.md and the claims table into the README (generated, not typed).
 
     python -m ops.bench.render_readme
+
+docs/results.md gets the claims table and every benchmark table, each with the command that made it.
+The README gets only the claims table, between its CLAIMS markers, with a link per row to the table
+in docs/results.md and to the results file.
 """
 
 from __future__ import annotations
@@ -23,7 +27,8 @@ SECTIONS = [
     ("results/native_equivalence/native_equivalence", "Native control step: equivalence with robosuite's",
      "Each task's scripted expert on both control paths, and the reference episode replayed on the native one."),
     ("results/demo/demo_job", "Main job: pre-train, then adapt to a new task (`agentic-vla demo`)",
-     "The README's first command as a user runs it, timed per stage; success from the environment's own check."),
+     "The quick start's `agentic-vla demo` as a user runs it, timed per stage; success from the environment's "
+     "own check."),
     ("results/demo/demo_seeds", "Main job over seeds (`agentic-vla demo --seed N`)",
      "Success before and after on the new task's 50 fixed states, one run per seed, with 95% intervals."),
     ("results/recipe/rollout_temperature", "Rollout temperature against greedy decoding (the demo's base)",
@@ -68,7 +73,20 @@ SECTIONS = [
     ("results/suggestions/suggestions", "Suggestion following",
      "Share of the policy's next actions that move in a suggested direction, with and without the suggestion."),
 ]
-BEGIN, END = "<!-- RESULTS:BEGIN -->", "<!-- RESULTS:END -->"
+BEGIN, END = "<!-- CLAIMS:BEGIN -->", "<!-- CLAIMS:END -->"
+RESULTS_PAGE = Path("docs/results.md")
+README = Path("README.md")
+
+
+def anchor(heading: str) -> str:
+    """GitHub's anchor of a Markdown heading: lower case, punctuation dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.lower()).replace(" ", "-")
+
+
+def section_of(protocol: str) -> tuple[str, str]:
+    """(results file stem, heading in docs/results.md) of a benchmark protocol's table."""
+    stem = f"results/{protocol}/{protocol}"
+    return stem, next(heading for s, heading, _ in SECTIONS if s == stem)
 
 
 def claims_section(root: Path = Path(".")) -> str:
@@ -76,7 +94,7 @@ def claims_section(root: Path = Path(".")) -> str:
     from ops.bench.claims import claims_table
     from ops.bench.protocols.base import BACKENDS
 
-    return ("### The paper's claims against these measurements\n\n"
+    return ("## The paper's claims against these measurements\n\n"
             "Every number below comes from the embedded stand-ins, not the paper's models: "
             + "; ".join(f"{role.replace('_', ' ')}: {name}" for role, name in BACKENDS.items())
             + ". Success is always the environment's own check. The paper's policy is OpenVLA-OFT, with Llama-3 "
@@ -85,7 +103,21 @@ def claims_section(root: Path = Path(".")) -> str:
             "verdicts).\n\n" + claims_table(root))
 
 
+def readme_claims(root: Path = Path(".")) -> str:
+    """The claims table with a last column linking each row to its table and results file."""
+    from ops.bench.claims import CLAIMS, claims_table
+
+    lines = claims_table(root).splitlines()
+    lines[0] += " details |"
+    lines[1] += "---|"
+    for i, claim in enumerate(CLAIMS, start=2):
+        stem, heading = section_of(claim.protocol)
+        lines[i] += f" [table]({RESULTS_PAGE}#{anchor(heading)}), [data]({stem}.md) |"
+    return "\n".join(lines) + "\n"
+
+
 def render(root: Path = Path(".")) -> str:
+    """The body of docs/results.md: the claims section, then one section per results file."""
     parts = [claims_section(root)]
     for stem, heading, what in SECTIONS:
         md, js = root / f"{stem}.md", root / f"{stem}.json"
@@ -93,27 +125,39 @@ def render(root: Path = Path(".")) -> str:
             protocol = Path(stem).name
             how = (f": `agentic-vla bench {protocol} --profile quick` writes it" if protocol == Path(stem).parent.name
                    else "")
-            parts.append(f"### {heading}\n\nNot measured yet (`{stem}.json` is missing){how}.\n")
+            parts.append(f"## {heading}\n\nNot measured yet (`{stem}.json` is missing){how}.\n")
             continue
         meta = json.loads(js.read_text())
         body = re.sub(r"^<!--.*?-->\n", "", md.read_text(), flags=re.S)
-        body = re.sub(r"^#+ (.*)$", r"**\1**", body, flags=re.M)  # the README owns the heading levels
+        body = re.sub(r"^#+ (.*)$", r"**\1**", body, flags=re.M)  # the page owns the heading levels
         machine = meta.get("machine", {})
         parts.append(
-            f"### {heading}\n\n{what}\n\n{body.strip()}\n\n"
+            f"## {heading}\n\n{what}\n\n{body.strip()}\n\n"
             f"<sub>`{meta.get('command', '?')}`, {meta.get('started_utc', '?')}, wall time "
             f"{meta.get('wall_time_s', '?')} s{' (' + meta['resumed'] + ')' if meta.get('resumed') else ''}, "
             f"{machine.get('cores', '?')} cores ({machine.get('cpu', '?')}); "
-            f"source: `{js}`</sub>\n"
+            f"source: `{stem}.json`</sub>\n"
         )
     return "\n".join(parts)
 
 
+def results_page(root: Path = Path(".")) -> str:
+    """docs/results.md in full: a header, a list of the sections, then render()'s sections."""
+    headings = ["The paper's claims against these measurements"] + [heading for _, heading, _ in SECTIONS]
+    toc = "\n".join(f"- [{h}](#{anchor(h)})" for h in headings)
+    return ("<!-- generated by `python -m ops.bench.render_readme` from results/; do not edit -->\n"
+            "# Results\n\n"
+            "Generated from `results/` by `python -m ops.bench.render_readme`; each table names the command "
+            "that produced it. All numbers are from the embedded defaults on a 2-core CPU machine. "
+            "How the benchmarks run: [benchmarks.md](benchmarks.md).\n\n"
+            f"{toc}\n\n{render(root)}")
+
+
 def main() -> None:
-    readme = Path("README.md")
-    text = readme.read_text()
+    RESULTS_PAGE.write_text(results_page())
+    text = README.read_text()
     start, end = text.index(BEGIN) + len(BEGIN), text.index(END)
-    readme.write_text(text[:start] + "\n" + render() + "\n" + text[end:])
+    README.write_text(text[:start] + "\n" + readme_claims() + text[end:])
 
 
 if __name__ == "__main__":
