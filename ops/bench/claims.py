@@ -4,35 +4,48 @@
 
 One row per number the paper states (``ops.bench.paper_numbers``). The measured side is computed
 from the protocol's results JSON, never typed: a missing file reads "not measured yet" with the
-command that writes it. The verdict compares directions, not magnitudes, because the measurements
-here run on embedded stand-ins at reduced profiles and only the direction of an effect can carry
-over to the paper's setting:
+command that writes it.
 
-- a gain (points, a speed-up) is "reproduced" when its per-seed values are all on the paper's side
-  (> 0 points, > 1x), "not reproduced" when all are on the other side or zero, "mixed" otherwise;
-- cross-task transfer is "reproduced" when the full method's success exceeds direct transfer's;
+The verdict is read from 95% intervals, so that a difference the evaluation cannot resolve is said
+to be one:
+
+- a success gain (points) pools each arm's evaluation episodes over seeds and tasks (and, for a
+  mean over suites, over those suites) and takes Newcombe's interval of the difference of the two
+  pooled rates (``agentic_vla.stats``): "reproduced" when the interval lies on the paper's side of
+  zero, "not reproduced" when it lies on the other side, "within the intervals" when it holds zero.
+  The arms run on the same evaluation states, so treating them as independent samples makes the
+  interval wider than a paired one: a verdict it gives is conservative;
+- cross-task transfer is the same comparison of the full method against direct transfer;
+- the efficiency speed-up (binary's iterations to the target over the full method's) gets a
+  seeded bootstrap interval over runs when every run of both arms reached the target; a censored
+  arm gives a bound, judged by its side of 1x;
 - an ordering (ablation: the full method above each configuration missing one component;
-  controls: each component above its generic alternatives) is judged per comparison as a gain in
-  points, and is "reproduced" only when every comparison is. A comparison through the Experience
-  Memory is "undetermined" when no run of the EM arm warm-started: it then ran the same
-  computation as its EM-off twin, and the difference is run-to-run variation.
+  controls: each component above its generic alternatives) is judged per comparison as a gain, and
+  is "reproduced" only when every comparison is. A comparison through the Experience Memory is
+  "undetermined" when no run of the EM arm warm-started: it then ran the same computation as its
+  EM-off twin, and the difference is run-to-run variation.
+
+Measurements here run on embedded stand-ins at reduced profiles, so only the direction of an
+effect can carry over to the paper's setting; the magnitude is shown, not judged.
 """
 
 from __future__ import annotations
 
 import json
+import random
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from agentic_vla.stats import gain_summary
 from ops.bench.paper_numbers import paper_numbers
 
 
 @dataclass(frozen=True)
 class Measured:
     text: str  # what the table shows
-    verdict: str  # reproduced | not reproduced | mixed | not measured yet | undetermined
+    verdict: str  # reproduced | not reproduced | within the intervals | mixed | not measured yet | undetermined
 
 
 @dataclass(frozen=True)
@@ -40,68 +53,89 @@ class Claim:
     protocol: str
     statement: str
     paper: Callable[[dict], str]  # paper_numbers(protocol) -> the paper's side, so the two cannot drift
-    measure: Callable[[dict], Measured]  # results JSON ("results" payload) -> the measured side
+    # (results JSON's "results" payload, evaluation episodes per task and seed) -> the measured side
+    measure: Callable[[dict, int | None], Measured]
 
 
-def _gain_verdict(per_seed: list[float], neutral: float) -> str:
-    if not per_seed:
-        return "undetermined"
-    if all(v > neutral for v in per_seed):
-        return "reproduced"
-    if all(v <= neutral for v in per_seed):
-        return "not reproduced"
-    return "mixed"
+VERDICTS = {"higher": "reproduced", "lower": "not reproduced", "within": "within the intervals"}
 
 
-def _paired_points(rows: list[dict], suite: str | None, arm: str, base: str = "sft") -> list[float]:
-    """Per-seed success differences arm - base in points (seeds paired by position), for one suite
-    or, with ``suite=None``, averaged over the suites in ``rows``."""
-    by = {(r.get("suite"), r["arm"]): r["success"]["values"] for r in rows}
-    suites = sorted({r.get("suite") for r in rows}) if suite is None else [suite]
-    per_suite = []
-    for s in suites:
-        if (s, arm) not in by or (s, base) not in by:
-            continue
-        per_suite.append([100.0 * (a - b) for a, b in zip(by[(s, arm)], by[(s, base)]) if a is not None and b is not None])
-    if not per_suite:
-        return []
-    return [statistics.fmean(vals) for vals in zip(*per_suite)]
+def _counts(row: dict, episodes: int | None) -> tuple[int, int] | None:
+    """(successes, episodes) of one arm's row, pooled over its tasks and seeds; None without the
+    evaluation size. Rates are per task and seed, each over ``episodes`` evaluation episodes."""
+    if not episodes:
+        return None
+    tasks = row.get("tasks") or {}
+    per_task = [t.get("success", t) for t in tasks.values()] or [row["success"]]
+    rates = [v for t in per_task for v in t["values"] if v is not None]
+    if not rates:
+        return None
+    return sum(round(r * episodes) for r in rates), episodes * len(rates)
 
 
-def _points_measured(per_seed: list[float], where: str) -> Measured:
-    """Per-seed gains in points as the table shows them, judged against 0."""
-    if not per_seed:
+def _pool(counts: list[tuple[int, int] | None]) -> tuple[int, int] | None:
+    if not counts or any(c is None for c in counts):
+        return None
+    return sum(k for k, _ in counts), sum(n for _, n in counts)
+
+
+def _gain(better: tuple[int, int] | None, worse: tuple[int, int] | None) -> tuple[str, str]:
+    """("+x.x points [lo, hi]", verdict) of ``better``'s pooled rate over ``worse``'s."""
+    if better is None or worse is None:
+        return "n/a", "undetermined"
+    g = gain_summary(better[0], better[1], worse[0], worse[1])
+    low, high = g["ci95"]
+    text = (f"{100 * g['gain']:+.1f} points [{100 * low:+.1f}, {100 * high:+.1f}] "
+            f"({better[0]}/{better[1]} vs {worse[0]}/{worse[1]} episodes)")
+    return text, VERDICTS[g["verdict"]]
+
+
+def _seeds(row: dict) -> int:
+    return len([v for v in row["success"]["values"] if v is not None])
+
+
+def _suite_gain(results: dict, suites: list[str], episodes: int | None, where: str) -> Measured:
+    by = {(r.get("suite"), r["arm"]): r for r in results["rows"]}
+    pairs = [(by[(s, "full")], by[(s, "sft")]) for s in suites if (s, "full") in by and (s, "sft") in by]
+    if not pairs:
         return Measured("n/a", "undetermined")
-    mean = statistics.fmean(per_seed)
-    std = statistics.pstdev(per_seed) if len(per_seed) > 1 else 0.0
-    return Measured(f"{mean:+.1f} ± {std:.1f} points ({where}; {len(per_seed)} seed(s))", _gain_verdict(per_seed, 0.0))
+    text, verdict = _gain(_pool([_counts(f, episodes) for f, _ in pairs]),
+                          _pool([_counts(b, episodes) for _, b in pairs]))
+    return Measured(f"{text} ({where}; {_seeds(pairs[0][0])} seed(s))", verdict)
 
 
-def _main(results: dict) -> Measured:
+def _main(results: dict, episodes: int | None) -> Measured:
     if "libero_10" not in results.get("suites", []):
         return Measured("LIBERO-Long not in this run", "undetermined")
-    return _points_measured(_paired_points(results["rows"], "libero_10", "full"), "LIBERO-Long")
+    return _suite_gain(results, ["libero_10"], episodes, "LIBERO-Long")
 
 
-def _oneshot(results: dict) -> Measured:
+def _oneshot(results: dict, episodes: int | None) -> Measured:
     # The paper's +28.5 is over LIBERO suites: the extra robosuite suite is reported in the table
-    # but kept out of the claim's mean.
+    # but kept out of the claim. Pooling weights every suite equally (same tasks and episodes each).
     suites = [s for s in results.get("suites", []) if s.startswith("libero")]
-    gains = _paired_points([r for r in results["rows"] if r.get("suite") in suites], None, "full")
-    return _points_measured(gains, "mean over " + ", ".join(suites))
+    return _suite_gain(results, suites, episodes, "pooled over " + ", ".join(suites))
 
 
-def _cross_task(results: dict) -> Measured:
-    by = {r["arm"]: r["success"] for r in results["rows"]}
+def _cross_task(results: dict, episodes: int | None) -> Measured:
+    by = {r["arm"]: r for r in results["rows"]}
     direct, full = by.get("direct"), by.get("full")
-    if not direct or not full or direct["mean"] is None or full["mean"] is None:
+    if not direct or not full or direct["success"]["mean"] is None or full["success"]["mean"] is None:
         return Measured("n/a", "undetermined")
-    pairs = [(d, f) for d, f in zip(direct["values"], full["values"]) if d is not None and f is not None]
-    verdict = _gain_verdict([f - d for d, f in pairs], 0.0)
-    return Measured(f"{100 * direct['mean']:.1f}% -> {100 * full['mean']:.1f}% ({len(pairs)} seed(s))", verdict)
+    text, verdict = _gain(_counts(full, episodes), _counts(direct, episodes))
+    return Measured(f"{100 * direct['success']['mean']:.1f}% -> {100 * full['success']['mean']:.1f}%: {text} "
+                    f"({_seeds(full)} seed(s))", verdict)
 
 
-def _efficiency(results: dict) -> Measured:
+def bootstrap_ratio(binary: list[float], full: list[float], resamples: int = 10_000, seed: int = 0) -> tuple[float, float]:
+    """95% percentile interval of mean(binary) / mean(full), resampling the runs of each arm."""
+    rng = random.Random(seed)
+    ratios = sorted(statistics.fmean(rng.choices(binary, k=len(binary))) / statistics.fmean(rng.choices(full, k=len(full)))
+                    for _ in range(resamples))
+    return ratios[int(0.025 * resamples)], ratios[int(0.975 * resamples) - 1]
+
+
+def _efficiency(results: dict, episodes: int | None = None) -> Measured:
     rows = {r["arm"]: r for r in results["rows"]}
     full = rows.get("full")
     if full is None or full["ratio_vs_binary"]["value"] is None:
@@ -115,6 +149,12 @@ def _efficiency(results: dict) -> Measured:
     ratio = full["ratio_vs_binary"]
     bound = {"exact": "", "lower": " (lower bound: binary never reached the target)",
              "upper": " (upper bound: the full method never reached the target)"}.get(ratio["bound"], "")
+    binary = rows.get("binary", {}).get("iterations_to_target", {}).get("values", [])
+    full_runs = full.get("iterations_to_target", {}).get("values", [])
+    if ratio["bound"] == "exact" and len(binary) > 1 and len(full_runs) > 1 and None not in binary + full_runs:
+        low, high = bootstrap_ratio(binary, full_runs)
+        verdict = "reproduced" if low > 1.0 else "not reproduced" if high < 1.0 else "within the intervals"
+        return Measured(f"{ratio['value']:.2f}x [{low:.2f}, {high:.2f}] ({len(full_runs)} runs per arm)", verdict)
     faster = ratio["bound"] != "upper" and ratio["value"] > 1.0
     return Measured(f"{ratio['value']:.2f}x{bound}", "reproduced" if faster else "not reproduced")
 
@@ -125,25 +165,23 @@ def _verdict_of_all(verdicts: list[str]) -> str:
     return "mixed" if verdicts else "undetermined"
 
 
-def _ordering(comparisons: list[tuple[str, dict | None, dict | None, str | None]]) -> Measured:
+def _ordering(comparisons: list[tuple[str, dict | None, dict | None, str | None]], episodes: int | None) -> Measured:
     """(label, better row, worse row, why undetermined or None) -> one verdict over all of them."""
     parts, verdicts = [], []
     for label, better, worse, undetermined in comparisons:
         if better is None or worse is None:
             continue
-        per_seed = [100.0 * (a - b) for a, b in zip(better["success"]["values"], worse["success"]["values"])
-                    if a is not None and b is not None]
-        mean = f"{statistics.fmean(per_seed):+.1f}" if per_seed else "n/a"
-        verdict = "undetermined" if undetermined else _gain_verdict(per_seed, 0.0)
-        parts.append(f"{mean} points {label} ({undetermined or verdict})")
+        text, verdict = _gain(_counts(better, episodes), _counts(worse, episodes))
+        verdict = "undetermined" if undetermined else verdict
+        parts.append(f"{text.split(' (')[0]} {label} ({undetermined or verdict})")
         verdicts.append(verdict)
     if not parts:
         return Measured("n/a", "undetermined")
-    seeds = max(len(c[1]["success"]["values"]) for c in comparisons if c[1] is not None)
-    return Measured(f"{'; '.join(parts)}; {seeds} seed(s)", _verdict_of_all(verdicts))
+    seeds = max(_seeds(c[1]) for c in comparisons if c[1] is not None)
+    return Measured(f"{'; '.join(parts)}; {seeds} seed(s), {episodes} episodes per task", _verdict_of_all(verdicts))
 
 
-def _ablation(results: dict) -> Measured:
+def _ablation(results: dict, episodes: int | None) -> Measured:
     def row(ars: bool, lge: bool, em: bool) -> dict | None:  # by the components on, not the row's label
         return next((r for r in results["rows"] if (r["ars"], r["lge"], r["em"]) == (ars, lge, em)), None)
 
@@ -153,7 +191,7 @@ def _ablation(results: dict) -> Measured:
              if warm and warm["warm"] == 0 else None)
     return _ordering([("vs full - ARS", full, row(False, True, True), None),
                       ("vs full - LGE", full, row(True, False, True), None),
-                      ("vs full - EM", full, row(True, True, False), no_em)])
+                      ("vs full - EM", full, row(True, True, False), no_em)], episodes)
 
 
 def single_entry_seeded_memory(results: dict) -> int | None:
@@ -165,7 +203,7 @@ def single_entry_seeded_memory(results: dict) -> int | None:
     return max(sizes) if sizes and max(sizes) <= 1 else None
 
 
-def _controls(results: dict) -> Measured:
+def _controls(results: dict, episodes: int | None) -> Measured:
     by_group: dict[str, dict[str, dict]] = {}
     for r in results["rows"]:
         by_group.setdefault(r["group"], {})[r["arm"]] = r
@@ -181,7 +219,7 @@ def _controls(results: dict) -> Measured:
                     "from the same weights")
         comparisons += [(f"{reference['arm']} vs {name}", reference, row, cold)
                         for name, row in arms.items() if row is not reference]
-    return _ordering(comparisons)
+    return _ordering(comparisons, episodes)
 
 
 CLAIMS = (
@@ -207,11 +245,18 @@ def measured(claim: Claim, root: Path = Path(".")) -> tuple[Measured, dict | Non
         return Measured(f"not measured yet: `agentic-vla bench {claim.protocol} --profile quick` writes it",
                         "not measured yet"), None
     data = json.loads(path.read_text())
-    return claim.measure(data["results"]), data
+    return judge(claim, data), data
+
+
+def judge(claim: Claim, data: dict) -> Measured:
+    """The measured side of ``claim`` from a protocol's whole results file."""
+    results = data["results"]
+    episodes = results.get("eval_episodes_per_task") or (data.get("profile") or {}).get("eval_episodes")
+    return claim.measure(results, episodes)
 
 
 def claims_table(root: Path = Path(".")) -> str:
-    lines = ["| claim | paper | this project (embedded stand-ins) | direction | profile |", "|---|---|---|---|---|"]
+    lines = ["| claim | paper | this project (embedded stand-ins) | verdict (95% intervals) | profile |", "|---|---|---|---|---|"]
     for claim in CLAIMS:
         result, data = measured(claim, root)
         profile = data["profile"]["name"] if data else "-"

@@ -174,9 +174,10 @@ def test_protocol_smoke_writes_every_readme_field(prefect_harness, make_ctx, pro
     payload = module.run(ctx)
     data = json.loads((ctx.out_dir / f"{protocol}.json").read_text())
     assert missing_readme_fields(protocol, data) == []
-    from ops.bench.claims import CLAIMS  # the claims table reads the same file
+    from ops.bench.claims import CLAIMS, judge  # the claims table reads the same file
     for claim in (c for c in CLAIMS if c.protocol == protocol):
-        assert claim.measure(data["results"]).verdict in ("reproduced", "not reproduced", "mixed", "undetermined")
+        assert judge(claim, data).verdict in ("reproduced", "not reproduced", "within the intervals", "mixed",
+                                              "undetermined")
     if protocol == "suggestions":  # the recipe that works (docs/lge.md) is measured next to the two that do not
         assert [r["variant"] for r in data["results"]["rows"][::5]] == ["plain", "relabel", "recipe"]
     if protocol == "controls":  # exploration "none" has reward "ars"'s settings, so it is that run, not a second one
