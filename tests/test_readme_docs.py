@@ -56,9 +56,10 @@ def test_readme_claims_link_each_row_to_its_table_and_data(tmp_path):
 
 def test_generated_files_are_up_to_date():
     """docs/results.md and the README's claims table are the renderer's output for results/ as committed."""
-    assert (ROOT / "docs/results.md").read_text() == results_page(ROOT)
+    stale = "stale: run `python -m ops.bench.render_readme` after changing results/ or ops/bench/claims.py"
+    assert (ROOT / "docs/results.md").read_text() == results_page(ROOT), stale
     text = README.read_text()
-    assert text[text.index(BEGIN) + len(BEGIN):text.index(END)] == "\n" + readme_claims(ROOT)
+    assert text[text.index(BEGIN) + len(BEGIN):text.index(END)] == "\n" + readme_claims(ROOT), stale
 
 
 def _anchors(page: Path) -> set[str]:

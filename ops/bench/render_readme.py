@@ -99,8 +99,8 @@ def claims_section(root: Path = Path(".")) -> str:
             + "; ".join(f"{role.replace('_', ' ')}: {name}" for role, name in BACKENDS.items())
             + ". Success is always the environment's own check. The paper's policy is OpenVLA-OFT, with Llama-3 "
             "decomposing, VLAC scoring progress and Qwen3-VL suggesting corrections, at full scale; here the profiles "
-            "are cut (each results file lists its cuts), so only the direction of an effect is compared (`ops/bench/claims.py` defines the "
-            "verdicts).\n\n" + claims_table(root))
+            "are cut (each results file lists its cuts), so magnitudes are not comparable; `ops/bench/claims.py` "
+            "defines the verdicts.\n\n" + claims_table(root))
 
 
 def readme_claims(root: Path = Path(".")) -> str:
