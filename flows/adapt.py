@@ -50,6 +50,8 @@ from agentic_vla.envs import get_task
 from agentic_vla.envs.libero_tasks import SAMPLED_STATE_OFFSET
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import load_policy
+from agentic_vla.rl.capability import CapabilityTracker
+from agentic_vla.rl.update import make_optimizer
 from agentic_vla.rollout import Episode, EpisodeRequest, RolloutEngine
 from flows.adapt_config import AdaptRunConfig
 from flows.run_folder import fsync_dir, prepare_run_dir, write_durably
@@ -61,8 +63,8 @@ from tasks.intrinsic import CHECKPOINT_FILE as INTRINSIC_FILE
 from tasks.intrinsic import intrinsic_config, intrinsic_rewards_task, load_intrinsic
 from tasks.memorize import memorize_policy_task
 from tasks.retrieve import retrieve_warm_start_task
-from tasks.reward import CapabilityTracker, compute_rewards_task, plot_capability_curves, update_capabilities_task
-from tasks.update import grpo_update_task, make_optimizer
+from tasks.reward import compute_rewards_task, plot_capability_curves, update_capabilities_task
+from tasks.update import grpo_update_task
 
 logger = logging.getLogger("flows.adapt")
 # LIBERO training seeds: SAMPLED_STATE_OFFSET onwards, this many (a draw rarely repeats one).

@@ -69,6 +69,8 @@ from prefect.cache_policies import NO_CACHE
 from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
+from agentic_vla.rl.rewards import RewardConfig
+from agentic_vla.rl.update import GRPOConfig
 from agentic_vla.stats import gain_summary, wilson_interval
 from agentic_vla.policy.training import TrainConfig
 from flows.adapt import adapt_flow, training_init_states, training_states_record  # noqa: F401 (re-exported)
@@ -77,8 +79,6 @@ from flows.config import SFTRunConfig, default_run_dir
 from flows.sft import sft_flow
 from tasks.artifacts import publish_markdown
 from tasks.evaluate import evaluation_init_states
-from tasks.reward import RewardConfig
-from tasks.update import GRPOConfig
 
 PRETRAIN_TASKS = [f"libero_object/{i}" for i in (0, 1, 2, 3, 5, 6, 7, 8, 9)]
 NEW_TASK = "libero_object/4"

@@ -10,6 +10,8 @@ episode the decision belongs to:
                (Schulman's k3 estimator: unbiased, always >= 0)
     loss     = L_clip + kl_coef * KL_ref
 
+(l_t: ``clipped_surrogate``; the k3 term: ``k3_kl``; w_t: ``episode_weights``; ``GRPOLoss`` puts them together.)
+
 The clip is asymmetric (0.2 below, 0.28 above, as SimpleVLA-RL): a larger upper bound lets the
 probability of good but unlikely tokens grow faster, which keeps exploration alive.
 
@@ -65,6 +67,26 @@ def episode_weights(episode_ids: torch.Tensor, tokens: torch.Tensor) -> torch.Te
     return (1.0 / totals.clamp_min(1.0))[episode_ids].float()
 
 
+def clipped_surrogate(ratio: torch.Tensor, advantages: torch.Tensor, clip_low: float,
+                      clip_high: float) -> torch.Tensor:
+    """PPO's clipped surrogate per token, to be minimised:
+
+        l_t = max(-A * ratio_t, -A * clip(ratio_t, 1 - clip_low, 1 + clip_high))
+
+    ``ratio`` (B, ...) = pi_theta / pi_old per token, ``advantages`` (B,) A of the row's episode."""
+    adv = advantages.reshape(-1, *([1] * (ratio.dim() - 1)))
+    pg_loss1 = -adv * ratio
+    pg_loss2 = -adv * torch.clamp(ratio, 1.0 - clip_low, 1.0 + clip_high)
+    return torch.max(pg_loss1, pg_loss2)
+
+
+def k3_kl(log_ref_ratio: torch.Tensor) -> torch.Tensor:
+    """Schulman's k3 estimate of KL(pi_theta || pi_ref) per token, with x = log pi_ref - log pi_theta:
+
+        k3 = exp(x) - x - 1    (unbiased, always >= 0)"""
+    return log_ref_ratio.exp() - log_ref_ratio - 1.0
+
+
 def adv_token_net(advantages: torch.Tensor, tokens: torch.Tensor) -> float:
     """sum_t A_t / sum_t |A_t| over every executed token (rows' advantages repeated by ``tokens``,
     the executed tokens per row): 0 when positive and negative advantage carry equal token mass,
@@ -97,19 +119,15 @@ class GRPOLoss(nn.Module):
                 weights: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
         if mask.dim() == log_probs.dim() - 1:
             mask = mask.unsqueeze(-1).expand_as(log_probs)
-        adv = advantages.reshape(-1, *([1] * (log_probs.dim() - 1)))
-
         logratio = log_probs - old_log_probs
         ratio = logratio.exp()
-        pg_loss1 = -adv * ratio
-        pg_loss2 = -adv * torch.clamp(ratio, 1.0 - self.clip_low, 1.0 + self.clip_high)
-        policy_loss = masked_mean(torch.max(pg_loss1, pg_loss2), mask, weights)
+        policy_loss = masked_mean(clipped_surrogate(ratio, advantages, self.clip_low, self.clip_high), mask, weights)
         loss = policy_loss
 
         metrics = {}
         if ref_log_probs is not None:
             log_ref_ratio = ref_log_probs - log_probs
-            kl_ref = masked_mean(log_ref_ratio.exp() - log_ref_ratio - 1.0, mask, weights)
+            kl_ref = masked_mean(k3_kl(log_ref_ratio), mask, weights)
             loss = loss + self.kl_coef * kl_ref
             metrics["losses/kl_ref"] = kl_ref.item()
         with torch.no_grad():

@@ -58,7 +58,8 @@ def main() -> None:
     args = parser.parse_args()
 
     from ops.prefect_server import stop_server
-    from tasks.reward import CapabilityTracker, plot_capability_curves
+    from agentic_vla.rl.capability import CapabilityTracker
+    from tasks.reward import plot_capability_curves
 
     work = Path(args.work_dir)
     run = work / "adapt"

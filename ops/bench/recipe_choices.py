@@ -54,8 +54,8 @@ def main() -> None:
     from flows.adapt import adapt_flow
     from flows.adapt_config import AdaptRunConfig
     from ops.bench.common import BenchmarkRecord
-    from tasks.reward import RewardConfig
-    from tasks.update import GRPOConfig
+    from agentic_vla.rl.rewards import RewardConfig
+    from agentic_vla.rl.update import GRPOConfig
 
     torch.set_num_threads(1)
     record = BenchmarkRecord("recipe_choices", notes="embedded stand-ins: TinyVLA (not OpenVLA-OFT), rule decomposer, "

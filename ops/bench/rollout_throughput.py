@@ -164,8 +164,8 @@ def small_adapt_config(base: str, run_dir: Path, iterations: int, task: str = "r
                        group_size: int = 4, eval_episodes: int = 2, control: str = "native"):
     """The small adapt run both benchmarks (this one and orchestration_overhead) time."""
     from flows.adapt_config import AdaptRunConfig
-    from tasks.reward import RewardConfig
-    from tasks.update import GRPOConfig
+    from agentic_vla.rl.rewards import RewardConfig
+    from agentic_vla.rl.update import GRPOConfig
 
     return AdaptRunConfig(task=task, base_checkpoint=base, run_dir=str(run_dir), memory=str(run_dir / "memory"),
                           iterations=iterations, grpo=GRPOConfig(group_size=group_size, batch_size=batch_size,

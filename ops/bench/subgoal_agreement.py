@@ -50,9 +50,9 @@ import numpy as np
 
 from agentic_vla.critics import CriticContext, ProgressMonitor, ProgressTrace, StateProgressCritic
 from agentic_vla.decomposers import RuleBasedDecomposer
+from agentic_vla.rl.rewards import RewardConfig, subgoal_achieved
 from agentic_vla.subgoals import SubGoal
 from ops.bench.common import BenchmarkRecord, select_expert_tasks
-from tasks.reward import RewardConfig, subgoal_achieved
 
 SUITES = ("robosuite", "libero_spatial", "libero_object", "libero_goal", "libero_10")
 PREMATURE_MARGIN = 16  # env steps: one progress-check interval (paper, Table 8)

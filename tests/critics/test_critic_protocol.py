@@ -90,7 +90,8 @@ def test_monitor_checks_at_reset_every_interval_and_at_the_end():
 
 
 def test_reported_success_is_checked_off_schedule_and_credits_every_subgoal():
-    from tasks.reward import CapabilityTracker, RewardConfig, compute_rewards
+    from agentic_vla.rl.capability import CapabilityTracker
+    from agentic_vla.rl.rewards import RewardConfig, compute_rewards
 
     critic = CountingCritic(rate=0.01)  # 0.21 at step 21: far below the achievement threshold
     monitor = ProgressMonitor(critic, SUBGOALS, check_interval=16)

@@ -168,7 +168,7 @@ def test_explore_rollouts_divides_by_the_runs_subgoals_and_by_one_for_the_binary
 # ---------------------------------------------------------------------- the adapt flow
 def tiny_adapt(base: str, tmp_path, **overrides):
     from flows.adapt_config import AdaptRunConfig
-    from tasks.update import GRPOConfig
+    from agentic_vla.rl.update import GRPOConfig
 
     settings = dict(task=TASK, base_checkpoint=base, run_dir=str(tmp_path / "run"), memory=str(tmp_path / "memory"),
                     iterations=1, grpo=GRPOConfig(group_size=2, batch_size=4, epochs=1), eval_episodes=1,

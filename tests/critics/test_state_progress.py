@@ -9,7 +9,8 @@ from agentic_vla.critics import CriticContext, ProgressMonitor, StateProgressCri
 from agentic_vla.envs import make_env
 from agentic_vla.envs.base import NOOP_ACTION
 from agentic_vla.subgoals import SubGoal
-from tasks.reward import CapabilityTracker, RewardConfig, compute_rewards
+from agentic_vla.rl.capability import CapabilityTracker
+from agentic_vla.rl.rewards import RewardConfig, compute_rewards
 
 REACH = SubGoal("reach the cube", "reach", "cube")
 GRASP = SubGoal("grasp the cube", "grasp", "cube")

@@ -9,9 +9,9 @@ import pytest
 from agentic_vla.cli.adapt_cmd import critic_option
 from agentic_vla.critics import CriticConfig
 from agentic_vla.errors import ConfigError
+from agentic_vla.rl.rewards import RewardConfig, fixed_schedule_weights
+from agentic_vla.rl.update import GRPOConfig
 from flows.adapt_config import AdaptRunConfig
-from tasks.reward import RewardConfig, fixed_schedule_weights
-from tasks.update import GRPOConfig
 
 TASK = "robosuite/lift"
 

@@ -98,8 +98,8 @@ def test_adapt_evaluates_on_the_loops_engine(prefect_harness, base_checkpoint, t
     """One engine for the whole flow (before, loop, after) on LIBERO; training on sampled placements."""
     from flows.adapt import adapt_flow
     from flows.adapt_config import AdaptRunConfig
-    from tasks.reward import RewardConfig
-    from tasks.update import GRPOConfig
+    from agentic_vla.rl.rewards import RewardConfig
+    from agentic_vla.rl.update import GRPOConfig
 
     built = []
     original = RolloutEngine.__init__

@@ -9,9 +9,9 @@ import pytest
 
 from agentic_vla.errors import ConfigError
 from agentic_vla.critics.exploration import ExplorationConfig
+from agentic_vla.rl.rewards import RewardConfig
+from agentic_vla.rl.update import GRPOConfig
 from flows.adapt_config import AdaptRunConfig
-from tasks.reward import RewardConfig
-from tasks.update import GRPOConfig
 
 TASK = "robosuite/lift"
 
@@ -137,8 +137,8 @@ def test_checkpoints_round_trip_the_optimizer_state(base_checkpoint, tmp_path):
     from agentic_vla.policy import load_policy
     from flows.adapt import LoopState, latest_checkpoint, load_optimizer, save_checkpoint
     from tasks.decompose import decompose_instruction
-    from tasks.reward import CapabilityTracker
-    from tasks.update import make_optimizer
+    from agentic_vla.rl.capability import CapabilityTracker
+    from agentic_vla.rl.update import make_optimizer
 
     policy, grpo = load_policy(base_checkpoint), GRPOConfig(group_size=2, batch_size=4)
     optimizer = make_optimizer(policy, grpo)

@@ -12,8 +12,8 @@ import pytest
 
 from agentic_vla.cli import main
 from agentic_vla.errors import ConfigError
+from agentic_vla.rl.update import GRPOConfig
 from flows.adapt_config import AdaptRunConfig
-from tasks.update import GRPOConfig
 
 TASK = "robosuite/lift"
 
@@ -30,7 +30,7 @@ def checkpoints(base: str, run_dir: Path, count: int) -> None:
     from agentic_vla.policy import load_policy
     from flows.adapt import LoopState, save_checkpoint
     from tasks.decompose import decompose_instruction
-    from tasks.reward import CapabilityTracker
+    from agentic_vla.rl.capability import CapabilityTracker
 
     policy = load_policy(base)
     for i in range(count):

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from agentic_vla.rl.rewards import RewardConfig
+from agentic_vla.rl.update import GRPOConfig
 from flows.adapt_config import AdaptRunConfig
-from tasks.reward import RewardConfig
-from tasks.update import GRPOConfig
 
 SECRET = "sk-adapt-secret-0123456789-DoNotLeak"
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from agentic_vla.critics.exploration import ExplorationConfig, Suggestion
+from agentic_vla.rl.update import GRPOConfig
 from flows.adapt_config import AdaptRunConfig
-from tasks.update import GRPOConfig
 
 TASK = "robosuite/lift"
 
@@ -41,7 +41,7 @@ def tiny_config(base: str, tmp_path, **overrides) -> AdaptRunConfig:
 def requests_for(config: AdaptRunConfig):
     from flows.adapt import group_requests, iteration_seed
     from tasks.decompose import decompose_instruction
-    from tasks.reward import CapabilityTracker
+    from agentic_vla.rl.capability import CapabilityTracker
 
     tracker = CapabilityTracker(decompose_instruction(config.instruction))
     return group_requests(config, tracker, 0, iteration_seed(config.seed, 0))

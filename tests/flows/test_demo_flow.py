@@ -90,7 +90,7 @@ def test_training_states_follow_the_adapt_flows_draw(tmp_path):
     from agentic_vla.policy import TinyVLAConfig, make_policy
     from flows.adapt import group_requests, iteration_seed
     from agentic_vla.subgoals import SubGoal
-    from tasks.reward import CapabilityTracker
+    from agentic_vla.rl.capability import CapabilityTracker
 
     make_policy(TinyVLAConfig()).save(tmp_path / "policy")
     config = DemoConfig(run_dir=str(tmp_path), iterations=3).adapt_config(str(tmp_path / "policy"))

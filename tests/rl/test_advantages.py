@@ -5,7 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from agentic_vla.rl import group_advantages
+from agentic_vla.rl import group_advantages, normalise_group
+
+
+def test_normalise_group_divides_by_the_floored_std():
+    r = np.array([1.0, 0.0, 0.0, 1.0])  # mean 0.5
+    # A = (R - mean) / (max(std, floor) + eps): std 0.5 above a 0.1 floor, a 2.0 floor wins over it.
+    np.testing.assert_allclose(normalise_group(r, 0.5, eps=0.0, std_floor=0.1), [1.0, -1.0, -1.0, 1.0])
+    np.testing.assert_allclose(normalise_group(r, 0.5, eps=0.0, std_floor=2.0), [0.25, -0.25, -0.25, 0.25])
+    np.testing.assert_allclose(normalise_group(r, 0.5, eps=0.5), [0.5, -0.5, -0.5, 0.5])
 
 
 def test_advantages_are_normalised_within_each_group_and_flat_groups_are_dropped():

@@ -1,12 +1,12 @@
 """End to end: a few GRPO iterations on a one-step contextual bandit make the sampled policy
 succeed far more often. Rollouts are the policy's own ``act``; rewards, groups, the success-rate
 filter, advantages, the clipped loss and the optimizer steps are the project's
-(``tasks.update.grpo_update``); only the environment is built here."""
+(``agentic_vla.rl.update.grpo_update``); only the environment is built here."""
 
 import numpy as np
 import torch
 
-from tasks.update import GRPOConfig, grpo_update, make_optimizer
+from agentic_vla.rl.update import GRPOConfig, grpo_update, make_optimizer
 
 from grpo_helpers import observation, recorded_episode, sample, tiny_policy
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from agentic_vla.rl import group_advantages
-from tasks.update import GRPOConfig, grpo_update
+from agentic_vla.rl.update import GRPOConfig, grpo_update
 
 from grpo_helpers import observation, recorded_episode, sample, tiny_policy
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from agentic_vla.errors import ConfigError
-from agentic_vla.rl import GRPOLoss
+from agentic_vla.rl import GRPOLoss, clipped_surrogate, k3_kl
 
 # Two decisions (advantages +1 and -2), a chunk of 4 positions, 1 action dim. Old log-probs are 0,
 # so the ratios are exp(new). The 4th position did not execute (masked) and has a ratio of 10 that
@@ -26,6 +26,20 @@ def _inputs():
 def _hand_term(ratio: float, adv: float) -> float:
     clipped = min(max(ratio, 1 - CLIP_LOW), 1 + CLIP_HIGH)
     return max(-adv * ratio, -adv * clipped)
+
+
+def test_clipped_surrogate_per_token_matches_a_hand_computation():
+    # l = max(-A r, -A clip(r, 0.8, 1.28)); A = +1: r 1.5 -> -1.28 (clipped), 0.5 -> -0.5, 1.1 -> -1.1;
+    # A = -2: r 1.5 -> 3.0, 0.5 -> 1.6 (clipped), 1.1 -> 2.2.
+    ratio = torch.tensor([RATIOS[:3], RATIOS[:3]])
+    out = clipped_surrogate(ratio, torch.tensor(ADVANTAGES), CLIP_LOW, CLIP_HIGH)
+    torch.testing.assert_close(out, torch.tensor([[-1.28, -0.5, -1.1], [3.0, 1.6, 2.2]]))
+
+
+def test_k3_kl_matches_its_formula_and_is_zero_at_equal_policies():
+    # x = log 2: e^x - x - 1 = 1 - ln 2; x = 0: 0.
+    out = k3_kl(torch.tensor([math.log(2.0), 0.0, -1.0], dtype=torch.float64))
+    torch.testing.assert_close(out, torch.tensor([1 - math.log(2.0), 0.0, math.exp(-1.0)], dtype=torch.float64))
 
 
 def test_policy_loss_clipfrac_and_approx_kl_match_a_hand_computation():

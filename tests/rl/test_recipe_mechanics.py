@@ -14,10 +14,11 @@ import torch
 from agentic_vla.critics import ProgressTrace
 from agentic_vla.errors import ConfigError
 from agentic_vla.rl import GRPOLoss, adv_token_net, episode_weights, group_advantages, minibatches
+from agentic_vla.rl.capability import CapabilityTracker
+from agentic_vla.rl.rewards import REWARD_KINDS, RewardConfig, ars_reward, compute_rewards
+from agentic_vla.rl.update import GRPOConfig, grpo_update
 from agentic_vla.rollout import Decision, Episode, EpisodeRequest
 from agentic_vla.subgoals import SubGoal
-from tasks.reward import REWARD_KINDS, CapabilityTracker, RewardConfig, ars_reward, compute_rewards
-from tasks.update import GRPOConfig, grpo_update
 
 from grpo_helpers import INSTRUCTION, OBJECTS, observation, sample, tiny_policy
 

@@ -11,8 +11,9 @@ import torch
 from agentic_vla.envs import EnvConfig
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import TinyVLAConfig, TinyVLAPolicy
+from agentic_vla.rl.update import GRPOConfig, build_update_batch, grpo_update
 from agentic_vla.rollout import Decision, Episode, EpisodeRequest, RolloutEngine
-from tasks.update import GRPOConfig, build_update_batch, grpo_update, grpo_update_task
+from tasks.update import grpo_update_task
 
 GROUP, GROUPS = 4, 2
 CONFIG = GRPOConfig(group_size=GROUP, batch_size=GROUP * GROUPS, minibatch_size=8, epochs=2)

@@ -1,5 +1,5 @@
 """The direction of a GRPO update: on a fixed batch, the real update (advantages, clipped loss,
-AdamW step in ``tasks.update.grpo_update``) makes positive-advantage tokens more likely and
+AdamW step in ``agentic_vla.rl.update.grpo_update``) makes positive-advantage tokens more likely and
 negative-advantage tokens less likely. Any sign turned around in that chain (advantage, ratio,
 objective, what the update hands to the loss) reverses both."""
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from tasks.update import GRPOConfig, grpo_update
+from agentic_vla.rl.update import GRPOConfig, grpo_update
 
 from grpo_helpers import inputs, observation, recorded_episode, sample, tiny_policy
 

@@ -455,8 +455,8 @@ def _result_settings(config: dict) -> dict:
 
 def _adapt_config(ctx: BenchContext, arm: str, task: str, base: str, seed: int, overrides: dict):
     from flows.adapt_config import AdaptRunConfig
-    from tasks.reward import RewardConfig
-    from tasks.update import GRPOConfig
+    from agentic_vla.rl.rewards import RewardConfig
+    from agentic_vla.rl.update import GRPOConfig
 
     profile = ctx.profile
     known = {f.name for f in dataclasses.fields(AdaptRunConfig)}

@@ -1,6 +1,4 @@
-"""ARS rewards, baselines and capability estimates on fixed, hand-computed numbers."""
-
-import json
+"""ARS rewards and their baselines (agentic_vla.rl.rewards) on fixed, hand-computed numbers."""
 
 import numpy as np
 import pytest
@@ -8,19 +6,20 @@ import pytest
 from agentic_vla.critics import ProgressTrace
 from agentic_vla.errors import ConfigError
 from agentic_vla.subgoals import SubGoal
-from tasks.reward import (
-    CapabilityTracker,
+from agentic_vla.rl.capability import CapabilityTracker
+from agentic_vla.rl.rewards import (
     RewardConfig,
     ars_reward,
     binary_reward,
     compute_rewards,
-    plot_capability_curves,
     progress_deltas,
     progress_reward,
     subgoal_achieved,
     uniform_weights,
     update_capabilities,
+    with_success_term,
 )
+from tasks.reward import plot_capability_curves
 
 SUBGOALS = (SubGoal("reach the cube", "reach", "cube"), SubGoal("grasp the cube", "grasp", "cube"))
 
@@ -43,6 +42,12 @@ def test_rewards_on_fixed_deltas():
         ars_reward(deltas, weights[:2])
 
 
+def test_the_success_term_adds_coef_times_success_to_the_dense_reward():
+    # R = coef * success + R_dense: 2 * 1 + 0.3 and 2 * 0 + 0.7; coef 0 is the dense reward alone.
+    np.testing.assert_allclose(with_success_term([0.3, 0.7], [True, False], 2.0), [2.3, 0.7])
+    np.testing.assert_allclose(with_success_term([0.3, 0.7], [True, False], 0.0), [0.3, 0.7])
+
+
 def test_delta_is_the_peak_gain_and_achievement_is_read_at_milestones():
     config = RewardConfig()
     # Sub-goal 0 peaks at 0.95 at step 32 (between milestones) and falls back; sub-goal 1 holds 0.9 at 64.
@@ -51,28 +56,6 @@ def test_delta_is_the_peak_gain_and_achievement_is_read_at_milestones():
     assert subgoal_achieved(trace, config).tolist() == [False, True]
     # The final state always counts, and step 0 never does (a sub-goal done at reset is not an achievement).
     assert subgoal_achieved(_trace([0, 16, 20], [[1.0, 0.0], [0.0, 0.0], [0.0, 0.92]]), config).tolist() == [False, True]
-
-
-def test_capability_ema_and_weights_over_a_sequence_of_successes():
-    tracker = CapabilityTracker(SUBGOALS, alpha=0.9)
-    np.testing.assert_allclose(tracker.weights, [1.0, 1.0])
-    # Iteration 1: 4 trajectories; sub-goal 0 achieved by all, sub-goal 1 by one.
-    tracker.update(np.array([[1, 1], [1, 0], [1, 0], [1, 0]], dtype=bool))
-    np.testing.assert_allclose(tracker.capabilities, [0.1, 0.025])
-    np.testing.assert_allclose(tracker.weights, [0.9, 0.975])
-    tracker.update(np.array([1.0, 0.5]))  # rates directly: 0.9 * 0.1 + 0.1, 0.9 * 0.025 + 0.05
-    np.testing.assert_allclose(tracker.capabilities, [0.19, 0.0725])
-    tracker.update(np.array([0.0, 0.0]))
-    np.testing.assert_allclose(tracker.capabilities, [0.171, 0.06525])
-    np.testing.assert_allclose(tracker.weights, [0.829, 0.93475])
-    assert [h["iteration"] for h in tracker.history] == [1, 2, 3]
-    assert tracker.history[0]["success_rate"] == [1.0, 0.25]
-
-    restored = CapabilityTracker.from_state_dict(json.loads(json.dumps(tracker.state_dict())))
-    np.testing.assert_allclose(restored.capabilities, tracker.capabilities)
-    assert restored.subgoals == SUBGOALS and restored.history == tracker.history
-    with pytest.raises(ValueError, match="sub-goals"):
-        tracker.update(np.array([1.0, 0.0, 1.0]))
 
 
 def test_compute_rewards_for_every_kind_and_the_capability_update(tmp_path):

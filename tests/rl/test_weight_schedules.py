@@ -6,15 +6,15 @@ import pytest
 from agentic_vla.critics import ProgressTrace
 from agentic_vla.errors import ConfigError
 from agentic_vla.subgoals import SubGoal
-from tasks.reward import (
-    CapabilityTracker,
+from agentic_vla.rl.capability import CapabilityTracker
+from agentic_vla.rl.rewards import (
     RewardConfig,
     compute_rewards,
     fixed_schedule_weights,
     learning_progress_weights,
-    plot_capability_curves,
     update_capabilities,
 )
+from tasks.reward import plot_capability_curves
 
 THREE = (SubGoal("reach the cube", "reach", "cube"), SubGoal("grasp the cube", "grasp", "cube"),
          SubGoal("lift the cube", "lift", "cube"))

@@ -6,8 +6,9 @@ import numpy as np
 
 from agentic_vla.critics import ProgressTrace
 from agentic_vla.rl import group_advantages
+from agentic_vla.rl.capability import CapabilityTracker
+from agentic_vla.rl.rewards import RewardConfig, compute_rewards, update_capabilities
 from agentic_vla.subgoals import SubGoal
-from tasks.reward import CapabilityTracker, RewardConfig, compute_rewards, update_capabilities
 
 SUBGOALS = (SubGoal("reach the cube", "reach", "cube"), SubGoal("grasp the cube", "grasp", "cube"))
 ARS = RewardConfig("ars")
