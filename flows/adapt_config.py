@@ -27,9 +27,9 @@ from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.decomposers import DecomposerConfig
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
+from agentic_vla.rl.rewards import RewardConfig
+from agentic_vla.rl.update import GRPOConfig
 from flows.config import default_run_dir
-from tasks.reward import RewardConfig
-from tasks.update import GRPOConfig
 
 RETRIEVALS = ("similarity", "random")
 TRAIN_STATES = ("sampled", "all", "held_out")

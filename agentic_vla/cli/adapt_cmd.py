@@ -95,8 +95,8 @@ def config_from_args(args):
     from agentic_vla.decomposers import DecomposerConfig
     from agentic_vla.rollout import default_workers
     from flows.adapt_config import AdaptRunConfig
-    from tasks.reward import RewardConfig
-    from tasks.update import GRPOConfig
+    from agentic_vla.rl.rewards import RewardConfig
+    from agentic_vla.rl.update import GRPOConfig
 
     kwargs = {"run_dir": args.run_dir} if args.run_dir else {}
     if args.no_lge:
