@@ -73,13 +73,11 @@ def _mat_to_quat_xyzw(m: np.ndarray) -> np.ndarray:
 def _quat_mul_xyzw_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The Hamilton product a * b[i] of xyzw quaternions for every row of ``b`` (n, 4)."""
     ax, ay, az, aw = a
-    bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=1)
+    left = np.array([[aw, -az, ay, ax],  # a * b = L(a) @ b, one matrix product for all rows
+                     [az, aw, -ax, ay],
+                     [-ay, ax, aw, az],
+                     [-ax, -ay, -az, aw]])
+    return b @ left.T
 
 
 def _quat_conj_xyzw(q: np.ndarray) -> np.ndarray:
@@ -330,6 +328,10 @@ class SimEnv:
         if self._rows_model is not model:
             rows = [i for i, o in enumerate(self.objects) if hasattr(o.pose, "body_name")]
             ids = [model.body_name2id(self.objects[i].pose.body_name) for i in rows]
+            robot = self.raw.robots[0]
+            # (grip site, end-effector body, finger qpos indices): what _observation reads every step
+            self._robot_ids = (robot.eef_site_id, model.body_name2id(robot.robot_model.eef_name),
+                               np.array(robot._ref_gripper_joint_pos_indexes, dtype=np.int64))
             self._rows_model, self._rows = model, (np.array(rows, dtype=np.int64), np.array(ids, dtype=np.int64))
         return self._rows
 
@@ -338,13 +340,14 @@ class SimEnv:
         # Read the robot from the simulator rather than robosuite's observables, which were
         # computed before the forward() in step(): proprio and object poses share one instant.
         data = self.raw.sim.data
-        eef_pos = eef_position(self.raw)
-        wxyz = data.get_body_xquat(self.raw.robots[0].robot_model.eef_name)
+        rows, ids = self._body_rows()
+        eef_site, eef_body, finger_index = self._robot_ids
+        eef_pos = np.array(data.site_xpos[eef_site])
+        wxyz = data.body_xquat[eef_body]
         eef_quat = np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
-        gripper = finger_qpos(self.raw)
+        gripper = data.qpos[finger_index]
         n = len(self.objects)
         pos, quat = np.zeros((n, 3)), np.zeros((n, 4))
-        rows, ids = self._body_rows()
         if len(rows):
             pos[rows] = data.body_xpos[ids]
             quat[rows] = np.asarray(data.body_xquat[ids])[:, [1, 2, 3, 0]]
