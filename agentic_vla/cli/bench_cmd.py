@@ -7,19 +7,20 @@ arms that finished and resumes the one that was interrupted.
 
 from __future__ import annotations
 
-ORDER = ("main", "oneshot", "cross_task", "efficiency", "ablation", "controls", "decomposition", "suggestions")
+from ops.bench.protocols.base import PROFILES, PROTOCOLS
+
+ORDER = PROTOCOLS  # the protocols registry's order is the order `bench all` runs them in
 
 
 def register(subparsers) -> None:
     from agentic_vla.cli._common import add_server_options
 
-    p = subparsers.add_parser("bench", help="run a benchmark protocol: main, oneshot, cross_task, efficiency, "
-                                            "ablation, controls, decomposition, suggestions, or all",
+    p = subparsers.add_parser("bench", help=f"run a benchmark protocol: {', '.join(ORDER)}, or all",
                               description="Run one protocol of the benchmark suite (docs/benchmarks.md) as a Prefect "
                                           "flow over the sft, adapt and evaluate flows. Resumable: the same command "
                                           "again skips finished arms.")
     p.add_argument("protocol", choices=[*ORDER, "all"], help="the protocol (table) to run, or all of them in order")
-    p.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick",
+    p.add_argument("--profile", choices=list(PROFILES), default="quick",
                    help="smoke: CI check (one task, one seed, one iteration); quick: ~2 h per protocol on 2 cores "
                         "(says what it cuts); paper: the paper's settings")
     p.add_argument("--seeds", type=int, default=None, help="number of seeds (0..N-1), overriding the profile's")

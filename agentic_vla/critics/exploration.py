@@ -214,7 +214,9 @@ class ExplorationConfig:
     p_max: float = 0.8
     lam: float = 0.5
     interval: int = 50  # env steps between queries; the first is at step 0
-    achieved_threshold: float = 0.9  # progress at which a sub-goal counts as done (RewardConfig's)
+    # progress at which a sub-goal counts as done; an adapt run derives it from its
+    # RewardConfig.success_threshold (flows/adapt_config.py), this default serves standalone use
+    achieved_threshold: float = 0.9
     client: ChatClientConfig | None = None
     options: dict[str, Any] = field(default_factory=dict)
     untrained_base: str = "disable"  # "disable" | "refuse" | "allow"

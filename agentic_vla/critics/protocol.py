@@ -74,7 +74,9 @@ class ProgressCritic(Protocol):
 class CriticConfig:
     """A picklable recipe for a critic: ``make_critic(CriticConfig("state", {"lift_height": 0.05}))``."""
 
-    kind: str = "state"
+    kind: str = "state"  # a BUILTIN_CRITICS name or an import path 'package.module:Class'
+    # keyword options of the critic (CLI: --critic-option KEY=VALUE, repeatable; values are parsed
+    # as JSON where possible)
     options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

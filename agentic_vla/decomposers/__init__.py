@@ -24,10 +24,11 @@ BACKENDS = ("rule", "llm", "none", "fixed3")
 
 @dataclass(frozen=True)
 class DecomposerConfig:
-    backend: str = "rule"
-    # --- llm only (see agentic_vla.clients.ChatClientConfig for what each means)
-    url: str = "http://127.0.0.1:8000/v1"
-    model: str = ""
+    backend: str = "rule"  # which decomposer (BACKENDS; the module docstring says what each is)
+    # llm only from here on (agentic_vla.clients.ChatClientConfig says more on each)
+
+    url: str = "http://127.0.0.1:8000/v1"  # OpenAI-compatible base URL (backend llm)
+    model: str = ""  # model name as the LLM server knows it
     timeout_s: float = 30.0
     max_retries: int = 1
     api_key_env: str = ""  # the NAME of the variable holding the key, never the key

@@ -38,6 +38,9 @@ CAMERA_NAMES = ("agentview", "robot0_eye_in_hand")
 NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float32)
 
 
+CONTROLS = ("native", "robosuite")  # EnvConfig.control: the compiled step, or robosuite's own (the reference)
+
+
 @dataclass
 class EnvConfig:
     """How an environment is built. One instance configures every task family."""
@@ -67,7 +70,7 @@ class EnvConfig:
         unknown = set(self.cameras) - set(CAMERA_NAMES)
         if unknown:
             raise ConfigError(f"EnvConfig.cameras: unknown {sorted(unknown)}; choose from {list(CAMERA_NAMES)}")
-        if self.control not in ("native", "robosuite"):
+        if self.control not in CONTROLS:
             raise ConfigError(f"EnvConfig.control must be 'native' or 'robosuite', got {self.control!r}")
         if self.settle_steps < 0:
             raise ConfigError("EnvConfig.settle_steps must be >= 0")
