@@ -18,6 +18,7 @@ six directions; ``gain`` = suggested - instruction only. Mean and std over seeds
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
@@ -124,16 +125,35 @@ def markdown(payload: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def plot(payload: dict, path: Path) -> Path:
+    """Bars of the one informative share, ``suggested``, per SFT variant; the columns fixed by
+    construction are left out as in the table (0.50 is chance)."""
+    shown = [c for c in SHOWN if c != "gain"]  # gain is a difference, on another scale
+    variants = list(dict.fromkeys(r["variant"] for r in payload["rows"]))
+    series = {c: [next(r["value"] for r in payload["rows"] if r["variant"] == v and r["condition"] == c)
+                  for v in variants] for c in shown}
+    return bar_plot(variants, series, path, "share of first actions following (%)",
+                    title="suggested direction, per SFT variant (50% is chance)")
+
+
 @flow(name="bench-suggestions", log_prints=True, validate_parameters=False)
 def suggestions_flow(ctx: BenchContext) -> dict:
     payload = measure(ctx)
-    conditions = [c for c in CONDITIONS if c != "gain"]
-    series = {v: [next(r["value"] for r in payload["rows"] if r["variant"] == v and r["condition"] == c)
-                  for c in conditions] for v in VARIANTS}
-    figure = bar_plot(conditions, series, ctx.work_dir / "suggestions.png", "share of first actions following")
+    figure = plot(payload, ctx.work_dir / "suggestions.png")
     write_results(ctx, payload, markdown(payload), {"following": figure})
     return payload
 
 
 def run(ctx: BenchContext) -> dict:
     return suggestions_flow(ctx)
+
+
+if __name__ == "__main__":  # re-plot a results file without measuring again
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(description="Re-plot the suggestions protocol's figure from its JSON.")
+    parser.add_argument("json", nargs="?", default="results/suggestions/suggestions.json")
+    parser.add_argument("--out", default="results/suggestions/suggestions_following.png")
+    args = parser.parse_args()
+    print(plot(json.loads(Path(args.json).read_text())["results"], Path(args.out)))
