@@ -37,10 +37,19 @@ class CollectReport:
     branches_path: str | None = None
     branches: int = 0
     expert_version: int | None = None  # agentic_vla.experts.EXPERT_VERSION of the expert that ran
+    init_states: str | None = None  # "sampled" or "fixed" (INIT_STATES); None: written before the choice
 
 
-def demo_path(data_dir: str | os.PathLike, task_name: str, obs_mode: str) -> Path:
-    return Path(data_dir) / obs_mode / f"{get_task(task_name).slug}.hdf5"
+# Where demos start. "sampled": fresh placements (LIBERO's own sampler, robosuite's seeds) from
+# SAMPLED_STATE_OFFSET on, which no evaluation uses, so a policy is never evaluated on a scene it
+# was cloned from. "fixed": LIBERO's 50 fixed states (robosuite seeds 0, 1, ...), the states that
+# evaluation also uses.
+INIT_STATES = ("sampled", "fixed")
+
+
+def demo_path(data_dir: str | os.PathLike, task_name: str, obs_mode: str, init_states: str = "sampled") -> Path:
+    suffix = "" if init_states == "sampled" else f"-{init_states}"
+    return Path(data_dir) / obs_mode / f"{get_task(task_name).slug}{suffix}.hdf5"
 
 
 _WORKER_ENVS: dict = {}
@@ -77,9 +86,16 @@ def _expert_episode(task_name: str, env_config: EnvConfig, init_state_index: int
     return init_state_index, perturbed_demo(episode, detours, config), episode.steps, branches
 
 
-def candidate_init_states(task_name: str, n: int, offset: int = 0) -> list[int]:
-    """Initial states to try, in order: LIBERO has 50 fixed ones; robosuite seeds are unbounded
-    (we allow 3x the request so that a weak expert still yields its demos)."""
+def candidate_init_states(task_name: str, n: int, offset: int = 0, init_states: str = "sampled") -> list[int]:
+    """Initial states to try, in order: 3x the request (so that a weak expert still yields its
+    demos) from ``SAMPLED_STATE_OFFSET + offset``; with ``init_states="fixed"``, LIBERO's 50 fixed
+    states from ``offset`` (robosuite seeds from ``offset``, 3x the request)."""
+    from agentic_vla.envs.libero_tasks import SAMPLED_STATE_OFFSET
+
+    if init_states not in INIT_STATES:
+        raise AgenticVLAError(f"init_states must be one of {', '.join(INIT_STATES)}, got {init_states!r}")
+    if init_states == "sampled":
+        return list(range(SAMPLED_STATE_OFFSET + offset, SAMPLED_STATE_OFFSET + offset + 3 * n))
     spec = get_task(task_name)
     limit = spec.n_init_states if spec.n_init_states is not None else offset + 3 * n
     return list(range(offset, limit))
@@ -108,13 +124,15 @@ class _InProcess:
 def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "data/demos",
                   obs_mode: str = "lowdim", image_size: int = 84, workers: int | None = None,
                   init_state_offset: int = 0, progress: bool = True, overwrite: bool = False,
-                  perturbation: dict | None = None) -> CollectReport:
+                  perturbation: dict | None = None, init_states: str = "sampled") -> CollectReport:
     """Collect ``n_demos`` successful expert demos of one task (reuses a file that already has them).
 
     ``perturbation`` (``agentic_vla.experts.perturb.PerturbationConfig`` fields; ``{}`` for its
     defaults) collects perturbed expert episodes (detours, DART noise) for learning to follow
     suggestions, into a file of their own (``<task>-perturbed-<tag>.hdf5``); its counterfactual branch
-    segments, if any, go to ``<task>-perturbed-<tag>-branches.hdf5`` (``CollectReport.branches_path``)."""
+    segments, if any, go to ``<task>-perturbed-<tag>-branches.hdf5`` (``CollectReport.branches_path``).
+    ``init_states`` (``INIT_STATES``) says where episodes start; the file records it, and a cached
+    file from other starts is collected again."""
     from agentic_vla.data import read_demos, write_demos
     from agentic_vla.experts import EXPERT_VERSION, has_expert
 
@@ -123,8 +141,9 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
         raise AgenticVLAError(f"n_demos must be at least 1, got {n_demos}")
     if not has_expert(spec):
         raise AgenticVLAError(f"{spec.name} has no scripted expert, so no demos can be collected for it "
-                              "(see README, 'Scripted experts', for the tasks that have one)")
-    path = demo_path(data_dir, spec.name, obs_mode)
+                              "(docs/environments.md lists the tasks that have one)")
+    candidates = candidate_init_states(spec.name, n_demos, init_state_offset, init_states)
+    path = demo_path(data_dir, spec.name, obs_mode, init_states)
     if perturbation is not None:
         from agentic_vla.experts.perturb import PerturbationConfig
 
@@ -133,12 +152,11 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
     report_path = path.with_suffix(".json")
     if path.exists() and report_path.exists() and not overwrite:
         cached = CollectReport(**json.loads(report_path.read_text()))
-        if cached.expert_version == EXPERT_VERSION and cached.kept >= n_demos \
+        if cached.expert_version == EXPERT_VERSION and cached.init_states == init_states and cached.kept >= n_demos \
                 and len(read_demos(path, limit=n_demos)) >= n_demos:
             return cached
 
     env_config = EnvConfig(obs_mode=obs_mode, image_size=image_size)
-    candidates = candidate_init_states(spec.name, n_demos, init_state_offset)
     workers = workers or min(os.cpu_count() or 1, n_demos)
     start = time.perf_counter()
     demos: dict[int, object] = {}
@@ -180,7 +198,7 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
                                                   "env_kwargs": {"obs_mode": obs_mode, "image_size": image_size}}))
     report = CollectReport(spec.name, str(path), n_demos, len(kept), attempted,
                            len(demos) / attempted, sorted(failed), time.perf_counter() - start,
-                           branches_path, len(segments), EXPERT_VERSION)
+                           branches_path, len(segments), EXPERT_VERSION, init_states)
     report_path.write_text(json.dumps(asdict(report), indent=2))
     return report
 

@@ -4,11 +4,10 @@
                                   [--demo-counts 50] [--episodes 50] [--seeds 0] [--workers 2]
 
 Each (task, variant, demo count, seed) trains one TinyVLA on that task's scripted-expert demos
-(placement seeds 0..N-1) and evaluates it greedily on ``--episodes`` episodes from placement seeds
-from 100000, which no demo starts from. Success is the environment's own check, with a 95%
-Wilson interval. Robosuite tasks only for now: LIBERO demos are collected from its fixed states
-0..N-1, the very states its evaluation uses, so a LIBERO row would not be held out. Embedded stand-in throughout: TinyVLA on
-low-dim observations, not OpenVLA-OFT.
+(collected from sampled placements, ``tasks.collect.INIT_STATES``) and evaluates it greedily on
+``--episodes`` episodes from states no demo starts from: robosuite placement seeds from 100000,
+LIBERO's fixed states. Success is the environment's own check, with a 95% Wilson interval.
+Embedded stand-in throughout: TinyVLA on low-dim observations, not OpenVLA-OFT.
 
 Variants (``VARIANTS``): training steps and learning rate, receding-horizon execution
 (``n_action_steps`` of the 8-step chunk run before the policy is asked again), and DAgger rounds
@@ -55,10 +54,6 @@ def main() -> None:
     from tasks.sft import train_base_policy
 
     torch.set_num_threads(1)
-    from agentic_vla.envs import get_task
-    libero = [t for t in args.tasks if get_task(t).n_init_states is not None]
-    if libero:
-        parser.error(f"{', '.join(libero)}: LIBERO demos come from the evaluation's fixed states; use robosuite tasks")
     record = BenchmarkRecord("bc_recipe", notes="embedded stand-in: TinyVLA + scripted-expert demos, low-dim, "
                                                 "not OpenVLA-OFT; success from the environment's check, greedy")
     record.settings = vars(args) | {"variants_defined": {v: VARIANTS[v] for v in args.variants},
@@ -66,7 +61,7 @@ def main() -> None:
     out = Path(args.out)
     previous = json.loads(out.read_text())["results"].get("runs", []) if out.is_file() else []
     done = {(r["task"], r["variant"], r["demos"], r["seed"]): r for r in previous
-            if r.get("expert_version") == EXPERT_VERSION}
+            if r.get("expert_version") == EXPERT_VERSION and r.get("demo_states") == "sampled"}
     runs = list(done.values())
     work = Path(args.work_dir)
     for task in args.tasks:
@@ -79,7 +74,7 @@ def main() -> None:
                     spec = VARIANTS[variant]
                     # execution-only variants evaluate the checkpoint of the variant they name
                     trained_as = spec.get("checkpoint_of", variant)
-                    checkpoint = work / task.replace("/", "_") / f"{trained_as}-d{n_demos}-s{seed}-e{EXPERT_VERSION}"
+                    checkpoint = work / task.replace("/", "_") / f"{trained_as}-d{n_demos}-s{seed}-e{EXPERT_VERSION}-sampled"
                     if (checkpoint / "training.json").is_file():
                         summary = json.loads((checkpoint / "training.json").read_text())
                     else:
@@ -93,7 +88,7 @@ def main() -> None:
                                                  seed=seed, progress=False)
                     t = evaluation.tasks[0]
                     row = {"task": task, "variant": variant, "demos": n_demos, "seed": seed,
-                           "expert_version": EXPERT_VERSION,
+                           "expert_version": EXPERT_VERSION, "demo_states": report.init_states,
                            "success": rate_summary(int(sum(t.successes)), len(t.successes)),
                            "mean_length": float(sum(t.lengths) / len(t.lengths)),
                            "sft_wall_time_s": round(summary["wall_time_s"], 1),
