@@ -37,6 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="agentic-vla",
         description="Online adaptation of VLA policies (ARS, LGE, Experience Memory, GRPO) on robosuite and LIBERO.",
     )
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="show Prefect's INFO lines (task runs finished, flow runs started) and dependencies' "
+                             "deprecation warnings on the console; without it the Prefect UI and each run "
+                             "folder's run.log keep them")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
         try:
@@ -55,6 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    # Before the handler imports Prefect: its console handler's level is read at that import.
+    from agentic_vla.progress import quiet_console
+
+    quiet_console(verbose=args.verbose)
     try:
         result = args.func(args)
     except KeyboardInterrupt:
