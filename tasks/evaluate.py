@@ -19,10 +19,9 @@ import numpy as np
 import torch
 from prefect import task
 from prefect.cache_policies import NO_CACHE
-from tqdm.auto import tqdm
-
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
+from agentic_vla.progress import bar as progress_bar
 from agentic_vla.rollout import EpisodeRequest, RolloutEngine
 from tasks.artifacts import publish_media, publish_table
 
@@ -79,7 +78,7 @@ def write_gif(frames: list[np.ndarray], path: Path, fps: int = 20) -> Path:
 def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_config: EnvConfig | None = None,
                     workers: int = 0, greedy: bool = True, temperature: float = 1.0, seed: int = 0,
                     video_dir: str | Path | None = None, checkpoint: str = "", progress: bool = True,
-                    engine: RolloutEngine | None = None) -> Evaluation:
+                    engine: RolloutEngine | None = None, desc: str = "evaluate") -> Evaluation:
     """Run ``n_episodes`` per task and report success per episode (greedy decoding by default,
     as OpenVLA's LIBERO evaluation does). Never with language-guided exploration: the engine is an
     evaluation engine, which refuses explorers and suggestions, and this function takes none.
@@ -96,7 +95,7 @@ def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_con
         for k, index in enumerate(evaluation_init_states(name, n_episodes)):
             requests.append(EpisodeRequest(name, index, record_frames=record_video and k == 0, tag=name))
     start = time.perf_counter()
-    bar = tqdm(total=len(requests), desc="evaluate", disable=not progress, leave=False)
+    bar = progress_bar(total=len(requests), desc=desc, disable=not progress, unit="episode")
     # policies behind the protocol need only eval(); torch modules also carry a training mode
     was_training = getattr(policy, "training", None)
     policy.eval()
@@ -159,7 +158,8 @@ def evaluate_policy_task(checkpoint: str, task_names: list[str], n_episodes: int
     policy = load_policy(checkpoint)
     video_dir = Path(output_path).parent / "videos" if env_config.use_camera else None
     evaluation = evaluate_policy(policy, task_names, n_episodes, env_config, workers, greedy=greedy,
-                                 seed=seed, video_dir=video_dir, checkpoint=checkpoint, engine=engine)
+                                 seed=seed, video_dir=video_dir, checkpoint=checkpoint, engine=engine,
+                                 desc=f"evaluate {Path(output_path).stem.removeprefix('eval_')}")  # e.g. "evaluate before"
     Path(output_path).parent.mkdir(parents=True, exist_ok=True)
     Path(output_path).write_text(json.dumps(evaluation.to_dict(), indent=2))
     publish_table([{"task": t.task_name, "success_rate": t.success_rate, "episodes": len(t.successes),
