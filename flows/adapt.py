@@ -49,6 +49,7 @@ from safetensors.torch import load_file, save_file
 from agentic_vla.envs import get_task
 from agentic_vla.envs.libero_tasks import SAMPLED_STATE_OFFSET
 from agentic_vla.errors import ConfigError
+from agentic_vla.progress import RunProgress, adapt_closing, lge_probability
 from agentic_vla.policy import load_policy
 from agentic_vla.rl.capability import CapabilityTracker
 from agentic_vla.rl.update import make_optimizer
@@ -76,6 +77,7 @@ METRICS_SHOWN = ("rollout/reward_mean", "rollout/success_rate", "losses/clipfrac
 @flow(name="adapt", log_prints=True)
 def adapt_flow(config: AdaptRunConfig) -> dict:
     run_dir = prepare_run_dir(config)
+    shown = RunProgress("adapt", run_dir)  # the terminal's bar or lines, TensorBoard, run.log
 
     policy, state = resume_task(run_dir)
     evaluate_first = state is None and config.eval_before
@@ -89,6 +91,7 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
         state = LoopState(0, CapabilityTracker(subgoals, config.reward.alpha), [], None,
                           {"retrieval": retrieval.to_dict() if retrieval else "disabled (--no-em)"})
         checkpoint_task(run_dir, policy, None, state)  # iterations/0000: what evaluation and a resume read
+    shown.stage("setup")  # resume, or decompose + warm start
     if state.iteration > config.iterations:
         raise ConfigError(f"{run_dir} already holds {state.iteration} iterations: pass iterations >= "
                           f"{state.iteration} to continue it, or a new run_dir for a shorter run")
@@ -109,10 +112,14 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
         if evaluate_first:
             state.start["success_before"] = _success(evaluate_checkpoint(config, run_dir, 0, "before", evaluator))
             checkpoint_task(run_dir, policy, None, state)
+            shown.evaluation(state.start["success_before"], 0)
+            shown.stage("eval_before")
+        shown.start_iterations(config.iterations, state.iteration, f"adapt {config.task}")
         for i in range(state.iteration, config.iterations):
             started = time.perf_counter()
             seed = iteration_seed(config.seed, i)
             requests = group_requests(config, tracker, i, seed)
+            lge_p = lge_probability(engine, requests, state.rewards)  # shown with the iteration's line
             # LGE: suggestions with p = p_max exp(-lambda R_bar) (agentic_vla/critics/exploration.py).
             episodes = rollouts(engine, config, run_dir, requests, state.rewards, i, seed)
             # ARS: R = sum_k w_k Delta_k, w_k = 1 - c_k, or a control's weights (tasks/reward.py).
@@ -141,12 +148,18 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
                                   "charts/SPS": env_steps / seconds})
             checkpoint_task(run_dir, policy, optimizer, state, intrinsic)
             progress(100.0 * (i + 1) / config.iterations)
+            shown.iteration(state.metrics[-1], lge_p)
+        shown.end_iterations()
         success_after = _success(evaluate_checkpoint(config, run_dir, config.iterations, "after", evaluator))
+        shown.evaluation(success_after, config.iterations)
+        shown.stage("eval_after")
 
     insertion = (memorize_policy_task(policy, config.instruction, config.memory, success_after, config.iterations,
                                       len(tracker.subgoals), memory_tags(config), config.insert_threshold)
                  if config.use_memory else None)
+    shown.stage("memory")
     report_task(run_dir, tracker, state.metrics, episodes)
+    shown.stage("report")
     result = {"task": config.task, "instruction": config.instruction, "run_dir": str(run_dir),
               "iterations": config.iterations, "subgoals": [s.to_dict() for s in tracker.subgoals], "lge": lge,
               **state.start, "success_after": success_after, **training_states_record(config),
@@ -157,6 +170,7 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
     before = result.get("success_before")
     print(f"adapt {config.task}: success {'not evaluated' if before is None else f'{before:.2f}'} -> "
           f"{success_after:.2f}; memory: {result['memory']}")
+    shown.finish(adapt_closing(config, result, shown))  # printed when not a sub-flow
     return result
 
 
