@@ -30,7 +30,8 @@ class IndexFileError(Exception):
 def normalize(vectors: np.ndarray) -> np.ndarray:
     """Rows scaled to unit L2 norm, float32. One function, so stored and query vectors agree bit for bit."""
     vectors = np.asarray(vectors, dtype=np.float32)
-    return vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
+    # What np.linalg.norm(axis=1) computes (the root of add.reduce of the squares), without its Python overhead.
+    return vectors / np.sqrt(np.add.reduce(vectors * vectors, axis=1, keepdims=True))
 
 
 def empty_index(dim: int) -> faiss.IndexIDMap2:

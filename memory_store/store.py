@@ -118,6 +118,24 @@ def _validate_embedding(embedding: object, check_norm: bool = True) -> np.ndarra
     return vector
 
 
+def _query_unit(embedding: object) -> np.ndarray:
+    """The query as one (1, d) float32 unit row, exactly as ``normalize`` makes it, or InvalidInputError.
+
+    A 1-D float32 array whose squared norm lies well inside float32's range holds no NaN, inf or
+    zero norm and cannot underflow, so it skips the general checks (a few µs each on the cold
+    caches a search leaves); anything else takes them."""
+    if type(embedding) is np.ndarray and embedding.dtype == np.float32 and embedding.ndim == 1 and embedding.size:
+        square = float(np.dot(embedding, embedding))
+        if 1e-30 < square < 1e30:
+            return normalize(embedding[None])
+    query = _validate_embedding(embedding, check_norm=False)
+    with np.errstate(all="ignore"):
+        unit = normalize(query[None])
+    if not _is_unit(unit[0]):
+        raise _underflow(query)
+    return unit
+
+
 def _underflow(vector: np.ndarray) -> InvalidInputError:
     return InvalidInputError(
         f"embedding's float32 norm underflows (largest |value| {float(np.abs(vector).max()):.3g}): "
@@ -244,7 +262,7 @@ class MemoryStore:
         self._index = None  # in-memory FAISS index, valid for self._index_generation
         self._index_generation: int | None = None
         self._index_encoder: str | None = None
-        self._rows: dict[int, sa.Row | None] = {}  # rows found by searches, valid for _rows_generation
+        self._rows: dict[int, dict | None] = {}  # fields of the rows found by searches, valid for _rows_generation
         self._rows_generation: int | None = None
 
     @property
@@ -612,15 +630,12 @@ class MemoryStore:
         """(the k nearest hits, the number of indexed entries).
 
         With an index in memory it is searched first; then one query reads the store's generation.
-        If it still equals the index's, the hits' rows are those cached since then (entries never
+        If it still equals the index's, the hits' fields are those cached since then (entries never
         change: every delete or quarantine moves the generation on), else the index is synced and
-        the search repeated.
+        the search repeated. The FAISS scan evicts the CPU caches, so everything around it costs
+        several times its warm-cache time: hence the fast paths (query check, cached fields).
         """
-        query = _validate_embedding(embedding, check_norm=False)
-        with np.errstate(all="ignore"):
-            unit = normalize(query[None])
-        if not _is_unit(unit[0]):
-            raise _underflow(query)
+        unit = _query_unit(embedding)
         for _ in range(3):
             if self._index is None or self._index_generation is None:
                 dim, _ = self._sync_index()
@@ -628,28 +643,31 @@ class MemoryStore:
                     return [], 0
                 continue
             index, generation = self._index, self._index_generation
-            if query.shape[0] != index.d:
-                raise InvalidInputError(f"the query has {query.shape[0]} dimensions but this store holds {index.d}-dimensional embeddings")
+            if unit.shape[1] != index.d:
+                raise InvalidInputError(f"the query has {unit.shape[1]} dimensions but this store holds {index.d}-dimensional embeddings")
             if encoder is not None and encoder != self._index_encoder:
                 raise InvalidInputError(f"the query comes from encoder {encoder!r} but this store holds {self._index_encoder!r} embeddings")
             total = index.ntotal
             found: list[tuple[int, float]] = []
             if total:
                 cosines, ids = index.search(unit, min(k, total))
-                found = [(int(i), float(c)) for i, c in zip(ids[0], cosines[0]) if i >= 0]
+                found = [(i, c) for i, c in zip(ids[0].tolist(), cosines[0].tolist()) if i >= 0]
             if self._rows_generation != generation:
                 self._rows, self._rows_generation = {}, generation
-            missing = [i for i, _ in found if i not in self._rows]
+            cached = self._rows
+            missing = [i for i, _ in found if i not in cached]
 
             current, rows = self._db.generation_and_rows(missing)
             if current != generation:  # the database moved on since the index was synced
                 self._sync_index()
                 continue
             for row in rows:
-                self._rows[row.id] = row
+                cached[row.id] = self._fields(row)
             for i in missing:
-                self._rows.setdefault(i, None)  # not active any more (a row deleted before this generation)
-            return [Hit(**self._fields(self._rows[i]), cosine=c) for i, c in found if self._rows.get(i) is not None], total
+                cached.setdefault(i, None)  # not active any more (a row deleted before this generation)
+            # Each hit gets its own copy of the embedding: the cached fields must not change under a caller.
+            return [Hit(**{**fields, "embedding": fields["embedding"].copy()}, cosine=c)
+                    for i, c in found if (fields := cached.get(i)) is not None], total
         raise MemoryStoreError("the store changed during three searches in a row; try again")
 
     def warm_start(
