@@ -10,6 +10,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from agentic_vla.config import non_negative_int, positive_int
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import TinyVLAConfig
@@ -68,8 +69,7 @@ class SFTRunConfig:
                 raise ConfigError("SFTRunConfig.perturbation must be a dict of PerturbationConfig fields (or None), "
                                   f"got {self.perturbation!r}")
             self.perturbation = PerturbationConfig.from_dict(self.perturbation).to_dict()
-        if self.demos_per_task < 1:
-            raise ConfigError(f"SFTRunConfig.demos_per_task must be at least 1, got {self.demos_per_task}")
+        positive_int(self.demos_per_task, "SFTRunConfig.demos_per_task", unit="1 is the one-shot setting")
         if not self.seeds:
             raise ConfigError("SFTRunConfig.seeds is empty: give at least one training seed")
         if isinstance(self.train, dict):
@@ -108,10 +108,8 @@ class EvalRunConfig:
         for checkpoint in self.checkpoints:
             if not (Path(checkpoint) / "config.json").is_file():
                 raise ConfigError(f"{checkpoint} is not a policy checkpoint (no config.json inside)")
-        if self.episodes < 1:
-            raise ConfigError(f"EvalRunConfig.episodes must be at least 1, got {self.episodes}")
-        if self.workers < 0:
-            raise ConfigError("EvalRunConfig.workers must be >= 0")
+        positive_int(self.episodes, "EvalRunConfig.episodes")
+        non_negative_int(self.workers, "EvalRunConfig.workers", zero="runs the environments in-process")
         self.env_config()
 
     def env_config(self) -> EnvConfig:

@@ -4,7 +4,7 @@ Written as YAML (``ops/curricula/*.yaml``, schema in ``docs/curriculum.md``)::
 
     base_checkpoint: runs/sft/checkpoints/seed0
     memory: runs/memory              # one store for every task: it grows as the curriculum goes
-    run_dir: runs/curriculum-object  # task i adapts in run_dir/NN-<task>
+    run_dir: runs/curriculum-object  # task i adapts in run_dir/NN-<task slug>
     base_from: base                  # or "previous": start each task from the last one's policy
     repeat: 1                        # passes over the list
     defaults:                        # AdaptRunConfig fields applied to every task
@@ -21,14 +21,12 @@ valid ones), unknown task names, and every task's complete ``AdaptRunConfig``.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
-import re
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agentic_vla.config import check_keys, check_nested_keys, from_dict, merge_overrides, one_of, positive_int
 from agentic_vla.envs import get_task
 from agentic_vla.errors import ConfigError
 from flows.adapt_config import AdaptRunConfig
@@ -39,58 +37,18 @@ BASE_FROM = ("base", "previous")
 _CURRICULUM_LEVEL = ("task", "base_checkpoint", "memory", "run_dir")
 
 
-def _adapt_fields() -> dict[str, dataclasses.Field]:
-    return {f.name: f for f in dataclasses.fields(AdaptRunConfig)}
-
-
-def _nested_dataclasses() -> dict[str, type]:
-    """AdaptRunConfig fields whose value is itself a config dataclass (grpo, reward, explorer, ...):
-    their YAML mappings are merged key by key and their keys checked too."""
-    hints = typing.get_type_hints(AdaptRunConfig)
-    nested = {}
-    for name in _adapt_fields():
-        candidates = typing.get_args(hints[name]) or (hints[name],)
-        kinds = [c for c in candidates if dataclasses.is_dataclass(c)]
-        if kinds:
-            nested[name] = kinds[0]
-    return nested
-
-
 def check_adapt_overrides(values: Any, where: str) -> dict:
     """``values`` as a dict of AdaptRunConfig fields, or a ConfigError naming the bad key and the valid ones."""
     if values is None:
         return {}
     if not isinstance(values, dict):
         raise ConfigError(f"{where} must be a mapping of AdaptRunConfig fields, got {values!r}")
-    valid = [name for name in _adapt_fields() if name not in _CURRICULUM_LEVEL]
-    for key, value in values.items():
+    for key in values:
         if key in _CURRICULUM_LEVEL and key != "task":
             raise ConfigError(f"{where}.{key}: {key} is set once for the whole curriculum, at the top level of the file")
-        if key not in valid:
-            raise ConfigError(f"{where}: unknown key {key!r}; valid keys: {', '.join(valid)}")
-        kind = _nested_dataclasses().get(key)
-        if kind is not None and isinstance(value, dict):
-            fields = [f.name for f in dataclasses.fields(kind)]
-            unknown = [k for k in value if k not in fields]
-            if unknown:
-                raise ConfigError(f"{where}.{key}: unknown key {unknown[0]!r}; valid keys: {', '.join(fields)}")
+    valid = [f.name for f in dataclasses.fields(AdaptRunConfig) if f.name not in _CURRICULUM_LEVEL]
+    check_nested_keys(AdaptRunConfig, values, where, valid)
     return dict(values)
-
-
-def merge_overrides(defaults: dict, overrides: dict) -> dict:
-    """``overrides`` over ``defaults``; mappings of nested configs (grpo: {...}) merge key by key."""
-    merged = copy.deepcopy(defaults)
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = {**merged[key], **copy.deepcopy(value)}
-        else:
-            merged[key] = copy.deepcopy(value)
-    return merged
-
-
-def task_slug(task: str) -> str:
-    """A folder-name form of a task name: ``libero_object/0`` -> ``libero_object-0``."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "-", task).strip("-")
 
 
 @dataclass
@@ -144,11 +102,8 @@ class CurriculumConfig:
                               "(see `agentic-vla tasks`)")
         self.tasks = [CurriculumItem.parse(value, i) for i, value in enumerate(self.tasks)]
         self.defaults = check_adapt_overrides(self.defaults, "defaults")
-        if isinstance(self.repeat, bool) or not isinstance(self.repeat, int) or self.repeat < 1:
-            raise ConfigError(f"CurriculumConfig.repeat must be a positive integer (passes over the tasks), "
-                              f"got {self.repeat!r}")
-        if self.base_from not in BASE_FROM:
-            raise ConfigError(f"CurriculumConfig.base_from must be one of {', '.join(BASE_FROM)}, got {self.base_from!r}")
+        positive_int(self.repeat, "CurriculumConfig.repeat", unit="passes over the tasks")
+        one_of(self.base_from, BASE_FROM, "CurriculumConfig.base_from")
         if not isinstance(self.memory, str) or not self.memory:
             raise ConfigError("CurriculumConfig.memory must name the Experience Memory store folder")
         # Every task's full configuration, now: a typo in the last task must not wait an hour to show.
@@ -161,15 +116,9 @@ class CurriculumConfig:
         if not isinstance(data, dict):
             raise ConfigError(f"a curriculum is a mapping with base_checkpoint and tasks, got {type(data).__name__}")
         data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
-        valid = [f.name for f in dataclasses.fields(cls)]
-        unknown = [k for k in data if k not in valid]
-        if unknown:
-            raise ConfigError(f"unknown curriculum key {unknown[0]!r}; valid keys: {', '.join(valid)} "
-                              "(AdaptRunConfig fields go under `defaults:` or a task)")
-        missing = [k for k in ("base_checkpoint", "tasks") if k not in data]
-        if missing:
-            raise ConfigError(f"the curriculum needs {' and '.join(missing)}")
-        return cls(**data)
+        check_keys(data, [f.name for f in dataclasses.fields(cls)], noun="curriculum key",
+                   hint=" (AdaptRunConfig fields go under `defaults:` or a task)")
+        return from_dict(cls, data, "the curriculum")
 
     @classmethod
     def from_yaml(cls, path: str | Path, **overrides: Any) -> "CurriculumConfig":
@@ -199,16 +148,21 @@ class CurriculumConfig:
         return [item for _ in range(self.repeat) for item in self.tasks]
 
     def task_run_dir(self, index: int) -> str:
-        """``run_dir/NN-<task>``: the position first, so folders list in curriculum order."""
-        return str(Path(self.run_dir) / f"{index:02d}-{task_slug(self.plan()[index].task)}")
+        """``run_dir/NN-<task slug>``: the position first, so folders list in curriculum order. A
+        folder named by the curriculum's former slug (``00-libero_object-0``) is resumed, not redone."""
+        task = self.plan()[index].task
+        path = Path(self.run_dir) / f"{index:02d}-{get_task(task).slug}"
+        legacy = Path(self.run_dir) / f"{index:02d}-{task.replace('/', '-')}"
+        return str(legacy if legacy.is_dir() and not path.exists() else path)
 
     def adapt_config(self, index: int, base_checkpoint: str | None = None) -> AdaptRunConfig:
         """The AdaptRunConfig of the ``index``-th task of the plan. ``base_checkpoint`` replaces the
         curriculum's (``base_from: previous`` passes the previous task's final policy)."""
         item = self.plan()[index]
         values = merge_overrides(self.defaults, item.overrides)
-        return AdaptRunConfig(task=item.task, base_checkpoint=base_checkpoint or self.base_checkpoint,
-                              memory=self.memory, run_dir=self.task_run_dir(index), **values)
+        return from_dict(AdaptRunConfig, {**values, "task": item.task, "memory": self.memory,
+                                          "base_checkpoint": base_checkpoint or self.base_checkpoint,
+                                          "run_dir": self.task_run_dir(index)}, f"tasks[{item.task}]")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -55,6 +55,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from agentic_vla.config import positive_ints
 from agentic_vla.critics.matching import Candidate, PhraseMatcher
 from agentic_vla.critics.protocol import CriticContext
 from agentic_vla.errors import ConfigError
@@ -86,9 +87,7 @@ class LearnedCriticConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("hidden", "train_steps", "batch_size"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                raise ConfigError(f"LearnedCriticConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
+        positive_ints(self, "hidden", "train_steps", "batch_size")
         if not self.lr > 0 or self.weight_decay < 0:
             raise ConfigError(f"LearnedCriticConfig: lr must be > 0 and weight_decay >= 0 (got {self.lr}, "
                               f"{self.weight_decay})")

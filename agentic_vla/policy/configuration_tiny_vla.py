@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
+from agentic_vla.config import positive_ints
 from agentic_vla.errors import ConfigError
 from agentic_vla.text_encoder import DEFAULT_TEXT_ENCODER
 
@@ -71,9 +72,7 @@ class TinyVLAConfig:
         positive = ["action_dim", "chunk_size", "n_action_steps", "proprio_dim", "object_pose_dim",
                     "max_objects", "text_dim", "image_size", "image_grid", "d_model", "n_heads",
                     "n_layers", "ff_dim"]
-        for name in positive:
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"TinyVLAConfig.{name} must be a positive integer, got {getattr(self, name)}")
+        positive_ints(self, *positive)
         if self.suggestion_encoding not in SUGGESTION_ENCODINGS:
             raise ConfigError(f"TinyVLAConfig.suggestion_encoding must be one of {list(SUGGESTION_ENCODINGS)}, "
                               f"got {self.suggestion_encoding!r}")

@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from agentic_vla.config import positive_ints
 from agentic_vla.data.demo import Demo
 from agentic_vla.errors import ConfigError
 from agentic_vla.experts.base import ScriptedExpert, run_expert_episode
@@ -39,9 +40,7 @@ class DAggerConfig:
     max_steps: int | None = None  # episode cap (None: the task's own)
 
     def __post_init__(self) -> None:
-        for name in ("rounds", "episodes_per_state", "steps_per_round"):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"DAggerConfig.{name} must be a positive integer, got {getattr(self, name)}")
+        positive_ints(self, "rounds", "episodes_per_state", "steps_per_round")
         if not 0.0 <= self.beta <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
             raise ConfigError(f"DAggerConfig.beta and beta_decay are probabilities in [0, 1], got "
                               f"{self.beta}, {self.beta_decay}")

@@ -27,11 +27,11 @@ def test_a_curriculum_file_is_checked_before_anything_runs(base_checkpoint, tmp_
                                                       "grpo": {"epochs": 1}}], repeat=2)
     config = CurriculumConfig.from_yaml(good)
     assert [item.task for item in config.plan()] == ["robosuite/lift", "robosuite/door"] * 2
-    assert config.task_run_dir(3) == str(tmp_path / "run" / "03-robosuite-door")
+    assert config.task_run_dir(3) == str(tmp_path / "run" / "03-robosuite__door")
     door = config.adapt_config(1)
     # Per-task fields over the defaults; nested mappings merge key by key.
     assert (door.iterations, door.grpo.group_size, door.grpo.batch_size, door.grpo.epochs) == (3, 2, 4, 1)
-    assert door.memory == config.memory and door.run_dir == str(tmp_path / "run" / "01-robosuite-door")
+    assert door.memory == config.memory and door.run_dir == str(tmp_path / "run" / "01-robosuite__door")
     assert CurriculumConfig.from_yaml(good, run_dir=str(tmp_path / "other")).task_run_dir(0).startswith(
         str(tmp_path / "other"))
 
@@ -85,7 +85,7 @@ def test_curriculum_grows_the_memory_then_skips_and_resumes(prefect_harness, bas
     assert lift["memory_entry"] != door["memory_entry"] and summary["store_entries"] == 2
     assert 0.0 <= lift["success_before"] <= 1.0 and door["success_before"] is None
     assert json.loads((run_dir / "curriculum_result.json").read_text()) == summary
-    lift_dir, door_dir = run_dir / "00-robosuite-lift", run_dir / "01-robosuite-door"
+    lift_dir, door_dir = run_dir / "00-robosuite__lift", run_dir / "01-robosuite__door"
     # The door task warm-started from the memory, whose only entry was the lift task's ...
     door_result = json.loads((door_dir / "adapt_result.json").read_text())
     neighbour, = door_result["retrieval"]["neighbours"]

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
+from agentic_vla.config import is_int, non_negative_int, positive_int, positive_ints
 from agentic_vla.errors import ConfigError
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "robosuite")
@@ -114,10 +115,8 @@ class Profile:
         for suite in (*self.suites, self.long_suite, *self.task_lists):
             if suite not in SUITES:
                 raise ConfigError(f"Profile {self.name}: unknown suite {suite!r}; suites are {', '.join(SUITES)}")
-        for name in ("demos_per_task", "sft_steps", "iterations", "batch_size", "group_size", "eval_episodes"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"Profile {self.name}: {name} must be a positive integer, got {value!r}")
+        positive_ints(self, "demos_per_task", "sft_steps", "iterations", "batch_size", "group_size", "eval_episodes",
+                      where=f"Profile {self.name}")
         if self.group_size < 2 or self.batch_size % self.group_size:
             raise ConfigError(f"Profile {self.name}: batch_size={self.batch_size} must be a multiple of "
                               f"group_size={self.group_size} >= 2 (whole GRPO groups)")
@@ -125,14 +124,14 @@ class Profile:
                                              or set(self.cross_tasks[0]) & set(self.cross_tasks[1])):
             raise ConfigError(f"Profile {self.name}: cross_tasks must be (source tasks, target tasks), both "
                               "non-empty and disjoint: transfer is to tasks without demos")
-        if self.tasks_per_suite is not None and self.tasks_per_suite < 1:
-            raise ConfigError(f"Profile {self.name}: tasks_per_suite must be >= 1 or None (all tasks)")
-        if self.max_steps is not None and self.max_steps < 1:
-            raise ConfigError(f"Profile {self.name}: max_steps must be >= 1 or None (each task's own)")
+        if self.tasks_per_suite is not None:
+            positive_int(self.tasks_per_suite, f"Profile {self.name}: tasks_per_suite", unit="or None: all tasks")
+        if self.max_steps is not None:
+            positive_int(self.max_steps, f"Profile {self.name}: max_steps", unit="or None: each task's own")
         if not self.seeds:
             raise ConfigError(f"Profile {self.name}: seeds is empty")
-        if self.workers is not None and self.workers < 0:
-            raise ConfigError(f"Profile {self.name}: workers must be >= 0 (0: in-process) or None (one per core)")
+        if self.workers is not None:
+            non_negative_int(self.workers, f"Profile {self.name}: workers", zero="runs in-process, None one per core")
 
     # -- tasks
     def tasks(self, suite: str) -> list[str]:
@@ -284,7 +283,7 @@ def get_profile(name: str, seeds: int | None = None, protocol: str | None = None
     profile = PROFILES[name]
     changes = dict(_OVERRIDES[name].get(protocol, {})) if protocol else {}
     if seeds is not None:
-        if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        if not is_int(seeds) or seeds < 1:
             raise ConfigError(f"--seeds must be a positive number of seeds, got {seeds!r}")
         changes["seeds"] = tuple(range(seeds))
     profile = dataclasses.replace(profile, **changes) if changes else profile
@@ -421,7 +420,8 @@ def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed:
     from agentic_vla.policy.training import TrainConfig
 
     settings = {"tasks": sorted(tasks), "demos_per_task": demos_per_task, "sft_steps": ctx.profile.sft_steps,
-                "seed": seed, "obs_mode": "lowdim", "policy": {}, "expert_version": EXPERT_VERSION}
+                "seed": seed, "obs_mode": "lowdim", "policy": {}, "expert_version": EXPERT_VERSION,
+                "demo_states": "sampled"}  # tasks.collect.INIT_STATES: demos from placements no evaluation uses
     if dagger is not None:
         settings["dagger"] = dict(sorted(dagger.items()))
     if train:
@@ -454,30 +454,24 @@ def _result_settings(config: dict) -> dict:
 
 
 def _adapt_config(ctx: BenchContext, arm: str, task: str, base: str, seed: int, overrides: dict):
+    """The arm's AdaptRunConfig: the profile's settings, the arm's overrides over them (a nested
+    config's mapping merges key by key), read by the one dict -> config path."""
+    from agentic_vla.config import check_keys, from_dict, merge_overrides
     from flows.adapt_config import AdaptRunConfig
-    from agentic_vla.rl.rewards import RewardConfig
-    from agentic_vla.rl.update import GRPOConfig
 
     profile = ctx.profile
-    known = {f.name for f in dataclasses.fields(AdaptRunConfig)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ConfigError(f"arm {arm!r}: AdaptRunConfig has no field(s) {', '.join(unknown)}; "
-                          f"its fields are {', '.join(sorted(known))}")
+    check_keys(overrides, [f.name for f in dataclasses.fields(AdaptRunConfig)], f"arm {arm!r}")
     overrides = dict(overrides)
-    grpo = {"group_size": profile.group_size, "batch_size": profile.batch_size}
-    if isinstance(overrides.get("grpo"), dict):
-        grpo.update(overrides.pop("grpo"))
     if isinstance(overrides.get("reward"), str):  # shorthand: reward="binary"
-        overrides["reward"] = RewardConfig(kind=overrides["reward"])
-    kwargs = {"task": task, "base_checkpoint": base, "run_dir": str(ctx.arm_dir(arm, task, seed)),
-              "memory": str(ctx.memory_dir(arm, seed)), "iterations": profile.iterations,
-              "grpo": GRPOConfig(**grpo), "eval_episodes": profile.eval_episodes, "eval_before": False,
-              # LIBERO groups start from sampled placements, never one of the 50 evaluation states.
-              "train_states": "sampled",
-              "workers": profile.resolved_workers(), "max_steps": profile.step_cap(task), "seed": seed}
-    kwargs.update(overrides)
-    return AdaptRunConfig(**kwargs)
+        overrides["reward"] = {"kind": overrides["reward"]}
+    settings = {"task": task, "base_checkpoint": base, "run_dir": str(ctx.arm_dir(arm, task, seed)),
+                "memory": str(ctx.memory_dir(arm, seed)), "iterations": profile.iterations,
+                "grpo": {"group_size": profile.group_size, "batch_size": profile.batch_size},
+                "eval_episodes": profile.eval_episodes, "eval_before": False,
+                # LIBERO groups start from sampled placements, never one of the 50 evaluation states.
+                "train_states": "sampled",
+                "workers": profile.resolved_workers(), "max_steps": profile.step_cap(task), "seed": seed}
+    return from_dict(AdaptRunConfig, merge_overrides(settings, overrides), f"arm {arm!r}")
 
 
 def adapt_arm(ctx: BenchContext, arm: str, task: str, base: str, seed: int, **adapt_overrides) -> dict:
@@ -523,12 +517,13 @@ def evaluate_arm(ctx: BenchContext, arm: str, checkpoint: str, tasks: Sequence[s
     """Success of ``checkpoint`` on each task (the ``evaluate`` flow, one run per task so that
     each gets its own step cap, the same as ``adapt_arm`` uses). Returns
     ``{"arm", "seed", "checkpoint", "tasks": {task: success_rate}, "mean"}``, cached."""
+    from agentic_vla.envs import get_task
     from flows.config import EvalRunConfig
     from flows.evaluate import evaluate_flow
 
     out = {"arm": arm, "seed": seed, "checkpoint": checkpoint, "tasks": {}}
     for task in tasks:
-        run_dir = ctx.work_dir / "eval" / _safe(arm) / _task_slug(task) / f"seed{seed}"
+        run_dir = ctx.work_dir / "eval" / _safe(arm) / get_task(task).slug / f"seed{seed}"
         config = EvalRunConfig(checkpoints=[checkpoint], tasks=[task], episodes=ctx.profile.eval_episodes,
                                run_dir=str(run_dir), workers=ctx.profile.resolved_workers(),
                                max_steps=ctx.profile.step_cap(task))
@@ -543,12 +538,6 @@ def evaluate_arm(ctx: BenchContext, arm: str, checkpoint: str, tasks: Sequence[s
         out["tasks"][task] = cached["success_rate"]
     out["mean"] = statistics.fmean(out["tasks"].values()) if out["tasks"] else None
     return out
-
-
-def _task_slug(task: str) -> str:
-    from agentic_vla.envs import get_task
-
-    return get_task(task).slug
 
 
 def summarise(values: Iterable[float | None]) -> dict:

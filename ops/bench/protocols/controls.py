@@ -110,6 +110,8 @@ def _copy_memory(source: Path, target: Path) -> None:
 
 
 def measure(ctx: BenchContext) -> dict:
+    from agentic_vla.envs import get_task
+
     profile = ctx.profile
     targets, neighbours = split_tasks(profile)
     results: dict[str, dict[int, dict[str, dict]]] = {}  # arm key -> seed -> task -> result
@@ -125,7 +127,7 @@ def measure(ctx: BenchContext) -> dict:
                         continue  # the exploration group's "none" is the reward group's "ars" run
                     overrides = dict(overrides)
                     if group == "retrieval":
-                        memory = ctx.memory_dir(key, seed) / _slug(task)
+                        memory = ctx.memory_dir(key, seed) / get_task(task).slug
                         _copy_memory(Path(seeding[seed]["memory"]), memory)
                         overrides["memory"] = str(memory)
                     result = adapt_arm(ctx, key, task, base, seed, **overrides)
@@ -146,12 +148,6 @@ def measure(ctx: BenchContext) -> dict:
                                "per_seed": {str(s): v for s, v in seeding.items()},
                                "how": "adapt (ARS + LGE) on neighbour tasks into one memory per seed, every run "
                                       "stored; each retrieval arm and target adapts from its own copy"}}
-
-
-def _slug(task: str) -> str:
-    from agentic_vla.envs import get_task
-
-    return get_task(task).slug
 
 
 def markdown(payload: dict) -> str:
