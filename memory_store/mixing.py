@@ -1,33 +1,51 @@
 """The warm start's weighted mixture of k state dicts, with the files' integrity check in the same pass.
 
-``theta = sum_j w_j theta_j`` is computed tensor by tensor and, inside a tensor, in blocks of
-``BLOCK`` elements: each block of every input is first hashed (XXH3-128, feeding the file's
-running digest in file order) and then mixed while it is still in the CPU cache, so the weights
-files are read from memory once. The output is allocated by numpy, which asks the kernel for huge
-pages: torch's allocator faults fresh memory in 4 KiB pages, which alone cost more than the mixing.
+``theta = sum_j w_j theta_j`` is computed over *runs*: consecutive tensors (in file order) of one
+floating dtype that lie back to back in every input file, mixed as one flat array in steps of
+``BLOCK_BYTES`` of each input. In each step the block of every input is first hashed (XXH3-128,
+feeding the file's running digest in file order) and then mixed while it is still in the CPU
+cache, so the weights files are read from memory once, and a model of many small tensors costs a
+few Python calls per megabyte rather than a few per tensor.
+
+The output of one call is one buffer allocated by numpy (which asks the kernel for huge pages for
+it), laid out like the nearest entry's file; the returned tensors are views of it. Fresh memory
+must be faulted in and zeroed by the kernel: in 4 KiB pages (torch's allocator, or numpy below
+4 MiB per tensor) that alone cost more than the mixing, in 2 MiB pages a fraction of it.
 
 The mixture of float32 (and float64) tensors is a chain of ``lerp``: with W_j = w_1 + ... + w_j,
 ``m_1 = theta_1`` and ``m_j = lerp(m_{j-1}, theta_j, w_j / W_j) = sum_{i<=j} (w_i / W_j) theta_i``,
 so ``m_k`` is the mixture (the weights sum to 1) in k - 1 passes over the output instead of k.
 Other float dtypes are accumulated in float32 and rounded once; integer and boolean tensors are
 taken from the first (nearest) entry.
+
+Everything runs in the calling thread: the XXH3 binding holds the GIL while it hashes, so only
+the mixing could move to a second thread, at the cost of reading every input twice (the
+measurement behind this choice is in results/memory/memory_bench.md).
 """
 
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 import xxhash
 
-from memory_store.blobs import WeightsReader
+from memory_store.blobs import MappedWeights, WeightsReader, _itemsize
 
-BLOCK = 1 << 18  # elements per block: 1 MiB of float32, which stays in the cache between hashing and mixing
+BLOCK_BYTES = 1 << 20  # of each input per step: k such blocks and the output's stay in the cache between hashing and mixing
 
 
-def _empty(numel: int, dtype: torch.dtype, itemsize: int) -> torch.Tensor:
-    return torch.from_numpy(np.empty(numel * itemsize, dtype=np.uint8)).view(dtype)
+@dataclass
+class _Run:
+    """Tensors ``names`` of one dtype, back to back in every input and in the output."""
+    dtype: torch.dtype
+    names: list
+    out_start: int  # byte offset in the output buffer
+    numel: int
+    sources: list  # per reader: (mapped file, byte offset of the run in it) or a 1-D tensor (a copy)
+    file_start: int  # byte offset of the run in the first reader's file (what is hashed)
 
 
 def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
@@ -50,15 +68,19 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
         names = list(first.names)
     cumulative = np.cumsum(weights)
     ratios = [float(weights[j] / cumulative[j]) for j in range(len(weights))]
-    mixed: dict[str, torch.Tensor] = {}
     with warnings.catch_warnings():  # the mapped buffers are read-only on purpose
         warnings.simplefilter("ignore", UserWarning)
-        for name in names:
-            flats = [reader.flat(name) for reader in readers]
-            spans = {j: readers[j].own.specs[name].start for j in hashed}
-            shape = readers[0].spec(name)[1].shape
-            mixed[name] = _mix_tensor(flats, ratios, hashers, spans, readers).view(shape)
-            del flats
+        runs, empty, total = _plan(readers, names)
+        out = torch.from_numpy(np.empty(total, dtype=np.uint8))
+        hashed_to = first.own.data_start
+        for run in runs:
+            _mix_run(run, readers, out, ratios, hashers)
+            hashed_to = run.file_start + run.numel * _itemsize(run.dtype) if hashed else hashed_to
+        for j in hashed:  # bytes after the last run (none in a valid file: parsing refuses gaps)
+            hashers[j].update(readers[j].own.view[hashed_to:])
+        mixed = {name: out[start:start + numel * _itemsize(run.dtype)].view(run.dtype).view(first.spec(name)[1].shape)
+                 for run in runs for name, start, numel in _placed(run, first)}
+    mixed.update({name: torch.empty(first.spec(name)[1].shape, dtype=first.spec(name)[1].dtype) for name in empty})
     digests = {j: hashers[j].hexdigest() for j in hashed}
     failed = [j for j in hashed if digests[j] != checks[j]]
     for j in hashed:
@@ -67,21 +89,71 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
     return {name: mixed[name] for name in first.names}, failed
 
 
-def _mix_tensor(flats: list[torch.Tensor], ratios: list[float], hashers: dict, spans: dict,
-                readers: list[WeightsReader]) -> torch.Tensor:
-    """The mixture of the 1-D ``flats``; ``ratios[j]`` is w_j / W_j of the lerp chain."""
-    head = flats[0]
-    numel, itemsize = head.numel(), head.element_size()
-    out = _empty(numel, head.dtype, itemsize)
-    floating = head.is_floating_point()
-    native = head.dtype in (torch.float32, torch.float64)
-    scratch = torch.empty(min(BLOCK, numel), dtype=torch.float32) if floating and not native else None
-    whole = numel <= BLOCK  # one block: no slicing at all
-    for start in range(0, numel, BLOCK) if numel else ():
-        stop = min(numel, start + BLOCK)
+def _plan(readers: list[WeightsReader], names: list[str]) -> tuple[list[_Run], list[str], int]:
+    """(the runs in ``names`` order, the names of empty tensors, the output's size in bytes)."""
+    runs: list[_Run] = []
+    empty: list[str] = []
+    position = 0
+    previous_ends: list | None = None  # per reader: (mapped file, end byte) of the last tensor placed
+    for name in names:
+        spec0 = readers[0].spec(name)[1]
+        dtype, itemsize = spec0.dtype, _itemsize(spec0.dtype)
+        numel = (spec0.end - spec0.start) // itemsize
+        if numel == 0:
+            empty.append(name)
+            continue
+        located = [reader.spec(name) for reader in readers]
+        aligned = all(spec.start % itemsize == 0 for _, spec in located)
+        run = runs[-1] if runs else None
+        if (run is not None and aligned and run.dtype == dtype and dtype.is_floating_point and previous_ends is not None
+                and not any(isinstance(source, torch.Tensor) for source in run.sources)
+                and all(mapped is end_map and spec.start == end for (mapped, spec), (end_map, end) in zip(located, previous_ends))):
+            run.names.append(name)
+            run.numel += numel
+        else:
+            position = -(-position // itemsize) * itemsize  # natural alignment for the dtype
+            sources = [(mapped, spec.start) if aligned else reader.flat(name) for reader, (mapped, spec) in zip(readers, located)]
+            runs.append(_Run(dtype, [name], position, numel, sources, spec0.start))
+        position += numel * itemsize
+        previous_ends = [(mapped, spec.end) for mapped, spec in located] if aligned else None
+    return runs, empty, position
+
+
+def _placed(run: _Run, first: WeightsReader):
+    """(name, byte offset in the output, numel) of each tensor of ``run``."""
+    start = run.out_start
+    for name in run.names:
+        spec = first.spec(name)[1]
+        numel = (spec.end - spec.start) // _itemsize(spec.dtype)
+        yield name, start, numel
+        start += numel * _itemsize(spec.dtype)
+
+
+def _source(source, dtype: torch.dtype, numel: int) -> torch.Tensor:
+    if isinstance(source, torch.Tensor):
+        return source
+    mapped, offset = source
+    mapped: MappedWeights
+    return torch.frombuffer(mapped._map, dtype=dtype, count=numel, offset=offset)
+
+
+def _mix_run(run: _Run, readers: list[WeightsReader], out_bytes: torch.Tensor, ratios: list[float], hashers: dict) -> None:
+    """Hash and mix one run, block by block; ``ratios[j]`` is w_j / W_j of the lerp chain."""
+    dtype, numel = run.dtype, run.numel
+    itemsize = _itemsize(dtype)
+    flats = [_source(source, dtype, numel) for source in run.sources]
+    out = out_bytes[run.out_start : run.out_start + numel * itemsize].view(dtype)
+    floating = dtype.is_floating_point
+    native = dtype in (torch.float32, torch.float64)
+    block = max(1, BLOCK_BYTES // itemsize)
+    scratch = torch.empty(min(block, numel), dtype=torch.float32) if floating and not native and len(flats) > 1 else None
+    views = {j: readers[j].own.view for j in hashers}
+    whole = numel <= block  # one block: no slicing at all
+    for start in range(0, numel, block):
+        stop = min(numel, start + block)
+        begin, end = run.file_start + start * itemsize, run.file_start + stop * itemsize
         for j, hasher in hashers.items():
-            offset = spans[j]
-            hasher.update(readers[j].own.view[offset + start * itemsize : offset + stop * itemsize])
+            hasher.update(views[j][begin:end])
         o = out if whole else out[start:stop]
         blocks = flats if whole else [flat[start:stop] for flat in flats]
         if not floating or len(blocks) == 1:
@@ -96,4 +168,3 @@ def _mix_tensor(flats: list[torch.Tensor], ratios: list[float], hashers: dict, s
             for j in range(1, len(blocks)):
                 acc.lerp_(blocks[j].float(), ratios[j])
             o.copy_(acc)
-    return out
