@@ -76,10 +76,12 @@ def test_summarise_and_readme_field_paths():
 
 
 def test_efficiency_censors_runs_that_never_reach_the_target():
-    from ops.bench.protocols.efficiency import _cell, first_reaching, ratio_vs_binary
+    from ops.bench.protocols.efficiency import _cell, eval_iterations, first_reaching, ratio_vs_binary, target_for
 
-    rows = [{"iteration": 0, "rollout/success_rate": 0.2}, {"iteration": 1, "rollout/success_rate": 0.6}]
-    assert first_reaching(rows, 0.5) == 2 and first_reaching(rows, 0.9) is None
+    curve = [(5, 0.2), (10, 0.6), (12, 0.7)]
+    assert first_reaching(curve, 0.5) == 10 and first_reaching(curve, 0.7) == 12 and first_reaching(curve, 0.9) is None
+    assert eval_iterations(12) == [5, 10, 12] and eval_iterations(10) == [5, 10] and eval_iterations(1) == [1]
+    assert target_for(0.2) == pytest.approx(0.6) and target_for(0.0) == 0.5 and target_for(1.0) == 1.0
     never, fast = summarise([None, None]), summarise([2, 4])
     assert _cell(never, 30) == "> 30 (not reached)"
     assert ratio_vs_binary(summarise([6, 6]), fast, 30) == {"value": 2.0, "bound": "exact"}
