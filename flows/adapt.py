@@ -365,19 +365,14 @@ def load_optimizer(optimizer: torch.optim.Optimizer, run_dir: Path, iteration: i
 
 def plot_training_curves(metrics: Sequence[dict], path: Path) -> Path:
     """Mean reward and success rate of the training rollouts per iteration."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from agentic_vla.plots import saved_figure
 
     iterations = [m["iteration"] for m in metrics]
-    fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(9, 3.2), sharex=True)
-    ax_r.plot(iterations, [m["rollout/reward_mean"] for m in metrics], marker="o")
-    ax_s.plot(iterations, [m["rollout/success_rate"] for m in metrics], marker="o")
-    ax_r.set(xlabel="iteration", ylabel="mean reward")
-    ax_s.set(xlabel="iteration", ylabel="rollout success rate", ylim=(0, 1))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with saved_figure(path, 1, 2, figsize=(9, 3.2), sharex=True) as (fig, (ax_r, ax_s)):
+        ax_r.plot(iterations, [m["rollout/reward_mean"] for m in metrics], marker="o")
+        ax_s.plot(iterations, [m["rollout/success_rate"] for m in metrics], marker="o")
+        ax_r.set(xlabel="iteration", ylabel="mean reward")
+        ax_s.set(xlabel="iteration", ylabel="rollout success rate", ylim=(0, 1))
     return path
 
 

@@ -24,30 +24,24 @@ from tasks.artifacts import publish_media, publish_table
 
 def plot_capability_curves(tracker: CapabilityTracker, path: str | Path) -> Path:
     """Capability c_k and weight w_k per sub-goal over iterations (the paper's Figure 3)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from agentic_vla.plots import saved_figure
 
     path = Path(path)
     iterations = [h["iteration"] for h in tracker.history]
-    fig, (ax_c, ax_w) = plt.subplots(1, 2, figsize=(9, 3.2), sharex=True)
-    # A control's own weights (the ones its rewards used) where the history has them, dashed
-    # next to ARS's 1 - c_k, so a fixed schedule or learning-progress run shows what it rewarded.
-    kinds = {h["reward_kind"] for h in tracker.history if "reward_kind" in h}
-    for k, subgoal in enumerate(tracker.subgoals):
-        ax_c.plot(iterations, [h["capability"][k] for h in tracker.history], label=subgoal.text)
-        line, = ax_w.plot(iterations, [h["weight"][k] for h in tracker.history])
-        if kinds:
-            ax_w.plot(iterations, [h.get("reward_weight", [np.nan] * len(tracker.subgoals))[k]
-                                   for h in tracker.history], linestyle="--", color=line.get_color())
-    ax_c.set(xlabel="iteration", ylabel="capability c_k", ylim=(0, 1))
-    ax_w.set(xlabel="iteration", ylim=(0, 1),
-             ylabel="w_k = 1 - c_k" + (f" (dashed: {', '.join(sorted(kinds))})" if kinds else ""))
-    ax_c.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with saved_figure(path, 1, 2, figsize=(9, 3.2), sharex=True) as (fig, (ax_c, ax_w)):
+        # A control's own weights (the ones its rewards used) where the history has them, dashed
+        # next to ARS's 1 - c_k, so a fixed schedule or learning-progress run shows what it rewarded.
+        kinds = {h["reward_kind"] for h in tracker.history if "reward_kind" in h}
+        for k, subgoal in enumerate(tracker.subgoals):
+            ax_c.plot(iterations, [h["capability"][k] for h in tracker.history], label=subgoal.text)
+            line, = ax_w.plot(iterations, [h["weight"][k] for h in tracker.history])
+            if kinds:
+                ax_w.plot(iterations, [h.get("reward_weight", [np.nan] * len(tracker.subgoals))[k]
+                                       for h in tracker.history], linestyle="--", color=line.get_color())
+        ax_c.set(xlabel="iteration", ylabel="capability c_k", ylim=(0, 1))
+        ax_w.set(xlabel="iteration", ylim=(0, 1),
+                 ylabel="w_k = 1 - c_k" + (f" (dashed: {', '.join(sorted(kinds))})" if kinds else ""))
+        ax_c.legend(fontsize=7)
     return path
 
 

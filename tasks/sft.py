@@ -82,24 +82,18 @@ def dagger_round(checkpoint: str, demos: list, config: DAggerConfig, round_index
 
 
 def plot_training_curve(history: list[dict], path: Path, title: str) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from agentic_vla.plots import saved_figure
 
     steps = [h["step"] for h in history]
-    fig, ax = plt.subplots(figsize=(6, 3.2))
-    ax.plot(steps, [h["loss"] for h in history], label="loss", color="tab:blue")
-    ax.set_xlabel("step")
-    ax.set_ylabel("token cross-entropy", color="tab:blue")
-    ax2 = ax.twinx()
-    ax2.plot(steps, [h["token_accuracy"] for h in history], label="token accuracy", color="tab:orange")
-    ax2.set_ylabel("token accuracy", color="tab:orange")
-    ax2.set_ylim(0, 1)
-    ax.set_title(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with saved_figure(path, figsize=(6, 3.2)) as (fig, ax):
+        ax.plot(steps, [h["loss"] for h in history], label="loss", color="tab:blue")
+        ax.set_xlabel("step")
+        ax.set_ylabel("token cross-entropy", color="tab:blue")
+        ax2 = ax.twinx()
+        ax2.plot(steps, [h["token_accuracy"] for h in history], label="token accuracy", color="tab:orange")
+        ax2.set_ylabel("token accuracy", color="tab:orange")
+        ax2.set_ylim(0, 1)
+        ax.set_title(title)
     return path
 
 

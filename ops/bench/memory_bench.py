@@ -255,19 +255,14 @@ def markdown(r: dict) -> str:
 
 
 def plot(r: dict, path: Path) -> None:
-    import matplotlib
+    from agentic_vla.plots import saved_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for key, label in (("store_retrieve", "MemoryStore.retrieve"), ("faiss_search", "FAISS search"), ("numpy_brute_force", "numpy brute force")):
-        ax.plot(RETRIEVAL_SIZES, [r["retrieval"][str(n)][key]["p50_us"] for n in RETRIEVAL_SIZES], marker="o", label=label)
-    ax.set(xscale="log", yscale="log", xlabel="entries", ylabel="p50 latency (µs), k=3, 1 thread")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with saved_figure(path, figsize=(5, 3.5), dpi=120) as (fig, ax):
+        for key, label in (("store_retrieve", "MemoryStore.retrieve"), ("faiss_search", "FAISS search"), ("numpy_brute_force", "numpy brute force")):
+            ax.plot(RETRIEVAL_SIZES, [r["retrieval"][str(n)][key]["p50_us"] for n in RETRIEVAL_SIZES], marker="o", label=label)
+        ax.set(xscale="log", yscale="log", xlabel="entries", ylabel="p50 latency (µs), k=3, 1 thread")
+        ax.legend()
+        ax.grid(alpha=0.3)
 
 
 def main() -> None:

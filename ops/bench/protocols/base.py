@@ -674,28 +674,22 @@ def bar_plot(groups: Sequence[str], series: dict[str, Sequence[dict]], path: Pat
              scale: float = 100.0, title: str = "") -> Path:
     """Grouped bars of ``summarise`` dicts (mean, std error bars): one group per entry of
     ``groups``, one bar per series."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from agentic_vla.plots import saved_figure
     import numpy as np
 
     x = np.arange(len(groups))
     width = 0.8 / max(1, len(series))
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.4 * len(groups) * max(1, len(series)) / 2), 3.4))
-    for i, (name, values) in enumerate(series.items()):
-        means = [scale * (v["mean"] or 0.0) if v else 0.0 for v in values]
-        stds = [scale * (v["std"] or 0.0) if v else 0.0 for v in values]
-        ax.bar(x + (i - (len(series) - 1) / 2) * width, means, width, yerr=stds, capsize=3, label=name)
-    if len(groups) > 4:  # long labels overlap when centred; anchor them at their bar instead
-        ax.set_xticks(x, groups, rotation=30, ha="right", rotation_mode="anchor")
-    else:
-        ax.set_xticks(x, groups)
-    ax.set_ylabel(ylabel)
-    if title:
-        ax.set_title(title)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with saved_figure(path, figsize=(max(5.0, 1.4 * len(groups) * max(1, len(series)) / 2), 3.4)) as (fig, ax):
+        for i, (name, values) in enumerate(series.items()):
+            means = [scale * (v["mean"] or 0.0) if v else 0.0 for v in values]
+            stds = [scale * (v["std"] or 0.0) if v else 0.0 for v in values]
+            ax.bar(x + (i - (len(series) - 1) / 2) * width, means, width, yerr=stds, capsize=3, label=name)
+        if len(groups) > 4:  # long labels overlap when centred; anchor them at their bar instead
+            ax.set_xticks(x, groups, rotation=30, ha="right", rotation_mode="anchor")
+        else:
+            ax.set_xticks(x, groups)
+        ax.set_ylabel(ylabel)
+        if title:
+            ax.set_title(title)
+        ax.legend(fontsize=8)
     return path
