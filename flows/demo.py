@@ -69,6 +69,7 @@ from prefect.cache_policies import NO_CACHE
 from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
+from agentic_vla.progress import RunProgress, closing_summary, success_line, ui_lines
 from agentic_vla.rl.rewards import RewardConfig
 from agentic_vla.rl.update import GRPOConfig
 from agentic_vla.stats import gain_summary, wilson_interval
@@ -179,8 +180,8 @@ class DemoConfig:
 
 
 # ---------------------------------------------------------------------- plain functions
-def ui_pointers(ui_url: str, flow_runs: dict[str, str]) -> dict:
-    return {"url": ui_url, "flow_runs": flow_runs, "artifacts": dict(UI_ARTIFACTS)}
+def ui_pointers(ui_url: str, flow_runs: dict[str, str], flow_run_id: str | None = None) -> dict:
+    return {"url": ui_url, "flow_runs": flow_runs, "artifacts": dict(UI_ARTIFACTS), "flow_run_id": flow_run_id}
 
 
 def build_summary(config: DemoConfig, sft: dict, adapt: dict, stages: dict[str, float], ui: dict) -> dict:
@@ -234,38 +235,27 @@ def success_intervals(before: float | None, after: float, n: int) -> dict:
     return out
 
 
-def _ci(interval) -> str:
-    return f"[{interval[0]:.2f}, {interval[1]:.2f}]"
-
-
 def format_summary(summary: dict) -> str:
-    """The lines the CLI prints at the end (also the ``demo-summary`` artifact)."""
-    before = summary["success_before"]
-    before_text = "" if before is None else f"{before:.2f} {_ci(summary['success_before_ci95'])}"
+    """The lines the CLI prints at the end (also the ``demo-summary`` artifact): what was learnt
+    from what, then the closing summary every long command prints (``agentic_vla.progress``)."""
     n = summary["eval_episodes"]
-    lines = [
+    ui = summary["ui"]
+    success = (success_line(summary["success_before"], summary["success_after"], n,
+                            f", fixed initial states 0..{n - 1}, the environment's own check")
+               + (f"  [training groups also started from evaluation states {summary['train_eval_overlap']}]"
+                  if summary["train_eval_overlap"] else ""))
+    context = [
         f"pre-trained on {', '.join(summary['pretrain_tasks'])} ({summary['demos_per_task']} expert demos each)",
         f"adapted to the new task {summary['task']}: \"{summary['instruction']}\" "
         f"({summary['iterations']} GRPO iterations x {summary['rollouts_per_iteration']} rollouts, "
         f"episodes capped at {summary['max_steps'] or 'the task length'} steps)",
-        f"success on {n} fixed initial states (0..{n - 1}), environment's own check: "
-        f"{'not evaluated' if before is None else before_text} before -> "
-        f"{summary['success_after']:.2f} {_ci(summary['success_after_ci95'])} after (95% Wilson)"
-        + (f"; gain {summary['gain']:+.2f}, 95% CI {_ci(summary['gain_ci95'])}: {summary['gain_verdict']}"
-           if "gain" in summary else "")
-        + (f"  [training groups also started from evaluation states {summary['train_eval_overlap']}]"
-           if summary["train_eval_overlap"] else ""),
-        f"memory: {summary['memory']}" + (f" (entry id {summary['memory_entry']})"
-                                          if summary["memory_entry"] is not None else ""),
-        f"memory store: {summary['memory_store']}",
-        f"run folder: {summary['run_dir']}",
-        f"Prefect UI: {summary['ui']['url']}",
-        "  flow runs: " + ", ".join(f"{name} ({kind})" for kind, name in summary["ui"]["flow_runs"].items()),
-        "  artifacts: " + ", ".join(summary["ui"]["artifacts"]),
-        f"stages (s): " + ", ".join(f"{k} {v:.0f}" for k, v in summary["stages_s"].items()),
-        f"embedded stand-ins: {summary['stand_ins']}",
     ]
-    return "\n".join(lines)
+    return closing_summary(
+        None, context=context, success=success, stages=summary["stages_s"], run_dir=summary["run_dir"],
+        memory=summary["memory"], memory_entry=summary["memory_entry"], memory_store=summary["memory_store"],
+        ui=ui_lines(ui["url"], ui.get("flow_run_id"), ui["flow_runs"]["demo"], list(ui["artifacts"]),
+                    sub_runs=ui["flow_runs"]),
+        extra=[f"embedded stand-ins: {summary['stand_ins']}"])
 
 
 def current_ui_url() -> str:
@@ -292,6 +282,7 @@ def demo_flow(config: DemoConfig) -> dict:
 
     run_dir = Path(config.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    shown = RunProgress("demo", run_dir, tensorboard=False)  # run.log; the sub-flows show their own progress
     (run_dir / "demo_config.json").write_text(json.dumps(config.to_dict(), indent=2))
     demo_run = flow_run.name or "demo"
     # Named sub-flow runs, so that the summary can say which runs to open in the UI.
@@ -312,7 +303,9 @@ def demo_flow(config: DemoConfig) -> dict:
         if path.is_file():
             stages[f"eval_{when}"] = json.loads(path.read_text())["wall_time_s"]
 
-    summary = build_summary(config, sft, adapt, stages, ui_pointers(current_ui_url(), names))
+    stages["total"] = shown.clock.total()
+    summary = build_summary(config, sft, adapt, stages, ui_pointers(current_ui_url(), names, str(flow_run.id)))
     publish_summary_task(summary, str(run_dir / "demo_result.json"))
-    print(format_summary(summary))
+    print(format_summary(summary))  # a log line for the UI and run.log; `agentic-vla demo` prints it too
+    shown.finish(None)
     return summary
