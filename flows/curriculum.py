@@ -25,6 +25,7 @@ from pathlib import Path
 from prefect import flow
 
 from agentic_vla.errors import ConfigError
+from agentic_vla.progress import RunProgress, curriculum_closing
 from flows.adapt_config import AdaptRunConfig
 from flows.curriculum_config import CurriculumConfig
 from tasks.artifacts import publish_progress, publish_table
@@ -38,6 +39,7 @@ def curriculum_flow(config: CurriculumConfig | str, run_dir: str | None = None, 
     root = Path(config.run_dir)
     root.mkdir(parents=True, exist_ok=True)
     (root / "curriculum_config.json").write_text(json.dumps(config.to_dict(), indent=2))
+    shown = RunProgress("curriculum", root, tensorboard=False)  # run.log, wall time per task, closing summary
 
     plan = config.plan()
     progress = publish_progress(0.0, "curriculum-progress", f"tasks of the curriculum done ({len(plan)} in all)")
@@ -55,6 +57,7 @@ def curriculum_flow(config: CurriculumConfig | str, run_dir: str | None = None, 
                 flow_run_name=f"{index:02d} {adapt_config.task}")(adapt_config)
         previous_policy = final_policy(adapt_config, result)
         rows.append(summary_row(index, adapt_config, result, status, store_size(adapt_config.memory)))
+        shown.stage(f"{index:02d} {adapt_config.task}")
         publish_table(rows, "curriculum", "per task: success before/after, memory entry, store size after")
         progress(100.0 * (index + 1) / len(plan))
         print(f"curriculum {index + 1}/{len(plan)} {adapt_config.task} ({status}): "
@@ -65,6 +68,7 @@ def curriculum_flow(config: CurriculumConfig | str, run_dir: str | None = None, 
                "tasks": rows, "store_entries": rows[-1]["store_entries_after"],
                "final_policy": previous_policy}
     (root / "curriculum_result.json").write_text(json.dumps(summary, indent=2))
+    shown.finish(curriculum_closing(summary, shown))  # printed when not a sub-flow
     return summary
 
 
@@ -127,7 +131,8 @@ def summary_row(index: int, config: AdaptRunConfig, result: dict, status: str, s
     return {"position": index, "task": config.task, "status": status,
             "success_before": result.get("success_before"), "success_after": result.get("success_after"),
             "memory_entry": result.get("memory_entry"), "memory": result.get("memory"),
-            "store_entries_after": store_entries, "run_dir": config.run_dir}
+            "store_entries_after": store_entries, "run_dir": config.run_dir,
+            "eval_episodes": config.eval_episodes}  # the n of the success intervals
 
 
 def _fmt(value) -> str:
