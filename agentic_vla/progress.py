@@ -199,8 +199,14 @@ class _RunLog:
     """Every log record (Prefect's task and flow runs, the project's INFO lines) in one file of
     the run folder while the run lasts; the console shows only what ``quiet_console`` lets through."""
 
+    open_logs: list["_RunLog"] = []  # a run that failed never closed its own
+
     def __init__(self, path: Path) -> None:
         from prefect.logging.formatters import PrefectFormatter
+
+        if is_top_level_flow_run():  # whatever is still open belongs to runs that ended
+            for stale in list(self.open_logs):
+                stale.close()
 
         self.handler = logging.FileHandler(path, encoding="utf-8")
         self.handler.setLevel(logging.INFO)
@@ -212,10 +218,13 @@ class _RunLog:
         for name in PROJECT_LOGGERS:  # their INFO records reach the file (the console's level drops them)
             if logging.getLogger(name).level == logging.NOTSET:
                 logging.getLogger(name).setLevel(logging.INFO)
+        self.open_logs.append(self)
 
     def close(self) -> None:
         logging.getLogger().removeHandler(self.handler)
         self.handler.close()
+        if self in self.open_logs:
+            self.open_logs.remove(self)
 
 
 # ---------------------------------------------------------------------- a flow run
