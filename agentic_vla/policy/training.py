@@ -22,13 +22,13 @@ from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
-from tqdm.auto import tqdm
 
 from agentic_vla.data.demo import Demo
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.batch import PolicyInput, collate
 from agentic_vla.policy.relabel import attach_suggestions, detour_mask, hindsight_suggestions
 from agentic_vla.policy.tokenizer import ActionTokenizer
+from agentic_vla.progress import bar as progress_bar  # redraws every few seconds when piped
 
 
 @dataclass
@@ -152,7 +152,7 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
 
     policy.train()
     history, window, start = [], [], time.perf_counter()
-    bar = tqdm(range(config.steps), desc="sft", disable=not progress, leave=False)
+    bar = progress_bar(range(config.steps), desc="sft", disable=not progress, unit="step")
     for step in bar:
         index = torch.randint(len(data), (config.batch_size,), generator=generator)
         batch = augment(data.inputs.select(index), config.position_noise, generator)
@@ -181,7 +181,8 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
             }
             history.append(record)
             window = []
-            bar.set_postfix(loss=f"{record['loss']:.3f}", acc=f"{record['token_accuracy']:.3f}")
+            # refresh=False: a forced redraw per record is what flooded piped logs
+            bar.set_postfix(loss=f"{record['loss']:.3f}", acc=f"{record['token_accuracy']:.3f}", refresh=False)
     policy.eval()
     if config.suggestion_fraction > 0 and hasattr(policy.config, "trained_with_suggestions"):
         # Persisted with the config, so LGE can tell a base that learnt suggestions from one that did not.
