@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from agentic_vla.errors import ConfigError
-from agentic_vla.rl import GRPOLoss, clipped_surrogate, k3_kl
+from agentic_vla.rl import GRPOLoss, clipped_surrogate, episode_weights, k3_kl
 
 # Two decisions (advantages +1 and -2), a chunk of 4 positions, 1 action dim. Old log-probs are 0,
 # so the ratios are exp(new). The 4th position did not execute (masked) and has a ratio of 10 that
@@ -40,6 +40,12 @@ def test_k3_kl_matches_its_formula_and_is_zero_at_equal_policies():
     # x = log 2: e^x - x - 1 = 1 - ln 2; x = 0: 0.
     out = k3_kl(torch.tensor([math.log(2.0), 0.0, -1.0], dtype=torch.float64))
     torch.testing.assert_close(out, torch.tensor([1 - math.log(2.0), 0.0, math.exp(-1.0)], dtype=torch.float64))
+
+
+def test_episode_weights_are_one_over_the_episodes_executed_tokens():
+    # Episode 0: rows of 14 and 7 tokens, T_0 = 21; episode 1: one row of 14, T_1 = 14.
+    w = episode_weights(torch.tensor([0, 0, 1]), torch.tensor([14, 7, 14]))
+    torch.testing.assert_close(w, torch.tensor([1 / 21, 1 / 21, 1 / 14]))
 
 
 def test_policy_loss_clipfrac_and_approx_kl_match_a_hand_computation():
