@@ -246,7 +246,7 @@ SURVIVORS = {
 }
 
 
-def snapshot(target: Path, worktree: bool) -> str:
+def snapshot(target: Path, worktree: bool, commit: str) -> str:
     """Unpack the repository into ``target``; returns a description of what was copied."""
     if worktree:
         listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO, check=True,
@@ -257,7 +257,7 @@ def snapshot(target: Path, worktree: bool) -> str:
                 (target / rel).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(src, target / rel)
         return "working tree (tracked and untracked, not ignored)"
-    archive = subprocess.run(["git", "archive", "--format=tar", "HEAD"], cwd=REPO, check=True, capture_output=True)
+    archive = subprocess.run(["git", "archive", "--format=tar", commit], cwd=REPO, check=True, capture_output=True)
     subprocess.run(["tar", "-x", "-C", str(target)], input=archive.stdout, check=True)
     return "git archive HEAD"
 
@@ -389,7 +389,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="mutation-") as tmp:
         root = Path(tmp)
-        source = snapshot(root, args.worktree)
+        commit = git_head()  # the commit copied and reported: others may commit while the mutants run
+        source = snapshot(root, args.worktree, commit)
         check_imports(root)
         outcome, failing, baseline = run_tests(root, args.timeout, tests, stop_first)
         if outcome != "passed":
@@ -421,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
         "command": " ".join([".venv/bin/python -m ops.mutation", *(argv if argv is not None else sys.argv[1:])]).strip(),
         "started_at": started.isoformat(timespec="seconds"),
         "source": source,
-        "commit": git_head(),
+        "commit": commit,
         "machine": {"node": platform.node(), "platform": platform.platform(), "cpus": os.cpu_count(),
                     "processor": platform.machine()},
         "versions": versions(),
