@@ -10,11 +10,18 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from agentic_vla.config import non_negative_int, positive_int
-from agentic_vla.envs import EnvConfig, get_task
+from agentic_vla.config import check_choices, choices, non_negative_int, positive_int
+from agentic_vla.envs import OBS_MODES, EnvConfig, get_task
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import TinyVLAConfig
 from agentic_vla.policy.training import TrainConfig
+
+
+# The suggestion recipe (docs/lge.md), `agentic-vla sft --suggestions`: perturbed demos with this
+# many counterfactual branch points per demo, and this share of training samples given their
+# hindsight suggestion.
+SUGGESTION_BRANCHES = 2
+SUGGESTION_FRACTION = 0.5
 
 
 def default_run_dir(kind: str) -> str:
@@ -31,16 +38,17 @@ def _check_tasks(tasks: list[str], what: str) -> list[str]:
 class SFTRunConfig:
     """Pre-train the base policy on scripted-expert demos of ``tasks``."""
 
-    tasks: list[str]
-    demos_per_task: int = 50  # 1 is the paper's one-shot setting
-    seeds: list[int] = field(default_factory=lambda: [0])
-    run_dir: str = field(default_factory=lambda: default_run_dir("sft"))
-    data_dir: str = "data/demos"
-    obs_mode: str = "lowdim"
-    image_size: int = 84
+    tasks: list[str]  # task names to collect demos of and train on (see `agentic-vla tasks`)
+    demos_per_task: int = 50  # expert demos per task (1 is the paper's one-shot setting)
+    seeds: list[int] = field(default_factory=lambda: [0])  # one policy is trained per seed (default: 0)
+    run_dir: str = field(default_factory=lambda: default_run_dir("sft"))  # output folder (default runs/sft-<time>)
+    data_dir: str = "data/demos"  # expert demo cache, reused when present (shared with `agentic-vla collect`)
+    obs_mode: str = field(default="lowdim", metadata=choices(OBS_MODES))  # lowdim: poses and proprioception; camera: images too
+    image_size: int = 84  # camera image side in pixels (obs_mode camera)
     policy: dict = field(default_factory=dict)  # TinyVLAConfig fields (or another policy's, with "type")
+    # behaviour cloning (TrainConfig): gradient steps, demo steps per batch and AdamW learning rate
     train: TrainConfig = field(default_factory=TrainConfig)
-    collect_workers: int | None = None
+    collect_workers: int | None = None  # processes collecting demos (None: the collector's default)
     # PerturbationConfig fields (agentic_vla.experts.perturb; {} for its defaults): collect perturbed
     # expert demos (detours, DART noise) so that suggestions can be learnt; None: plain demos.
     perturbation: dict | None = None
@@ -74,6 +82,7 @@ class SFTRunConfig:
             raise ConfigError("SFTRunConfig.seeds is empty: give at least one training seed")
         if isinstance(self.train, dict):
             self.train = TrainConfig(**self.train)
+        check_choices(self)
         EnvConfig(obs_mode=self.obs_mode, image_size=self.image_size)  # validates both
         if self.obs_mode == "camera":
             self.policy = {"use_images": True, **self.policy}

@@ -89,6 +89,8 @@ class CurriculumConfig:
     base_checkpoint: str  # a policy folder written by `agentic-vla sft`
     tasks: list[CurriculumItem | str]
     memory: str = "runs/memory"
+    # root folder of the run (default runs/curriculum-<time>): task i adapts in run_dir/NN-<task
+    # slug>; reuse it to resume
     run_dir: str = field(default_factory=lambda: default_run_dir("curriculum"))
     defaults: dict = field(default_factory=dict)  # AdaptRunConfig fields applied to every task
     repeat: int = 1  # passes over the task list (a task met again warm-starts from its own entry)

@@ -37,6 +37,7 @@ class Option:
     const: Any = UNSET  # a switch that sets ``path`` to this value (e.g. explorer=None)
     type: Callable[[str], Any] | None = None  # parses one value; default: the field's type
     repeat: bool = False  # may be given several times; the values arrive as a list
+    nargs: str | None = None  # "+": one or more values after the flag, as a list
     metavar: str | None = None
     also: tuple[str, ...] = ()  # further field paths that get the same value
 
@@ -124,6 +125,8 @@ def add_options(parser: argparse.ArgumentParser, cls: type, options: Sequence[Op
                           metavar=option.metavar)
             if option.repeat:
                 kwargs.update(action="append")
+            if option.nargs:
+                kwargs.update(nargs=option.nargs)
             required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
             if required and "." not in option.path:
                 kwargs.update(required=True)

@@ -5,19 +5,24 @@ from __future__ import annotations
 
 def register(subparsers) -> None:
     from agentic_vla.cli._common import add_server_options
+    from agentic_vla.cli._options import Option, add_command, add_options
 
-    p = subparsers.add_parser("curriculum", help="adapt to the tasks of a YAML curriculum in order, the memory "
-                                                 "growing as it goes (flow `curriculum`)",
-                              description="Run the adapt flow for every task of a curriculum file (schema: "
-                                          "docs/curriculum.md, examples: ops/curricula/), all tasks reading from "
-                                          "and writing to the same Experience Memory. Started again with the same "
-                                          "run folder, finished tasks are skipped and an unfinished one resumes "
-                                          "from its last checkpoint. `agentic-vla serve` runs a curriculum on a "
-                                          "schedule instead.")
-    p.add_argument("file", help="curriculum YAML file, e.g. ops/curricula/libero_object_quick.yaml")
-    p.add_argument("--run-dir", default=None, help="output folder, replacing the file's run_dir "
-                                                   "(task i adapts in RUN_DIR/NN-<task>); reuse it to resume")
-    add_server_options(p)
+    def build(p) -> None:
+        from flows.curriculum_config import CurriculumConfig
+
+        p.add_argument("file", help="curriculum YAML file, e.g. ops/curricula/libero_object_quick.yaml")
+        # replaces the file's run_dir; its help is CurriculumConfig.run_dir's doc
+        add_options(p, CurriculumConfig, [Option("run_dir")])
+        add_server_options(p)
+
+    p = add_command(subparsers, "curriculum", build,
+                    help="adapt to the tasks of a YAML curriculum in order, the memory growing as it goes "
+                         "(flow `curriculum`)",
+                    description="Run the adapt flow for every task of a curriculum file (schema: docs/curriculum.md, "
+                                "examples: ops/curricula/), all tasks reading from and writing to the same Experience "
+                                "Memory. Started again with the same run folder, finished tasks are skipped and an "
+                                "unfinished one resumes from its last checkpoint. `agentic-vla serve` runs a "
+                                "curriculum on a schedule instead.")
     p.set_defaults(func=run)
 
 
@@ -26,7 +31,8 @@ def run(args) -> int:
     from flows.curriculum_config import CurriculumConfig
 
     prepare_process()
-    config = CurriculumConfig.from_yaml(args.file, run_dir=args.run_dir)  # a bad file fails before the server starts
+    # a bad file fails before the server starts; --run-dir, when given, replaces the file's
+    config = CurriculumConfig.from_yaml(args.file, run_dir=getattr(args, "run_dir", None))
     connect_prefect(args)  # points the already imported Prefect at the server
     from flows.dask_rollouts import run_curriculum
 

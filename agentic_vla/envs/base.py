@@ -38,6 +38,7 @@ CAMERA_NAMES = ("agentview", "robot0_eye_in_hand")
 NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float32)
 
 
+OBS_MODES = ("lowdim", "camera")  # EnvConfig.obs_mode: object poses and proprioception, or camera images too
 CONTROLS = ("native", "robosuite")  # EnvConfig.control: the compiled step, or robosuite's own (the reference)
 
 
@@ -63,7 +64,7 @@ class EnvConfig:
     fast_reset: bool = True
 
     def __post_init__(self) -> None:
-        if self.obs_mode not in ("lowdim", "camera"):
+        if self.obs_mode not in OBS_MODES:
             raise ConfigError(f"EnvConfig.obs_mode must be 'lowdim' or 'camera', got {self.obs_mode!r}")
         if not 16 <= self.image_size <= 512:
             raise ConfigError(f"EnvConfig.image_size must lie in [16, 512] pixels, got {self.image_size}")

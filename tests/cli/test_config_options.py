@@ -24,7 +24,7 @@ def _help_by_flag(text: str) -> dict[str, str]:
     """{--flag: its help, whitespace removed} from argparse's --help output (wrapping differs by width)."""
     out, flag = {}, None
     for line in text.split("options:", 1)[1].splitlines():
-        match = re.match(r"  (-[-\w]+)(?:, --[-\w]+)?(?: [A-Z_={][^ ]*)?(?:  +(.*))?$", line)
+        match = re.match(r"  (-[-\w]+)(?:, --[-\w]+)?(?: [A-Z_={[.][^ ]*)*(?:  +(.*))?$", line)
         if match:
             flag = match.group(1)
             out[flag] = match.group(2) or ""
@@ -137,3 +137,24 @@ def test_top_level_help_imports_no_config():
             "print(__import__('json').dumps(sorted(m for m in ('torch', 'flows.adapt_config') if m in sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True).stdout
     assert json.loads(out.strip().splitlines()[-1]) == []
+
+
+def test_sft_help_is_the_sftrunconfig_field_docs_and_leaving_options_out_is_its_defaults(capsys, tmp_path):
+    from agentic_vla.cli._options import UNSET
+    from agentic_vla.cli.sft_cmd import config_from_args, options
+    from agentic_vla.config import config_field, field_doc
+    from flows.config import SFTRunConfig
+
+    with pytest.raises(SystemExit):
+        main(["sft", "--help"])
+    shown = _help_by_flag(capsys.readouterr().out)
+    cls, opts = options()
+    for option in opts:
+        default = config_field(cls, option.path).default
+        expected = field_doc(cls, option.doc or option.path)
+        assert expected, f"{option.path} has no field doc"
+        if option.const is UNSET and default not in (None, "", dataclasses.MISSING) and not isinstance(default, bool):
+            expected += f" (default: {default})"
+        assert shown[option.option_string] == re.sub(r"\s+", "", expected), option.option_string
+    args = build_parser().parse_args(["sft", "--task", TASK, "--run-dir", str(tmp_path)])
+    assert config_from_args(args).to_dict() == SFTRunConfig(tasks=[TASK], run_dir=str(tmp_path)).to_dict()
