@@ -66,6 +66,7 @@ from pathlib import Path
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
+from agentic_vla.config import check_choices, choices, non_negative_int, positive_ints
 from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import ConfigError
@@ -75,8 +76,8 @@ from agentic_vla.rl.update import GRPOConfig
 from agentic_vla.stats import gain_summary, wilson_interval
 from agentic_vla.policy.training import TrainConfig
 from flows.adapt import adapt_flow, training_init_states, training_states_record  # noqa: F401 (re-exported)
-from flows.adapt_config import AdaptRunConfig
-from flows.config import SFTRunConfig, default_run_dir
+from flows.adapt_config import TRAIN_STATES, AdaptRunConfig
+from flows.config import SUGGESTION_BRANCHES, SUGGESTION_FRACTION, SFTRunConfig, default_run_dir
 from flows.sft import sft_flow
 from tasks.artifacts import publish_markdown
 from tasks.evaluate import evaluation_init_states
@@ -101,28 +102,30 @@ UI_ARTIFACTS = {
 class DemoConfig:
     """Pre-train on ``pretrain_tasks``, then adapt to the new ``task`` with the full method."""
 
+    # pre-training tasks (default libero_object/0-3 and 5-9)
     pretrain_tasks: list[str] = field(default_factory=lambda: list(PRETRAIN_TASKS))
-    task: str = NEW_TASK  # the new task: no demos of it are collected
-    demos_per_task: int = 5
-    sft_steps: int = 3000
+    task: str = NEW_TASK  # the new task to adapt to: no demos of it are collected
+    demos_per_task: int = 5  # expert demos per pre-training task
+    sft_steps: int = 3000  # SFT gradient steps
     iterations: int = 20  # GRPO iterations on the new task
     group_size: int = 8  # rollouts per initial state (GRPO group)
     batch_size: int = 32  # rollouts per iteration: batch_size / group_size groups
-    temperature: float = 0.5  # rollout sampling temperature (GRPOConfig.temperature)
-    eval_episodes: int = 50  # before and after, on the fixed initial states 0..eval_episodes-1
+    temperature: float = 0.5  # rollout sampling temperature of the GRPO iterations (GRPOConfig.temperature)
+    eval_episodes: int = 50  # evaluation episodes before and after, on the fixed initial states 0..eval_episodes-1
     max_steps: int | None = 240  # episode cap for rollouts and evaluation (None: the task's own)
     workers: int = 2  # environment worker processes (0: in-process)
     insert_threshold: float = 0.1  # store the adapted policy only at this success rate or more
     memory: str | None = None  # Experience Memory store (None: run_dir/memory, a fresh one)
-    run_dir: str = field(default_factory=lambda: default_run_dir("demo"))
-    data_dir: str = "data/demos"  # demo cache shared with `agentic-vla collect`
-    # SFT learns to follow LGE's suggestions (perturbed demos with counterfactual branches, hindsight
-    # relabelled; docs/lge.md). Off by default: measured here it doubled demo collection (the job
-    # took 928 s) and, at this SFT budget, left the base at 0.00 on the new task instead of 0.15
-    # (results/demo/demo_job_suggestions.md). Without it the policy ignores the suggestions LGE gives.
+    run_dir: str = field(default_factory=lambda: default_run_dir("demo"))  # output folder (default runs/demo-<time>)
+    data_dir: str = "data/demos"  # expert demo cache shared with `agentic-vla collect`
+    # pre-train with the suggestion recipe (perturbed demos with counterfactual branches, hindsight
+    # relabelled; docs/lge.md) so that LGE's suggestions change the policy's actions; slower
+    # collection, and off by default (results/demo/demo_job_suggestions.md says why)
     suggestions: bool = False
-    train_states: str = "sampled"  # GRPO groups start from fresh placements, never an evaluation state
-    seed: int = 0
+    # where GRPO groups start (AdaptRunConfig.train_states): sampled, fresh placements, never an
+    # evaluation state
+    train_states: str = field(default="sampled", metadata=choices(TRAIN_STATES))
+    seed: int = 0  # seed of pre-training, rollouts and evaluation
 
     def __post_init__(self) -> None:
         if not self.pretrain_tasks:
@@ -132,12 +135,9 @@ class DemoConfig:
         if self.task in self.pretrain_tasks:
             raise ConfigError(f"DemoConfig.task={self.task} is also a pre-training task: the demo adapts to a task "
                               "the base has no demos of; drop it from pretrain_tasks or pick another task")
-        for name in ("demos_per_task", "sft_steps", "iterations", "group_size", "batch_size", "eval_episodes"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"DemoConfig.{name} must be a positive integer, got {value!r}")
-        if self.workers < 0:
-            raise ConfigError("DemoConfig.workers must be >= 0 (0 runs the environments in-process)")
+        positive_ints(self, "demos_per_task", "sft_steps", "iterations", "group_size", "batch_size", "eval_episodes")
+        non_negative_int(self.workers, "DemoConfig.workers", zero="runs the environments in-process")
+        check_choices(self)
         if not 0.0 <= self.insert_threshold <= 1.0:
             raise ConfigError(f"DemoConfig.insert_threshold is a success rate in [0, 1], got {self.insert_threshold}")
         self.grpo_config()  # group_size >= 2, batch_size a multiple of it
@@ -162,8 +162,8 @@ class DemoConfig:
         return SFTRunConfig(tasks=self.pretrain_tasks, demos_per_task=self.demos_per_task, seeds=[self.seed],
                             run_dir=str(Path(self.run_dir) / "sft"), data_dir=self.data_dir,
                             train=TrainConfig(steps=self.sft_steps, seed=self.seed,
-                                              suggestion_fraction=0.5 if self.suggestions else 0.0),
-                            perturbation={"branches": 2} if self.suggestions else None,
+                                              suggestion_fraction=SUGGESTION_FRACTION if self.suggestions else 0.0),
+                            perturbation={"branches": SUGGESTION_BRANCHES} if self.suggestions else None,
                             collect_workers=self.workers or None)
 
     def adapt_config(self, base_checkpoint: str) -> AdaptRunConfig:

@@ -139,22 +139,25 @@ def test_top_level_help_imports_no_config():
     assert json.loads(out.strip().splitlines()[-1]) == []
 
 
-def test_sft_help_is_the_sftrunconfig_field_docs_and_leaving_options_out_is_its_defaults(capsys, tmp_path):
-    from agentic_vla.cli._options import UNSET
-    from agentic_vla.cli.sft_cmd import config_from_args, options
-    from agentic_vla.config import config_field, field_doc
-    from flows.config import SFTRunConfig
+@pytest.mark.parametrize("command, required", [("sft", ["--task", TASK]), ("demo", [])])
+def test_help_is_the_field_docs_and_leaving_options_out_is_the_dataclass_defaults(command, required, capsys, tmp_path):
+    import importlib
 
+    from agentic_vla.cli._options import UNSET
+    from agentic_vla.config import config_field, field_doc
+
+    module = importlib.import_module(f"agentic_vla.cli.{command}_cmd")
     with pytest.raises(SystemExit):
-        main(["sft", "--help"])
+        main([command, "--help"])
     shown = _help_by_flag(capsys.readouterr().out)
-    cls, opts = options()
+    cls, opts = module.options()
     for option in opts:
         default = config_field(cls, option.path).default
         expected = field_doc(cls, option.doc or option.path)
-        assert expected, f"{option.path} has no field doc"
+        assert expected, f"{cls.__name__}.{option.path} has no field doc"
         if option.const is UNSET and default not in (None, "", dataclasses.MISSING) and not isinstance(default, bool):
             expected += f" (default: {default})"
         assert shown[option.option_string] == re.sub(r"\s+", "", expected), option.option_string
-    args = build_parser().parse_args(["sft", "--task", TASK, "--run-dir", str(tmp_path)])
-    assert config_from_args(args).to_dict() == SFTRunConfig(tasks=[TASK], run_dir=str(tmp_path)).to_dict()
+    args = build_parser().parse_args([command, *required, "--run-dir", str(tmp_path)])
+    kwargs = {"tasks": [TASK]} if command == "sft" else {}
+    assert module.config_from_args(args).to_dict() == cls(run_dir=str(tmp_path), **kwargs).to_dict()
