@@ -60,6 +60,7 @@ from memory_store.errors import (
 )
 from memory_store.fileio import is_abandoned_tmp
 from memory_store.index import IndexFile, IndexFileError, empty_index, index_ids, index_vectors, normalize
+from memory_store.adapters import lora_pairs, mix_adapters_exact
 from memory_store.mixing import mix_verified
 from memory_store.prune import coverage_order
 from memory_store.records import Entry, EntryMetadata, Hit, Problem, PrunePlan, VerifyReport, WarmStart, WeightsRef
@@ -736,6 +737,8 @@ class MemoryStore:
                 state_dict, failed = mix_verified([reader for _, reader, _ in chosen], weights,
                                                   [check for _, _, check in chosen])
                 if not failed:
+                    if lora_pairs(state_dict) is not None:  # adapters mix as their deltas B A, exactly (rank k r)
+                        state_dict = mix_adapters_exact([reader.state_dict() for _, reader, _ in chosen], weights)
                     return WarmStart(state_dict=state_dict, neighbors=[(hit.id, float(w)) for (hit, _, _), w in zip(chosen, weights)],
                                      skipped=skipped)
                 del state_dict

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.configuration_tiny_vla import TinyVLAConfig
+from agentic_vla.policy.hf import HFVLAConfig, LazyHFVLAPolicy
 from agentic_vla.policy.modeling_tiny_vla import CONFIG_FILE, TinyVLAPolicy
 
 # type -> (config class, policy class)
@@ -18,6 +19,7 @@ def register_policy(config_cls: type, policy_cls: type) -> None:
 
 
 register_policy(TinyVLAConfig, TinyVLAPolicy)
+register_policy(HFVLAConfig, LazyHFVLAPolicy)  # transformers + peft load only when one is built
 
 
 def _lookup(kind: str) -> tuple[type, type]:

@@ -112,7 +112,8 @@ def augment(batch: PolicyInput, position_noise: float, generator: torch.Generato
 
 def bc_loss(policy, batch: PolicyInput, targets: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, dict]:
     """Mean token cross-entropy over valid chunk steps, and the token accuracy (argmax == target)."""
-    logits = policy(batch)  # (B, H, A, K)
+    # An autoregressive policy conditions each token on the ones before it: it needs the targets.
+    logits = policy(batch, targets) if getattr(policy, "teacher_forced", False) else policy(batch)  # (B, H, A, K)
     ce = F.cross_entropy(logits.flatten(0, 2), targets.flatten(), reduction="none").view(targets.shape)
     weight = valid.unsqueeze(-1).expand_as(ce).float()
     # clamped: a batch of short branch segments can be fully masked; its loss is then 0, not NaN
