@@ -100,14 +100,14 @@ class SFTRunConfig:
 class EvalRunConfig:
     """Evaluate one checkpoint per seed on ``tasks``; report mean and std over the checkpoints."""
 
-    checkpoints: list[str]
-    tasks: list[str]
-    episodes: int = 50  # per task and checkpoint, as in the paper
-    run_dir: str = field(default_factory=lambda: default_run_dir("eval"))
-    obs_mode: str = "lowdim"
-    image_size: int = 84
-    workers: int = 0  # 0: in-process; n: n environment worker processes
-    greedy: bool = True
+    checkpoints: list[str]  # policy folders (config.json + model.safetensors), one per seed
+    tasks: list[str]  # task names (see `agentic-vla tasks`)
+    episodes: int = 50  # episodes per task and checkpoint, as in the paper
+    run_dir: str = field(default_factory=lambda: default_run_dir("eval"))  # output folder (default runs/eval-<time>)
+    obs_mode: str = field(default="lowdim", metadata=choices(OBS_MODES))  # lowdim: poses and proprioception; camera: images too
+    image_size: int = 84  # camera image side in pixels (obs_mode camera)
+    workers: int = 0  # environment worker processes (0: in-process)
+    greedy: bool = True  # greedy decoding; False (CLI: --sample): sample actions at temperature 1
     max_steps: int | None = None  # override the tasks' episode length (smoke tests, benchmarks)
 
     def __post_init__(self) -> None:
@@ -119,6 +119,7 @@ class EvalRunConfig:
                 raise ConfigError(f"{checkpoint} is not a policy checkpoint (no config.json inside)")
         positive_int(self.episodes, "EvalRunConfig.episodes")
         non_negative_int(self.workers, "EvalRunConfig.workers", zero="runs the environments in-process")
+        check_choices(self)
         self.env_config()
 
     def env_config(self) -> EnvConfig:

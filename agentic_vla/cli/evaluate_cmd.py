@@ -1,36 +1,49 @@
-"""``agentic-vla evaluate``: success rate of checkpoints (Prefect flow ``evaluate``)."""
+"""``agentic-vla evaluate``: success rate of checkpoints (Prefect flow ``evaluate``).
+
+The options are generated from ``EvalRunConfig`` (``flows/config.py``).
+"""
 
 from __future__ import annotations
 
 
+def options():
+    """The options of ``evaluate``, each naming the ``EvalRunConfig`` field it sets."""
+    from agentic_vla.cli._options import Option, config_options
+    from flows.config import EvalRunConfig
+
+    nested = {"checkpoints": [Option("checkpoints", "--checkpoint", repeat=True, type=str)],
+              "tasks": [Option("tasks", "--task", repeat=True, type=str)]}
+    return EvalRunConfig, config_options(EvalRunConfig, nested, rename={"greedy": Option("greedy", "--sample")})
+
+
 def register(subparsers) -> None:
     from agentic_vla.cli._common import add_server_options
+    from agentic_vla.cli._options import add_command, add_options
 
-    p = subparsers.add_parser("evaluate", help="success rate per task over fixed initial states (flow `evaluate`)",
-                              description="Evaluate one checkpoint per seed; success comes from the environment's "
-                                          "own check. Reports mean and std over checkpoints.")
-    p.add_argument("--checkpoint", action="append", required=True, dest="checkpoints",
-                   help="policy folder (config.json + model.safetensors); repeat for several seeds")
-    p.add_argument("--task", action="append", required=True, dest="tasks")
-    p.add_argument("--episodes", type=int, default=50, help="episodes per task and checkpoint (paper: 50)")
-    p.add_argument("--workers", type=int, default=0, help="environment worker processes (0 = in-process)")
-    p.add_argument("--sample", action="store_true", help="sample actions (T=1) instead of greedy decoding")
-    p.add_argument("--obs-mode", choices=["lowdim", "camera"], default="lowdim")
-    p.add_argument("--max-steps", type=int, default=None, help="override the tasks' episode length")
-    p.add_argument("--run-dir", default=None)
-    add_server_options(p)
+    def build(p) -> None:
+        add_options(p, *options())
+        add_server_options(p)
+
+    p = add_command(subparsers, "evaluate", build,
+                    help="success rate per task over fixed initial states (flow `evaluate`)",
+                    description="Evaluate one checkpoint per seed; success comes from the environment's own check. "
+                                "Reports mean and std over checkpoints.")
     p.set_defaults(func=run)
+
+
+def config_from_args(args):
+    from agentic_vla.cli._options import given
+    from agentic_vla.config import from_dict
+
+    cls, opts = options()
+    return from_dict(cls, given(args, opts))
 
 
 def run(args) -> int:
     from agentic_vla.cli._common import connect_prefect, prepare_process
-    from flows.config import EvalRunConfig
 
     prepare_process()
-    kwargs = {"run_dir": args.run_dir} if args.run_dir else {}
-    config = EvalRunConfig(checkpoints=args.checkpoints, tasks=args.tasks, episodes=args.episodes,
-                           workers=args.workers, greedy=not args.sample, obs_mode=args.obs_mode,
-                           max_steps=args.max_steps, **kwargs)
+    config = config_from_args(args)
     connect_prefect(args)
     from flows.evaluate import evaluate_flow
 

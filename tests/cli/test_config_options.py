@@ -139,8 +139,8 @@ def test_top_level_help_imports_no_config():
     assert json.loads(out.strip().splitlines()[-1]) == []
 
 
-@pytest.mark.parametrize("command, required", [("sft", ["--task", TASK]), ("demo", [])])
-def test_help_is_the_field_docs_and_leaving_options_out_is_the_dataclass_defaults(command, required, capsys, tmp_path):
+@pytest.mark.parametrize("command", ["sft", "demo", "evaluate"])
+def test_help_is_the_field_docs_and_leaving_options_out_is_the_dataclass_defaults(command, base, capsys, tmp_path):
     import importlib
 
     from agentic_vla.cli._options import UNSET
@@ -158,6 +158,8 @@ def test_help_is_the_field_docs_and_leaving_options_out_is_the_dataclass_default
         if option.const is UNSET and default not in (None, "", dataclasses.MISSING) and not isinstance(default, bool):
             expected += f" (default: {default})"
         assert shown[option.option_string] == re.sub(r"\s+", "", expected), option.option_string
-    args = build_parser().parse_args([command, *required, "--run-dir", str(tmp_path)])
-    kwargs = {"tasks": [TASK]} if command == "sft" else {}
+    required = {"sft": (["--task", TASK], {"tasks": [TASK]}), "demo": ([], {}),
+                "evaluate": (["--checkpoint", base, "--task", TASK], {"checkpoints": [base], "tasks": [TASK]})}
+    flags, kwargs = required[command]
+    args = build_parser().parse_args([command, *flags, "--run-dir", str(tmp_path)])
     assert module.config_from_args(args).to_dict() == cls(run_dir=str(tmp_path), **kwargs).to_dict()
