@@ -6,13 +6,15 @@ import json
 
 import numpy as np
 import pytest
+
+# The hf extra (ops/setup.sh installs it): no skip, so that CI cannot pass without running these.
+import peft  # noqa: F401
 import torch
 
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import collate, load_policy, make_policy
 from memory_store.adapters import lora_delta, lora_pairs, mix_adapters_exact, truncate_lora
 
-pytest.importorskip("peft", reason="the hf extra (pip install -e '.[hf]'); ops/setup.sh installs it")
 
 NORM = {"bridge": {"action": {"q01": [-0.5, -0.4, -0.3, -0.2, -0.1, -0.05, 0.0],
                               "q99": [0.5, 0.4, 0.3, 0.2, 0.1, 0.05, 1.0],

@@ -3,7 +3,9 @@ mode: a tiny random Llava, real flows under Prefect's test server, a real SQLite
 
 import pytest
 
-pytest.importorskip("peft", reason="the hf extra (pip install -e '.[hf]'); ops/setup.sh installs it")
+# The hf extra (ops/setup.sh installs it): no skip, so that CI cannot pass without running these.
+import peft  # noqa: F401
+
 
 
 @pytest.mark.integration
