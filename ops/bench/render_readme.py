@@ -61,8 +61,8 @@ SECTIONS = [
     ("results/cross_task/cross_task", "Table 3: cross-task transfer",
      "SFT on LIBERO-Long only, adapted to LIBERO-Object without its demos: success and final progress (state critic)."),
     ("results/efficiency/efficiency", "Table 4: sample efficiency",
-     "Iterations and rollouts until a target training-rollout success rate on LIBERO-Long; censored runs shown as "
-     "> budget."),
+     "Iterations and rollouts until a target success rate on LIBERO-Long (the file's criterion is stated under "
+     "the table); censored runs shown as > budget."),
     ("results/ablation/ablation", "Table 5: ablation of ARS, LGE and EM",
      "Each component added and removed on LIBERO-Long, same base and rollout budget."),
     ("results/controls/controls", "Table 6: controls at a matched rollout budget",
