@@ -439,6 +439,9 @@ def quiet_console(verbose: bool = False) -> None:
     # Read when Prefect configures its logging, at its first import (after this in a CLI process).
     # INFO at the loggers, so that the API handler still gets every record; the console's level decides.
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "INFO")
+    # Prefect's client telemetry, like the server's analytics (ops/prefect_server.py), is off: it
+    # fails offline, and its first-run notice on a terminal says nothing about this run.
+    os.environ.setdefault("DO_NOT_TRACK", "1")
     os.environ["PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL"] = level  # -v or not: the flag decides, every call
     _apply_console_level(getattr(logging, level))
     if not verbose:
