@@ -18,15 +18,21 @@ so ``m_k`` is the mixture (the weights sum to 1) in k - 1 passes over the output
 Other float dtypes are accumulated in float32 and rounded once; integer and boolean tensors are
 taken from the first (nearest) entry.
 
-Everything runs in the calling thread: the XXH3 binding holds the GIL while it hashes, so only
-the mixing could move to a second thread, at the cost of reading every input twice (the
-measurement behind this choice is in results/memory/memory_bench.md).
+Everything runs in the calling thread unless ``MIXING_THREAD_FROM`` is set: then, from that many
+bytes of output, the calling thread hashes block i + 1 while a second thread mixes block i (the
+XXH3 binding holds the GIL while it hashes, torch releases it in its kernels, so the two can
+overlap on two free cores). Either way nothing is returned before every digest is compared.
+results/memory/memory_bench.md measures both; the default is the one that was faster there.
 """
 
 from __future__ import annotations
 
+import os
+import queue
+import threading
 import warnings
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import torch
@@ -35,6 +41,11 @@ import xxhash
 from memory_store.blobs import MappedWeights, WeightsReader, _itemsize
 
 BLOCK_BYTES = 1 << 20  # of each input per step: k such blocks and the output's stay in the cache between hashing and mixing
+# Output bytes from which a second thread mixes while this one hashes; None: never. Off by default:
+# on the shared 2-core machine of results/memory/ the thread handoffs cost more than the overlap won.
+MIXING_THREAD_FROM: int | None = None
+_CPUS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+_LEAD = 2  # blocks the hashing thread may run ahead of the mixing one: they stay in the shared cache
 
 
 @dataclass
@@ -72,10 +83,11 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
         warnings.simplefilter("ignore", UserWarning)
         runs, empty, total = _plan(readers, names)
         out = torch.from_numpy(np.empty(total, dtype=np.uint8))
-        hashed_to = first.own.data_start
-        for run in runs:
-            _mix_run(run, readers, out, ratios, hashers)
-            hashed_to = run.file_start + run.numel * _itemsize(run.dtype) if hashed else hashed_to
+        steps = (step for run in runs for step in _steps(run, readers, out, ratios))
+        views = {j: readers[j].own.view for j in hashed}
+        overlap = hashed and MIXING_THREAD_FROM is not None and total >= MIXING_THREAD_FROM and _CPUS >= 2
+        (_run_overlapped if overlap else _run_serial)(steps, hashers, views)
+        hashed_to = runs[-1].file_start + runs[-1].numel * _itemsize(runs[-1].dtype) if hashed and runs else first.own.data_start
         for j in hashed:  # bytes after the last run (none in a valid file: parsing refuses gaps)
             hashers[j].update(readers[j].own.view[hashed_to:])
         mixed = {name: out[start:start + numel * _itemsize(run.dtype)].view(run.dtype).view(first.spec(name)[1].shape)
@@ -137,8 +149,9 @@ def _source(source, dtype: torch.dtype, numel: int) -> torch.Tensor:
     return torch.frombuffer(mapped._map, dtype=dtype, count=numel, offset=offset)
 
 
-def _mix_run(run: _Run, readers: list[WeightsReader], out_bytes: torch.Tensor, ratios: list[float], hashers: dict) -> None:
-    """Hash and mix one run, block by block; ``ratios[j]`` is w_j / W_j of the lerp chain."""
+def _steps(run: _Run, readers: list[WeightsReader], out_bytes: torch.Tensor, ratios: list[float]):
+    """Per block of ``run``: (its byte range in the first file, a function mixing it into the output).
+    ``ratios[j]`` is w_j / W_j of the lerp chain."""
     dtype, numel = run.dtype, run.numel
     itemsize = _itemsize(dtype)
     flats = [_source(source, dtype, numel) for source in run.sources]
@@ -147,15 +160,9 @@ def _mix_run(run: _Run, readers: list[WeightsReader], out_bytes: torch.Tensor, r
     native = dtype in (torch.float32, torch.float64)
     block = max(1, BLOCK_BYTES // itemsize)
     scratch = torch.empty(min(block, numel), dtype=torch.float32) if floating and not native and len(flats) > 1 else None
-    views = {j: readers[j].own.view for j in hashers}
     whole = numel <= block  # one block: no slicing at all
-    for start in range(0, numel, block):
-        stop = min(numel, start + block)
-        begin, end = run.file_start + start * itemsize, run.file_start + stop * itemsize
-        for j, hasher in hashers.items():
-            hasher.update(views[j][begin:end])
-        o = out if whole else out[start:stop]
-        blocks = flats if whole else [flat[start:stop] for flat in flats]
+
+    def mix(o: torch.Tensor, blocks: list[torch.Tensor]) -> None:
         if not floating or len(blocks) == 1:
             o.copy_(blocks[0])
         elif native:
@@ -163,8 +170,56 @@ def _mix_run(run: _Run, readers: list[WeightsReader], out_bytes: torch.Tensor, r
             for j in range(2, len(blocks)):
                 o.lerp_(blocks[j], ratios[j])
         else:
-            acc = scratch[: stop - start]
+            acc = scratch[: o.numel()]
             acc.copy_(blocks[0])
             for j in range(1, len(blocks)):
                 acc.lerp_(blocks[j].float(), ratios[j])
             o.copy_(acc)
+
+    for start in range(0, numel, block):
+        stop = min(numel, start + block)
+        o = out if whole else out[start:stop]
+        blocks = flats if whole else [flat[start:stop] for flat in flats]
+        yield run.file_start + start * itemsize, run.file_start + stop * itemsize, partial(mix, o, blocks)
+
+
+def _run_serial(steps, hashers: dict, views: dict) -> None:
+    for begin, end, mix in steps:
+        for j, hasher in hashers.items():
+            hasher.update(views[j][begin:end])
+        mix()
+
+
+def _run_overlapped(steps, hashers: dict, views: dict) -> None:
+    """Hash in this thread (the XXH3 binding holds the GIL) while a second thread mixes the blocks
+    hashed just before (torch releases the GIL in its kernels). This thread blocks when it is
+    ``_LEAD`` blocks ahead, which hands the GIL over at once instead of after a switch interval."""
+    work: queue.SimpleQueue = queue.SimpleQueue()
+    lead = threading.Semaphore(_LEAD)
+    failure: list[BaseException] = []
+
+    def mixer() -> None:
+        try:
+            while (mix := work.get()) is not None:
+                mix()
+                lead.release()
+        except BaseException as exc:  # re-raised in the calling thread
+            failure.append(exc)
+
+    thread = threading.Thread(target=mixer, name="memory-store-mix", daemon=True)
+    thread.start()
+    try:
+        for begin, end, mix in steps:
+            for j, hasher in hashers.items():
+                hasher.update(views[j][begin:end])
+            while not lead.acquire(timeout=0.05):
+                if not thread.is_alive():
+                    break
+            if failure:
+                break
+            work.put(mix)
+    finally:
+        work.put(None)
+        thread.join()
+    if failure:
+        raise failure[0]

@@ -2,8 +2,8 @@
 
     python -m ops.bench.memory_bench [--out results/memory] [--queries 200] [--workdir DIR]
 
-Everything runs single-threaded (torch, FAISS, BLAS) in one process, on stores in a temporary
-folder on the local disk. How entries are made, per part:
+Everything runs single-threaded (torch, FAISS, BLAS; the warm start's alternative with a mixing
+thread aside) in one process, on stores in a temporary folder on the local disk. How entries are made, per part:
 
 * retrieval (100 / 10k / 100k entries): one store grown by ``insert_many`` in batches, with random
   384-d embeddings and 100 distinct tiny state dicts cycled, so the 100k entries share 100
@@ -11,7 +11,12 @@ folder on the local disk. How entries are made, per part:
 * inserts: ``insert`` one at a time of a 0.5 MB policy with its own weights, each a full durable
   write (file fsync, commit, index file);
 * warm start: k=3 entries of each model size, distinct weights, files in the page cache; every
-  call checks every byte it mixes against the entries' XXH3-128 check values, in the mixing pass;
+  call checks every byte it mixes against the entries' XXH3-128 check values, in the mixing pass
+  (block by block: hash, then mix while in the cache), into one freshly allocated output. Each size
+  is timed as the store runs it (all in the calling thread) and with a second thread mixing while
+  the calling one hashes (the XXH3 binding holds the GIL, torch's kernels release it), alternating
+  call by call so both see the same load; the reference is a memory copy (numpy ``copyto`` of
+  512 MiB, best of 5) measured just before;
 * prune: a fresh 10k-entry store (200 clustered tasks, random success rates) pruned to 100.
 """
 
@@ -34,7 +39,7 @@ import numpy as np
 import torch
 import xxhash
 
-from memory_store import EntryMetadata, MemoryStore, fingerprint
+from memory_store import EntryMetadata, MemoryStore, fingerprint, mixing
 from memory_store.index import normalize
 from ops.bench.common import BenchmarkRecord
 
@@ -164,8 +169,20 @@ def bench_inserts(root: Path, big_store: MemoryStore, rng: np.random.Generator) 
             "into_100k_store_median_ms": round(1e3 * float(np.median(big)), 1)}
 
 
+def fresh_output_seconds(nbytes: int) -> float:
+    """Median time to allocate ``nbytes`` as warm_start does (one numpy buffer) and touch every page:
+    the kernel zeroes new memory, a cost the memory-copy reference (into a reused buffer) lacks."""
+    def touch():
+        np.empty(nbytes, dtype=np.uint8)[::4096] = 0
+    return float(np.median([_timed(touch) for _ in range(5)]))
+
+
 def bench_warm_start(root: Path, rng: np.random.Generator, check_gb_s: float, memcpy: float) -> dict:
+    """Each size twice, alternating call by call so that both see the same load: as the store runs
+    it (all in the calling thread) and with a second thread mixing while the calling one hashes
+    (``mixing.MIXING_THREAD_FROM = 0``); the same bits either way."""
     results = {}
+    default_from = mixing.MIXING_THREAD_FROM
     for mb in MODEL_MB:
         store = MemoryStore(root / f"warm_{mb}")
         anchor = rng.normal(size=DIM).astype(np.float32)
@@ -176,12 +193,24 @@ def bench_warm_start(root: Path, rng: np.random.Generator, check_gb_s: float, me
         wanted = fingerprint(policies[0])
         del policies
         store.warm_start(anchor, k=3, fingerprint=wanted)  # page cache warm, as for a store in use
-        times = [_timed(lambda: store.warm_start(anchor, k=3, fingerprint=wanted)) for _ in range(5)]
-        seconds = float(np.median(times))
+        times: dict[str, list[float]] = {"default": [], "mixing_thread": []}
+        try:
+            for _ in range(5):
+                for mode in times:
+                    mixing.MIXING_THREAD_FROM = default_from if mode == "default" else 0
+                    times[mode].append(_timed(lambda: store.warm_start(anchor, k=3, fingerprint=wanted)))
+        finally:
+            mixing.MIXING_THREAD_FROM = default_from
+        seconds = float(np.median(times["default"]))
+        threaded = float(np.median(times["mixing_thread"]))
         rate = 3 * size_mb / seconds
         results[f"{mb}MB"] = {"model_mb": round(size_mb, 2), "seconds": round(seconds, 4),
                               "input_mb_per_s": round(rate, 1), "of_memcpy": round(rate / 1e3 / memcpy, 3),
-                              "hash_check_share": round(3 * size_mb / 1e3 / check_gb_s / seconds, 2)}
+                              "default_mixing_thread": default_from is not None and size_mb * 1e6 >= default_from and mixing._CPUS >= 2,
+                              "with_mixing_thread_seconds": round(threaded, 4),
+                              "with_mixing_thread_of_memcpy": round(3 * size_mb / threaded / 1e3 / memcpy, 3),
+                              "hash_check_share": round(3 * size_mb / 1e3 / check_gb_s / seconds, 2),
+                              "fresh_output_share": round(fresh_output_seconds(int(size_mb * 1e6)) / seconds, 2)}
         store.close()
     return results
 
@@ -226,11 +255,14 @@ def markdown(r: dict) -> str:
               f"({ins['mean_ms']} ms each); into the 100k store {r['inserts']['into_100k_store_median_ms']} ms each "
               f"(the whole flat index file is rewritten). Bulk `insert_many`: {bulk['entries_per_s']:,.0f} entries/s "
               f"({bulk['entries']:,} entries sharing {bulk['distinct_weight_files']} weights files).", "",
-              "| model size | `warm_start` k=3 | input read, checked and mixed | of memory copy (target ≥ 50%) | est. share spent on XXH3 checks |",
-        "|---:|---:|---:|---:|---:|"]
+              "| model size | `warm_start` k=3 | input read, checked and mixed | of memory copy (target ≥ 50%) | "
+              "with a mixing thread: time, of memory copy | est. share: XXH3 checks | est. share: faulting in the fresh output |",
+        "|---:|---:|---:|---:|---:|---:|---:|"]
     for key, x in r["warm_start"].items():
         lines.append(f"| {x['model_mb']} MB | {1e3 * x['seconds']:.1f} ms | {x['input_mb_per_s']:,.0f} MB/s | "
-                     f"{x['of_memcpy']:.0%} | {x['hash_check_share']:.0%} |")
+                     f"{x['of_memcpy']:.0%} | "
+                     f"{1e3 * x['with_mixing_thread_seconds']:.1f} ms, {x['with_mixing_thread_of_memcpy']:.0%} | "
+                     f"{x['hash_check_share']:.0%} | {x['fresh_output_share']:.0%} |")
     p = r["prune"]
     load = r["load_average_1min"]
     ten_k = r["retrieval"]["10000"]
@@ -250,7 +282,14 @@ def markdown(r: dict) -> str:
     lines += ["", "The XXH3 share is an estimate: the bytes checked divided by the standalone XXH3 rate above, over "
               "the warm start's time. It is not clipped; a value above 100% would mean the standalone rate "
               "understates the rate inside `warm_start` (the machine is shared), not that checking took longer "
-              "than the whole call."]
+              "than the whole call. The fresh-output share is the median time to allocate a buffer of the model's "
+              "size and fault it in (the kernel zeroes every new page) over the warm start's time: `warm_start` "
+              "returns new tensors, so it pays this on every call, while the memory-copy reference copies into a "
+              "buffer it reuses. With a mixing thread the shares overlap and may sum past 100%.",
+              "",
+              "Retrieval: the interleaved loop runs first, so each of its queries fetches its hits' rows from SQLite; "
+              "the loops of their own repeat the same queries, whose hits' fields `retrieve` has cached since (entries "
+              "never change within a generation)."]
     return "\n".join(lines) + "\n"
 
 

@@ -7,6 +7,8 @@ float32 query in one step and caches the fields of the rows it found.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 import torch
@@ -46,9 +48,12 @@ def sqlite_store(sqlite_location):
     store.close()
 
 
-@pytest.fixture
-def tiny_blocks(monkeypatch):
+@pytest.fixture(params=["serial", "overlapped"])
+def tiny_blocks(monkeypatch, request):
     monkeypatch.setattr(mixing, "BLOCK_BYTES", 256)  # 64 float32 elements per block
+    # Both ways of running the pass: hashing and mixing in this thread, or mixing in a second one.
+    monkeypatch.setattr(mixing, "MIXING_THREAD_FROM", 0 if request.param == "overlapped" else None)
+    monkeypatch.setattr(mixing, "_CPUS", 2)
 
 
 @pytest.fixture
@@ -123,6 +128,21 @@ def test_every_checked_file_fails_when_all_are_corrupted_and_nothing_is_served(t
         corrupt_at(store.weights_dir / store.get(entry_id).weights.path, "last partial block")
     ws = store.warm_start(query, k=3, fingerprint=FP)
     assert ws.state_dict is None and sorted(i for i, _ in ws.skipped) == ids
+
+
+def test_a_failure_in_the_mixing_thread_reaches_the_caller_and_leaves_no_thread(three, monkeypatch):
+    store, _, _, query = three
+    real = torch.lerp
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("mixing failed")
+
+    monkeypatch.setattr(mixing.torch, "lerp", broken)
+    with pytest.raises(RuntimeError, match="mixing failed"):
+        store.warm_start(query, k=3, fingerprint=FP)
+    monkeypatch.setattr(mixing.torch, "lerp", real)
+    assert not [t for t in threading.enumerate() if t.name == "memory-store-mix"]
+    assert len(store.warm_start(query, k=3, fingerprint=FP).neighbors) == 3
 
 
 # ----------------------------------------------------------------------------- retrieval shortcuts
