@@ -7,7 +7,6 @@ import pytest
 import peft  # noqa: F401
 
 
-
 @pytest.mark.integration
 def test_sft_adapt_and_memory_insertion_in_camera_mode(prefect_harness, tmp_path):
     import torch
