@@ -44,6 +44,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from agentic_vla.config import positive_ints
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.tokenizer import ActionTokenizer
 
@@ -65,10 +66,7 @@ class IntrinsicConfig:
     def __post_init__(self) -> None:
         if self.kind not in INTRINSIC_KINDS:
             raise ConfigError(f"IntrinsicConfig.kind must be one of {', '.join(INTRINSIC_KINDS)}, got {self.kind!r}")
-        for name in ("hidden", "embedding", "epochs", "minibatch_size", "n_action_bins"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"IntrinsicConfig.{name} must be a positive integer, got {value!r}")
+        positive_ints(self, "hidden", "embedding", "epochs", "minibatch_size", "n_action_bins")
         if not self.lr > 0:
             raise ConfigError(f"IntrinsicConfig.lr must be positive, got {self.lr}")
         if not 0.0 <= self.icm_beta <= 1.0:

@@ -49,6 +49,7 @@ from typing import Sequence
 
 import numpy as np
 
+from agentic_vla.config import positive_ints
 from agentic_vla.critics.protocol import ProgressTrace
 from agentic_vla.errors import ConfigError
 from agentic_vla.rl.capability import CapabilityTracker
@@ -85,10 +86,7 @@ class RewardConfig:
                 or not 0.0 <= self.success_coef < float("inf"):
             raise ConfigError(f"RewardConfig.success_coef must be a finite number >= 0 (0 leaves the dense reward "
                               f"without a success term), got {self.success_coef!r}")
-        for name in ("check_interval", "milestone_interval", "lp_window"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ConfigError(f"RewardConfig.{name} must be a positive integer, got {value!r}")
+        positive_ints(self, "check_interval", "milestone_interval", "lp_window")
         if self.milestone_interval % self.check_interval:
             raise ConfigError(
                 f"RewardConfig.milestone_interval={self.milestone_interval} must be a multiple of "

@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Hashable, Sequence
 import numpy as np
 import torch
 
+from agentic_vla.config import positive_ints
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.batch import PolicyInput, collate
 from agentic_vla.rl.advantages import GroupStats, group_advantages
@@ -97,10 +98,7 @@ class GRPOConfig:
 
     def __post_init__(self) -> None:
         self.success_bounds = tuple(self.success_bounds)
-        for name in ("group_size", "batch_size", "epochs", "minibatch_size"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ConfigError(f"GRPOConfig.{name} must be a positive integer, got {value!r}")
+        positive_ints(self, "group_size", "batch_size", "epochs", "minibatch_size")
         if self.group_size < 2:
             raise ConfigError("GRPOConfig.group_size must be at least 2: advantages are relative within a group")
         if self.batch_size % self.group_size:
