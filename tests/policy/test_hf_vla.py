@@ -243,3 +243,8 @@ def test_supervised_training_moves_the_adapters_only(base):
     assert len(history) == 3 and all(np.isfinite(h["loss"]) for h in history)
     assert any(not torch.equal(before[k], v) for k, v in policy.state_dict().items())
     assert all(torch.equal(p, frozen[n]) for n, p in policy.named_parameters() if "lora_" not in n)
+
+
+def test_a_hub_name_is_refused_not_fetched(tmp_path):
+    with pytest.raises(ConfigError, match="not a local model folder"):
+        make_policy({"type": "hf_vla", "base_path": "openvla/openvla-7b"})

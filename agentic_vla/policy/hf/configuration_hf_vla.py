@@ -7,7 +7,7 @@ nothing for users of the embedded TinyVLA.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 
 from agentic_vla.errors import ConfigError
 from agentic_vla.text_encoder import DEFAULT_TEXT_ENCODER
@@ -85,7 +85,6 @@ class HFVLAConfig:
     # --- memory keys and LGE
     text_encoder: str = DEFAULT_TEXT_ENCODER  # embeds instructions for the Experience Memory only
     trained_with_suggestions: bool = False
-    extra: dict = field(default_factory=dict)  # free-form notes carried in config.json
 
     def __post_init__(self) -> None:
         if self.backbone not in BACKBONES:

@@ -102,14 +102,19 @@ def resolve_device_dtype(config: HFVLAConfig) -> tuple[torch.device, torch.dtype
     return device, getattr(torch, config.dtype)
 
 
-def load_base(config: HFVLAConfig, dtype: torch.dtype):
-    """(model, processor) from ``config.base_path`` with ``local_files_only=True``."""
-    from transformers import AutoModelForImageTextToText, AutoProcessor
-
+def base_folder(config: HFVLAConfig) -> Path:
     path = Path(config.base_path)
     if not config.base_path or not (path / "config.json").is_file():
         raise ConfigError(f"HFVLAConfig.base_path={config.base_path!r} is not a local model folder with a config.json "
                           "(hub names are not fetched: download the checkpoint first, docs/policies.md)")
+    return path
+
+
+def load_base(config: HFVLAConfig, dtype: torch.dtype):
+    """(model, processor) from ``config.base_path`` with ``local_files_only=True``."""
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    path = base_folder(config)
     auto_map = json.loads((path / "config.json").read_text()).get("auto_map", {})
     if config.backbone == "openvla":
         from transformers.dynamic_module_utils import get_class_from_dynamic_module
@@ -151,7 +156,7 @@ class HFVLAPolicy(nn.Module):
         from peft import LoraConfig, get_peft_model
 
         self.config = config
-        fingerprint = base_fingerprint(config.base_path) if Path(config.base_path or "/nonexistent").is_dir() else ""
+        fingerprint = base_fingerprint(base_folder(config))  # checked before the (large) weights load
         if config.base_fingerprint and fingerprint != config.base_fingerprint:
             raise ConfigError(f"the base at {config.base_path} has fingerprint {fingerprint[:16]}, but these adapters were "
                               f"trained on {config.base_fingerprint[:16]}: point base_path at the original base")
@@ -370,13 +375,13 @@ class HFVLAPolicy(nn.Module):
 
         from memory_store.adapters import truncate_adapters
 
-        expected = [self._prefix + name for name in self._trainable]
-        missing = sorted(set(expected) - set(state_dict))
-        unexpected = sorted(set(state_dict) - set(expected))
+        expected = {self._prefix + name for name in self._trainable}
+        missing = sorted(expected - set(state_dict))
+        unexpected = sorted(set(state_dict) - expected)
         if strict and (missing or unexpected):
             raise RuntimeError(f"adapters do not fit this policy (base {self._prefix[8:-1]}): missing {missing[:3]}, "
                                f"unexpected {unexpected[:3]} ({len(missing)} and {len(unexpected)} in all)")
-        state = {k: v for k, v in state_dict.items() if k in set(expected)}
+        state = {k: v for k, v in state_dict.items() if k in expected}
         params = dict(self.model.named_parameters())
         too_high = [k for k, v in state.items() if "lora_A" in k and v.shape[0] > params[k[len(self._prefix):]].shape[0]]
         self.last_warm_start_truncation = None
