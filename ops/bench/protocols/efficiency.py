@@ -165,32 +165,26 @@ def markdown(payload: dict) -> str:
 
 
 def plot(payload: dict, path: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from agentic_vla.plots import saved_figure
     import numpy as np
 
-    fig, (ax_eval, ax_train) = plt.subplots(1, 2, figsize=(10, 3.4), sharey=True)
-    for r in payload["rows"]:
-        evals = [c["greedy_curve"] for c in r["runs"] if c.get("greedy_curve")]
-        if evals:
-            n = min(len(c) for c in evals)
-            xs = [evals[0][i][0] * payload["batch_size"] for i in range(n)]
-            ax_eval.plot(xs, np.mean([[p[1] for p in c[:n]] for c in evals], axis=0), marker="o", ms=3, label=r["label"])
-        curves = [c["curve"] for c in r["runs"] if c["curve"]]
-        if curves:
-            n = min(len(c) for c in curves)
-            ax_train.plot(np.arange(1, n + 1) * payload["batch_size"], np.mean([c[:n] for c in curves], axis=0),
-                          marker="o", ms=3, label=r["label"])
-    if payload.get("target_success") is not None:
-        ax_eval.axhline(payload["target_success"], color="grey", ls="--", lw=1, label="target (mean over runs)")
-    ax_eval.set(xlabel="training rollouts", ylabel="success", ylim=(0, 1), title="greedy evaluation (the criterion)")
-    ax_train.set(xlabel="training rollouts", title="training rollouts (sampled)")
-    ax_eval.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    with saved_figure(path, 1, 2, figsize=(10, 3.4), sharey=True) as (fig, (ax_eval, ax_train)):
+        for r in payload["rows"]:
+            evals = [c["greedy_curve"] for c in r["runs"] if c.get("greedy_curve")]
+            if evals:
+                n = min(len(c) for c in evals)
+                xs = [evals[0][i][0] * payload["batch_size"] for i in range(n)]
+                ax_eval.plot(xs, np.mean([[p[1] for p in c[:n]] for c in evals], axis=0), marker="o", ms=3, label=r["label"])
+            curves = [c["curve"] for c in r["runs"] if c["curve"]]
+            if curves:
+                n = min(len(c) for c in curves)
+                ax_train.plot(np.arange(1, n + 1) * payload["batch_size"], np.mean([c[:n] for c in curves], axis=0),
+                              marker="o", ms=3, label=r["label"])
+        if payload.get("target_success") is not None:
+            ax_eval.axhline(payload["target_success"], color="grey", ls="--", lw=1, label="target (mean over runs)")
+        ax_eval.set(xlabel="training rollouts", ylabel="success", ylim=(0, 1), title="greedy evaluation (the criterion)")
+        ax_train.set(xlabel="training rollouts", title="training rollouts (sampled)")
+        ax_eval.legend(fontsize=8)
     return path
 
 
