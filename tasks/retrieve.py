@@ -22,6 +22,7 @@ from prefect.cache_policies import NO_CACHE
 
 from agentic_vla.text_encoder import get_text_encoder
 from memory_store import CorruptEntryError, Entry, MemoryStore, fingerprint
+from memory_store.adapters import lora_pairs, mix_adapters_exact
 from tasks.artifacts import publish_markdown, publish_table
 
 
@@ -79,10 +80,13 @@ def _random_mixture(store: MemoryStore, policy, k: int, seed: int) -> tuple[list
         entries.append(candidates[index])
     if not entries:
         return [], [], None
+    weights = [1.0 / len(entries)] * len(entries)
+    if lora_pairs(states[0]) is not None:  # adapters mix as their deltas B A, as the similarity warm start does
+        return entries, weights, mix_adapters_exact(states, weights)
     mixed = {name: (torch.stack([s[name].float() for s in states]).mean(0).to(tensor.dtype)
                     if tensor.is_floating_point() else tensor.clone())
              for name, tensor in states[0].items()}
-    return entries, [1.0 / len(entries)] * len(entries), mixed
+    return entries, weights, mixed
 
 
 def retrieve_warm_start(policy, instruction: str, memory: str, k: int = 3, tau: float = 0.1,

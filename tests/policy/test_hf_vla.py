@@ -227,6 +227,25 @@ def test_memory_warm_start_of_adapters_is_the_exact_mix(parallel_policy, tmp_pat
     policy.load_state_dict(first)
 
 
+def test_random_retrieval_mixes_adapters_as_deltas_too(parallel_policy, tmp_path):
+    """The random-retrieval control averages the drawn entries' deltas B A, not their factors."""
+    from memory_store import EntryMetadata, MemoryStore
+    from tasks.retrieve import _random_mixture
+
+    first = {k: v.clone() for k, v in parallel_policy.state_dict().items()}
+    second = {k: torch.randn_like(v) * 0.1 for k, v in first.items()}
+    with MemoryStore(tmp_path / "memory") as store:
+        for n, state in enumerate((first, second)):
+            emb = np.zeros(8, np.float32)
+            emb[n] = 1.0
+            store.insert("lift the cube", emb, state, EntryMetadata(success_rate=1.0, iterations=1, complexity=1))
+        entries, weights, mixed = _random_mixture(store, parallel_policy, k=2, seed=0)
+    assert len(entries) == 2 and weights == [0.5, 0.5]
+    for a_name, b_name in lora_pairs(first).items():
+        expected = 0.5 * lora_delta(first[a_name], first[b_name]) + 0.5 * lora_delta(second[a_name], second[b_name])
+        assert torch.allclose(lora_delta(mixed[a_name], mixed[b_name]), expected, atol=1e-5)
+
+
 def test_supervised_training_moves_the_adapters_only(base):
     """``train_supervised`` (teacher forcing for autoregressive decoding) on a toy camera demo."""
     from agentic_vla.policy.training import TrainConfig, train_supervised
