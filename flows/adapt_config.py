@@ -36,7 +36,7 @@ from agentic_vla.config import check_choices, choices, coerce_fields, from_dict,
 from agentic_vla.critics import CriticConfig
 from agentic_vla.critics.exploration import ExplorationConfig
 from agentic_vla.decomposers import DecomposerConfig
-from agentic_vla.envs import CONTROLS, EnvConfig, get_task
+from agentic_vla.envs import CONTROLS, OBS_MODES, EnvConfig, get_task
 from agentic_vla.errors import ConfigError
 from agentic_vla.rl.rewards import RewardConfig
 from agentic_vla.rl.update import GRPOConfig
@@ -97,6 +97,10 @@ class AdaptRunConfig:
     # environment control step: native (the compiled OSC controller) or robosuite (robosuite's own
     # Python step, the reference: same trajectories, slower)
     control: str = field(default="native", metadata=choices(CONTROLS))
+    # what the policy observes: lowdim (object poses and proprioception) or camera (images too, for
+    # image policies such as hf_vla); rollouts and evaluation use the same
+    obs_mode: str = field(default="lowdim", metadata=choices(OBS_MODES))
+    image_size: int = 84  # camera images: pixels per side (obs_mode camera)
     seed: int = 0  # seed of the run's rollouts, evaluation and update
     # progress critic of the dense rewards (unused by binary rewards): state (the privileged-state
     # stand-in for VLAC), learned (option path=DIR), http (option url=...), see docs/critics.md;
@@ -179,7 +183,8 @@ class AdaptRunConfig:
             self.explorer = replace(self.explorer, achieved_threshold=self.reward.success_threshold)
 
     def env_config(self) -> EnvConfig:
-        return EnvConfig(max_steps=self.max_steps, control=self.control)
+        return EnvConfig(max_steps=self.max_steps, control=self.control, obs_mode=self.obs_mode,
+                         image_size=self.image_size)
 
     @property
     def instruction(self) -> str:

@@ -1,6 +1,7 @@
 """``sft`` -> ``adapt`` -> memory insertion with the ``hf_vla`` backend on robosuite/lift in camera
 mode: a tiny random Llava, real flows under Prefect's test server, a real SQLite memory."""
 
+import json
 import pytest
 
 # The hf extra (ops/setup.sh installs it): no skip, so that CI cannot pass without running these.
@@ -12,7 +13,6 @@ def test_sft_adapt_and_memory_insertion_in_camera_mode(prefect_harness, tmp_path
     import torch
     from safetensors.torch import load_file
 
-    from agentic_vla.envs import EnvConfig
     from agentic_vla.policy.hf.tiny import build_tiny_llava
     from agentic_vla.policy.training import TrainConfig
     from agentic_vla.rl.rewards import RewardConfig
@@ -35,16 +35,13 @@ def test_sft_adapt_and_memory_insertion_in_camera_mode(prefect_harness, tmp_path
     assert sft_adapters and all("lora_" in name for name in sft_adapters)
     assert any(float(t.abs().max()) > 0 for name, t in sft_adapters.items() if "lora_B" in name)  # SFT moved them
 
-    class CameraAdaptRunConfig(AdaptRunConfig):
-        # AdaptRunConfig has no obs_mode field yet: its environments are low-dim only.
-        def env_config(self) -> EnvConfig:
-            return EnvConfig(obs_mode="camera", image_size=32, max_steps=self.max_steps, control=self.control)
-
     memory = tmp_path / "memory"
-    result = adapt_flow(CameraAdaptRunConfig(
+    result = adapt_flow(AdaptRunConfig(
         task="robosuite/lift", base_checkpoint=checkpoint, run_dir=str(tmp_path / "adapt"), memory=str(memory),
         iterations=1, grpo=GRPOConfig(group_size=2, batch_size=2, epochs=1, lr=1e-3), reward=RewardConfig(kind="ars"),
-        explorer=None, eval_episodes=1, eval_before=False, insert_threshold=0.0, workers=0, max_steps=8))
+        explorer=None, eval_episodes=1, eval_before=False, insert_threshold=0.0, workers=0, max_steps=8,
+        obs_mode="camera", image_size=32))
+    assert json.loads((tmp_path / "adapt" / "adapt_config.json").read_text())["obs_mode"] == "camera"
     adapted = load_file(str(tmp_path / "adapt" / "iterations" / "0001" / "policy" / "adapter.safetensors"))
     assert set(adapted) == set(sft_adapters)
     assert any(not torch.equal(adapted[n], sft_adapters[n]) for n in adapted)  # GRPO changed the adapters
