@@ -46,6 +46,7 @@ from ops.bench.paper_numbers import paper_numbers
 class Measured:
     text: str  # what the table shows
     verdict: str  # reproduced | not reproduced | within the intervals | mixed | not measured yet | undetermined
+    short: str | None = None  # a compact form of text for the README (None: text itself)
 
 
 @dataclass(frozen=True)
@@ -178,7 +179,9 @@ def _ordering(comparisons: list[tuple[str, dict | None, dict | None, str | None]
     if not parts:
         return Measured("n/a", "undetermined")
     seeds = max(_seeds(c[1]) for c in comparisons if c[1] is not None)
-    return Measured(f"{'; '.join(parts)}; {seeds} seed(s), {episodes} episodes per task", _verdict_of_all(verdicts))
+    tally = ", ".join(f"{verdicts.count(v)} {v}" for v in dict.fromkeys(verdicts))
+    return Measured(f"{'; '.join(parts)}; {seeds} seed(s), {episodes} episodes per task", _verdict_of_all(verdicts),
+                    short=f"{len(verdicts)} comparisons: {tally}; {seeds} seed(s), {episodes} episodes per task")
 
 
 def _ablation(results: dict, episodes: int | None) -> Measured:
@@ -255,12 +258,14 @@ def judge(claim: Claim, data: dict) -> Measured:
     return claim.measure(results, episodes)
 
 
-def claims_table(root: Path = Path(".")) -> str:
+def claims_table(root: Path = Path("."), compact: bool = False) -> str:
+    """The Markdown table; ``compact`` shows orderings as a tally of their comparisons' verdicts."""
     lines = ["| claim | paper | this project (embedded stand-ins) | verdict (95% intervals) | profile |", "|---|---|---|---|---|"]
     for claim in CLAIMS:
         result, data = measured(claim, root)
         profile = data["profile"]["name"] if data else "-"
-        lines.append(f"| {claim.statement} | {claim.paper(paper_numbers(claim.protocol))} | {result.text} | {result.verdict} | {profile} |")
+        text = result.short if compact and result.short else result.text
+        lines.append(f"| {claim.statement} | {claim.paper(paper_numbers(claim.protocol))} | {text} | {result.verdict} | {profile} |")
     return "\n".join(lines) + "\n"
 
 

@@ -107,7 +107,7 @@ def readme_claims(root: Path = Path(".")) -> str:
     """The claims table with a last column linking each row to its table and results file."""
     from ops.bench.claims import CLAIMS, claims_table
 
-    lines = claims_table(root).splitlines()
+    lines = claims_table(root, compact=True).splitlines()
     lines[0] += " details |"
     lines[1] += "---|"
     for i, claim in enumerate(CLAIMS, start=2):
