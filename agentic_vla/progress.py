@@ -430,6 +430,31 @@ def curriculum_closing(summary: Mapping, shown: RunProgress) -> str:
         extra=[f"details: {Path(summary['run_dir']).resolve()}/curriculum_result.json, {RUN_LOG}"])
 
 
+def sft_closing(result: Mapping, stages: Mapping[str, float]) -> str:
+    """The ``sft`` flow's closing summary: demos per task, then each seed's final training numbers."""
+    lines = [f"{d['task_name']}: {d['kept']} demos ({d['attempted']} expert episodes, "
+             f"{d['expert_success_rate']:.2f} success)" for d in result["demos"]]
+    lines += [f"seed {i}: final loss {t['final_loss']:.3f}, token accuracy {t['final_token_accuracy']:.3f}"
+              for i, t in enumerate(result["training"])]
+    return closing_summary(f"sft: {len(result['checkpoints'])} checkpoint(s)", success=lines, stages=stages,
+                           run_dir=result["run_dir"], ui=flow_run_links(("sft-demos",)),
+                           extra=["checkpoints: " + ", ".join(result["checkpoints"]),
+                                  f"details: {Path(result['run_dir']).resolve()}/sft_result.json"])
+
+
+def evaluate_closing(result: Mapping, stages: Mapping[str, float]) -> str:
+    """The ``evaluate`` flow's closing summary: one success line (95% Wilson) per checkpoint and task."""
+    lines = []
+    for evaluation in result["evaluations"]:
+        for t in evaluation["tasks"]:
+            k, n = int(sum(t["successes"])), len(t["successes"])
+            lines.append(f"{t['task_name']} ({Path(evaluation['checkpoint']).name or 'policy'}): success {k}/{n} = "
+                         f"{k / n:.2f} {_interval(wilson_interval(k, n))} (95% Wilson, the environment's own check)")
+    return closing_summary(f"evaluate: {len(result['evaluations'])} checkpoint(s)", success=lines, stages=stages,
+                           run_dir=result["run_dir"], ui=flow_run_links(("eval-summary",)),
+                           extra=[f"details: {Path(result['run_dir']).resolve()}/eval_result.json"])
+
+
 # ---------------------------------------------------------------------- the console
 def quiet_console(verbose: bool = False) -> None:
     """The CLI's console: Prefect's INFO records (task runs finished, flow run started) kept off

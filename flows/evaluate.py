@@ -7,6 +7,7 @@ from pathlib import Path
 
 from prefect import flow
 
+from agentic_vla.progress import StageClock, evaluate_closing, is_top_level_flow_run, write_line
 from flows.config import EvalRunConfig
 from tasks.artifacts import publish_table
 from tasks.evaluate import Evaluation, evaluate_policy_task, summarize_over_seeds
@@ -14,6 +15,7 @@ from tasks.evaluate import Evaluation, evaluate_policy_task, summarize_over_seed
 
 @flow(name="evaluate", log_prints=True)
 def evaluate_flow(config: EvalRunConfig) -> dict:
+    clock = StageClock()
     run_dir = Path(config.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "eval_config.json").write_text(json.dumps(config.to_dict(), indent=2))
@@ -31,4 +33,7 @@ def evaluate_flow(config: EvalRunConfig) -> dict:
     for r in rows:
         print(f"{r['task']:<28} success {r['success_rate_mean']:.2f} +- {r['success_rate_std']:.2f} "
               f"({r['seeds']} seed(s) x {r['episodes_per_seed']} episodes)")
+    clock.mark("evaluate")
+    if is_top_level_flow_run():  # a parent flow (bench) reports its own
+        write_line(evaluate_closing(result, {**clock.stages, "total": clock.total()}))
     return result

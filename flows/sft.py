@@ -8,6 +8,7 @@ from pathlib import Path
 
 from prefect import flow
 
+from agentic_vla.progress import StageClock, is_top_level_flow_run, sft_closing, write_line
 from flows.config import SFTRunConfig
 from tasks.artifacts import publish_table
 from tasks.collect import collect_demos_task
@@ -16,6 +17,7 @@ from tasks.sft import train_base_policy_task
 
 @flow(name="sft", log_prints=True)
 def sft_flow(config: SFTRunConfig) -> dict:
+    clock = StageClock()
     run_dir = Path(config.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "sft_config.json").write_text(json.dumps(config.to_dict(), indent=2))
@@ -27,6 +29,7 @@ def sft_flow(config: SFTRunConfig) -> dict:
                for t in config.tasks]
     publish_table([{"task": r.task_name, "demos": r.kept, "expert_success_rate": round(r.expert_success_rate, 3),
                     "attempted": r.attempted} for r in reports], "sft-demos", "expert demonstrations per task")
+    clock.mark("collect")
 
     # 2. Behaviour cloning, one policy per seed (the paper reports mean and std over seeds).
     demo_files = {r.task_name: r.path for r in reports}
@@ -40,5 +43,8 @@ def sft_flow(config: SFTRunConfig) -> dict:
               "demos": [vars(r) for r in reports], "training": summaries}
     (run_dir / "sft_result.json").write_text(json.dumps(result, indent=2))
     print(f"SFT done: {len(summaries)} checkpoint(s) under {run_dir / 'checkpoints'}")
+    clock.mark("training")
+    if is_top_level_flow_run():  # a parent flow (demo, bench) prints its own summary
+        write_line(sft_closing(result, {**clock.stages, "total": clock.total()}))
     return result
 

@@ -180,3 +180,40 @@ def test_the_console_level_follows_the_verbose_flag(monkeypatch):
     finally:
         for handler, level in zip(consoles, saved):
             handler.setLevel(level)
+
+
+def test_sft_and_evaluate_summaries_give_demos_training_and_wilson_success(tmp_path):
+    sft = {"run_dir": str(tmp_path), "checkpoints": [str(tmp_path / "checkpoints" / "seed0")],
+           "demos": [{"task_name": "robosuite/lift", "kept": 5, "attempted": 6, "expert_success_rate": 5 / 6}],
+           "training": [{"final_loss": 0.51234, "final_token_accuracy": 0.8}]}
+    text = progress.sft_closing(sft, {"collect": 3.0, "training": 12.0, "total": 15.0})
+    lines = text.splitlines()
+    assert lines[0] == "== sft: 1 checkpoint(s) =="
+    assert lines[1] == "robosuite/lift: 5 demos (6 expert episodes, 0.83 success)"
+    assert lines[2] == "seed 0: final loss 0.512, token accuracy 0.800"
+    assert lines[3].startswith("wall time (s): collect 3.0, training 12") and f"run folder: {tmp_path}" in text
+    evaluation = {"run_dir": str(tmp_path), "evaluations": [{"checkpoint": "/x/seed0", "tasks": [
+        {"task_name": "libero_object/0", "successes": [True] * 30 + [False] * 20}]}]}
+    line = progress.evaluate_closing(evaluation, {"evaluate": 4.0}).splitlines()[1]
+    low, high = wilson_interval(30, 50)
+    assert line == (f"libero_object/0 (seed0): success 30/50 = 0.60 [{low:.2f}, {high:.2f}] "
+                    "(95% Wilson, the environment's own check)")
+
+
+def test_bench_closing_gives_the_protocols_claims_as_measured(tmp_path):
+    import json
+    from types import SimpleNamespace
+
+    from agentic_vla.cli.bench_cmd import bench_closing
+
+    out = tmp_path / "results" / "main"
+    out.mkdir(parents=True)
+    rows = [{"suite": "libero_10", "arm": arm, "success": {"mean": v, "values": [v]}} for arm, v in (("sft", 0.1), ("full", 0.7))]
+    (out / "main.json").write_text(json.dumps({"results": {"suites": ["libero_10"], "rows": rows},
+                                               "profile": {"name": "quick", "eval_episodes": 50}}))
+    runs = {"adapt_ran": 2, "adapt_reused": 1, "eval_ran": 3, "eval_reused": 0, "adapt_wall_s": 100.0}
+    text = bench_closing("main", "quick", SimpleNamespace(out_dir=out, work_dir=tmp_path / "work", runs=runs), 120.0)
+    assert text.splitlines()[0] == "== bench main (profile quick, embedded stand-ins) =="
+    assert "runs: 2 adaptation(s) run, 1 read back; 3 evaluation(s) run, 0 read back" in text
+    assert "LIBERO-Long: full method over the SFT base: +60.0 points [" in text and "(reproduced)" in text
+    assert "wall time (s): protocol 120, adaptation runs 100" in text

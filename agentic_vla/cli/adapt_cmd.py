@@ -121,8 +121,5 @@ def run(args) -> int:
     connect_prefect(args)
     from flows.dask_rollouts import run_adapt
 
-    result = run_adapt(config)  # on a Dask task runner (one cluster for the run) with --rollout-backend dask
-    before = result.get("success_before")
-    print(f"success {'-' if before is None else f'{before:.2f}'} -> {result['success_after']:.2f}; "
-          f"memory: {result['memory']}; details in {result['run_dir']}/adapt_result.json")
-    return 0
+    run_adapt(config)  # on a Dask task runner (one cluster for the run) with --rollout-backend dask; the flow
+    return 0           # prints its closing summary

@@ -37,6 +37,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     import importlib
     import shlex
+    import time
     import sys
     from pathlib import Path
 
@@ -75,6 +76,26 @@ def run(args) -> int:
                            sft_cache=work_root / "_sft", command=command)
         print(f"bench {name} (profile {profile.name}, seeds {list(profile.seeds)}): results -> {ctx.out_dir}, "
               f"work -> {ctx.work_dir}")
+        started = time.perf_counter()
         module.run(ctx)
-        print(f"bench {name}: wrote {ctx.out_dir / (name + '.json')} and .md")
+        print(bench_closing(name, profile.name, ctx, time.perf_counter() - started))
     return 0
+
+
+def bench_closing(name: str, profile: str, ctx, wall_s: float) -> str:
+    """The closing summary of one protocol: its claims rows as measured, wall time, where it wrote."""
+    import json
+
+    from agentic_vla.progress import closing_summary
+    from ops.bench.claims import CLAIMS, judge
+
+    path = ctx.out_dir / f"{name}.json"
+    data = json.loads(path.read_text())
+    lines = [f"{c.statement}: {m.text} ({m.verdict})" for c in CLAIMS if c.protocol == name for m in [judge(c, data)]]
+    runs = ctx.runs
+    return closing_summary(
+        f"bench {name} (profile {profile}, embedded stand-ins)", success=lines or [f"results: {path}"],
+        stages={"protocol": wall_s, "adaptation runs": runs["adapt_wall_s"]}, run_dir=ctx.work_dir,
+        context=[f"runs: {runs['adapt_ran']} adaptation(s) run, {runs['adapt_reused']} read back; "
+                 f"{runs['eval_ran']} evaluation(s) run, {runs['eval_reused']} read back"],
+        extra=[f"results: {path} and {path.with_suffix('.md')}"])

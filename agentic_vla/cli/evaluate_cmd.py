@@ -47,6 +47,5 @@ def run(args) -> int:
     connect_prefect(args)
     from flows.evaluate import evaluate_flow
 
-    result = evaluate_flow(config)
-    print(f"mean success rate {result['mean_success_rate']:.3f}; details in {result['run_dir']}/eval_result.json")
+    evaluate_flow(config)  # prints its closing summary
     return 0

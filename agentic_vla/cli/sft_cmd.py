@@ -67,6 +67,5 @@ def run(args) -> int:
     connect_prefect(args)
     from flows.sft import sft_flow
 
-    result = sft_flow(config)
-    print("checkpoints:", *result["checkpoints"], sep="\n  ")
+    sft_flow(config)  # prints its closing summary
     return 0
