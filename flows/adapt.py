@@ -122,7 +122,7 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
             lge_p = lge_probability(engine, requests, state.rewards)  # shown with the iteration's line
             # LGE: suggestions with p = p_max exp(-lambda R_bar) (agentic_vla/critics/exploration.py).
             episodes = rollouts(engine, config, run_dir, requests, state.rewards, i, seed)
-            # ARS: R = sum_k w_k Delta_k, w_k = 1 - c_k, or a control's weights (tasks/reward.py).
+            # ARS: R = sum_k w_k Delta_k, w_k = 1 - c_k, or a control's weights (agentic_vla/rl/rewards.py).
             batch = compute_rewards_task([e.success for e in episodes],
                                          [e.progress for e in episodes] if config.reward.needs_critic else None,
                                          config.reward, tracker, i, config.iterations)
@@ -131,12 +131,12 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
             if intrinsic is not None:
                 bonus = intrinsic_rewards_task(intrinsic, episodes, batch.rewards, config.intrinsic_coef, seed, i)
                 rewards, bonus_metrics = bonus.rewards, bonus.metrics
-            # GRPO: group-relative advantages, clipped objective (tasks/update.py, agentic_vla/rl).
+            # GRPO: group-relative advantages, clipped objective (agentic_vla/rl/update.py).
             metrics = grpo_update_task(policy, episodes, rewards.tolist(), [r.tag for r in requests],
                                        replace(config.grpo, seed=seed),
                                        successes=batch.successes.tolist() if success_filter(config) else None,
                                        optimizer=optimizer, reference=reference)
-            # Capabilities: c_k <- alpha c_k + (1 - alpha) s_k, after the update (tasks/reward.py).
+            # Capabilities: c_k <- alpha c_k + (1 - alpha) s_k, after the update (agentic_vla/rl/capability.py).
             if config.reward.needs_critic:
                 update_capabilities_task(tracker, batch)
             # R_bar for LGE is the paper's reward, without the recipe's success term

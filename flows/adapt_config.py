@@ -5,7 +5,7 @@ Every ablation and control of the paper is a field here, so that each is a run o
 * rewards, ``reward.kind``: ``ars`` (the method), ``binary`` (SimpleVLA-RL), ``progress`` (no
   sub-goal weights); sub-goal weighting controls ``uniform`` (equal weights), ``fixed_schedule``
   (a hand-set curriculum) and ``learning_progress`` (learning-progress sampling), see
-  ``tasks/reward.py``;
+  ``agentic_vla/rl/rewards.py``;
 * exploration: ``explorer=None`` (--no-lge); ``intrinsic="rnd"`` or ``"icm"`` adds an RND or ICM
   bonus (``intrinsic_coef`` x bonus) to the trajectory reward *in place of* LGE. Both at once is
   refused with a ConfigError (pass ``explorer=None`` / --no-lge): the controls compare exploration

@@ -171,8 +171,8 @@ MUTANTS = [
            "p_max dropped"),
     Mutant("E3", "agentic_vla/critics/exploration.py", "r_bar = 0.0 if recent_reward is None",
            "r_bar = 1.0 if recent_reward is None", "no reward yet counts as R_bar = 1"),
-    # --- R_bar per sub-goal (tasks/explore.py)
-    Mutant("B1", "tasks/explore.py", "return float(np.mean(rewards)) / n_subgoals", "return float(np.mean(rewards))",
+    # --- R_bar per sub-goal (agentic_vla/critics/exploration.py, K from tasks/explore.py)
+    Mutant("B1", "agentic_vla/critics/exploration.py", "return float(np.mean(rewards)) / n_subgoals", "return float(np.mean(rewards))",
            "R_bar not divided by K"),
     Mutant("B2", "tasks/explore.py", "return max(1, len(requests[0].subgoals or ()))", "return 1",
            "K = 1 for a dense reward too"),

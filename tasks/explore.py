@@ -21,7 +21,7 @@ import numpy as np
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from agentic_vla.critics.exploration import ExplorationConfig
+from agentic_vla.critics.exploration import ExplorationConfig, recent_reward
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.protocol import follows_suggestions
 from agentic_vla.rollout import Episode, EpisodeRequest, RolloutEngine
@@ -53,17 +53,6 @@ def lge_explorer(policy, explorer: ExplorationConfig | None) -> tuple[Exploratio
     logger.warning("LGE is off for this run: the base policy was not trained to follow suggestions "
                    "(pre-train with `agentic-vla sft --suggestions`, or set ExplorationConfig.untrained_base='allow')")
     return None, LGE_UNTRAINED
-
-
-def recent_reward(rewards: Sequence[float] | None, n_subgoals: int = 1) -> float | None:
-    """R_bar per sub-goal: the mean reward (ARS, or whichever the run uses) of the previous
-    iteration's rollouts divided by ``n_subgoals``, the K sub-goals the reward sums over (1 for
-    the binary reward); None before the first iteration, which the probability counts as R_bar = 0."""
-    if rewards is None or len(rewards) == 0:
-        return None
-    if isinstance(n_subgoals, bool) or not isinstance(n_subgoals, int) or n_subgoals < 1:
-        raise ValueError(f"n_subgoals must be a positive integer, got {n_subgoals!r}")
-    return float(np.mean(rewards)) / n_subgoals
 
 
 def reward_subgoals(engine: RolloutEngine, requests: Sequence[EpisodeRequest]) -> int:

@@ -176,13 +176,24 @@ class ExplorationCritic(Protocol):
         """
 
 
+def recent_reward(rewards: Sequence[float] | None, n_subgoals: int = 1) -> float | None:
+    """R_bar = mean_i R_i / K: the mean reward (ARS, or whichever the run uses) of the previous
+    iteration's rollouts per sub-goal, K the sub-goals the reward sums over (1 for the binary
+    reward); None before the first iteration, which ``suggestion_probability`` counts as R_bar = 0."""
+    if rewards is None or len(rewards) == 0:
+        return None
+    if isinstance(n_subgoals, bool) or not isinstance(n_subgoals, int) or n_subgoals < 1:
+        raise ValueError(f"n_subgoals must be a positive integer, got {n_subgoals!r}")
+    return float(np.mean(rewards)) / n_subgoals
+
+
 def suggestion_probability(recent_reward: float | None, p_max: float = 0.8, lam: float = 0.5) -> float:
     """How likely the policy is to act on a suggestion (Language-Guided Exploration):
 
         p = p_max * exp(-lambda * R_bar)
 
     with R_bar the recent reward *per sub-goal*: the mean ARS reward of the previous iteration's
-    rollouts divided by the run's K sub-goals (``tasks.explore.recent_reward`` divides; K = 1 for
+    rollouts divided by the run's K sub-goals (``recent_reward`` divides; K = 1 for
     the binary reward), None before the first iteration, which counts as R_bar = 0. An ARS reward
     sums over the K sub-goals, so undivided a few sub-goals' progress would push p to near zero
     after one iteration. A policy that already earns reward is guided less. The paper's p_max = 0.8,

@@ -14,7 +14,7 @@ achievement threshold of ``RewardConfig`` (0.9), each sub-goal is judged by:
   state that must still hold when the task is done (lift, place, push, open, close, turn on/off),
   must be at the threshold at s itself: that is where its scorer has to agree with the task's
   predicate.
-* **ARS**: ``tasks.reward.subgoal_achieved`` on the monitor's trace (milestones every 64 steps and
+* **ARS**: ``agentic_vla.rl.rewards.subgoal_achieved`` on the monitor's trace (milestones every 64 steps and
   the last check), which is what the capability estimates c_k count, success credit included;
   ``ARS, no credit`` is the same rule on the scorer's values at the monitor's check steps.
 * **premature**: the scorer first reaches the threshold more than one check interval (16 steps,
