@@ -129,8 +129,10 @@ def combine(paths: list[Path], out: Path) -> None:
     for path in paths:
         data = json.loads(path.read_text())
         demo = with_intervals(data["results"]["demo"])
-        seed = demo.get("seed", 0 if "--seed" not in data["settings"]["demo_command"]
-                        else int(data["settings"]["demo_command"].split("--seed")[1].split()[0]))
+        seed = demo.get("seed")
+        if seed is None:  # a run that predates the field: its run folder recorded the config
+            config = Path(data["results"]["log"]).parent / "run" / "demo_config.json"
+            seed = json.loads(config.read_text()).get("seed", 0) if config.is_file() else None
         runs.append({"source": str(path), "seed": seed, "wall_time_s": data["results"]["wall_time_s"],
                      **{k: demo.get(k) for k in ("success_before", "success_before_ci95", "success_after",
                                                  "success_after_ci95", "gain", "gain_ci95", "gain_verdict",
