@@ -143,6 +143,16 @@ def from_dict(cls: type, data: Any, where: str | None = None):
     return cls(**coerce_nested(cls, data, where))
 
 
+def typed_from_dict(cls: type, data: Any):
+    """``from_dict`` for a config whose mapping names its kind in ``"type"`` (policy configs, the
+    key ``load_policy`` dispatches on): a mapping of another type is refused."""
+    data = dict(data)
+    kind = data.pop("type", cls.type)
+    if kind != cls.type:
+        raise ConfigError(f"This config describes a {kind!r} policy, not {cls.type!r}")
+    return from_dict(cls, data)
+
+
 def coerce_nested(cls: type, data: dict, where: str | None = None) -> dict:
     """``data`` with each mapping given to a nested config turned into that config (``from_dict``)."""
     where = where or cls.__name__

@@ -15,7 +15,7 @@ def test_configs_validate_themselves(tmp_path):
         SFTRunConfig(tasks=["robosuite/lfit"])
     with pytest.raises(ConfigError, match="demos_per_task"):
         SFTRunConfig(tasks=["robosuite/lift"], demos_per_task=0)
-    with pytest.raises(ConfigError, match="Unknown TinyVLAConfig field"):
+    with pytest.raises(ConfigError, match="TinyVLAConfig: unknown key"):
         SFTRunConfig(tasks=["robosuite/lift"], policy={"hidden_size": 3})
     with pytest.raises(ConfigError, match="not a policy checkpoint"):
         EvalRunConfig(checkpoints=[str(tmp_path)], tasks=["robosuite/lift"])

@@ -126,7 +126,7 @@ def test_config_round_trip_and_clear_errors():
         TinyVLAConfig(d_model=100, n_heads=3)
     with pytest.raises(ConfigError, match="exceeds chunk_size"):
         TinyVLAConfig(chunk_size=4)
-    with pytest.raises(ConfigError, match="Unknown TinyVLAConfig field"):
+    with pytest.raises(ConfigError, match="TinyVLAConfig: unknown key"):
         TinyVLAConfig.from_dict({"chunk_sise": 4})
     with pytest.raises(ConfigError, match="registered types"):
         make_policy({"type": "openvla_oft"})

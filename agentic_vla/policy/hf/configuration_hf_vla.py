@@ -7,8 +7,9 @@ nothing for users of the embedded TinyVLA.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
+from agentic_vla.config import typed_from_dict
 from agentic_vla.errors import ConfigError
 from agentic_vla.text_encoder import DEFAULT_TEXT_ENCODER
 
@@ -129,12 +130,4 @@ class HFVLAConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "HFVLAConfig":
-        data = dict(data)
-        kind = data.pop("type", cls.type)
-        if kind != cls.type:
-            raise ConfigError(f"This config describes a {kind!r} policy, not {cls.type!r}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f"Unknown HFVLAConfig field(s) {unknown}; known fields: {sorted(known)}")
-        return cls(**data)
+        return typed_from_dict(cls, data)
