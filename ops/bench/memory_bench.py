@@ -283,9 +283,11 @@ def markdown(r: dict) -> str:
               "the warm start's time. It is not clipped; a value above 100% would mean the standalone rate "
               "understates the rate inside `warm_start` (the machine is shared), not that checking took longer "
               "than the whole call. The fresh-output share is the median time to allocate a buffer of the model's "
-              "size and fault it in (the kernel zeroes every new page) over the warm start's time: `warm_start` "
-              "returns new tensors, so it pays this on every call, while the memory-copy reference copies into a "
-              "buffer it reuses. With a mixing thread the shares overlap and may sum past 100%.",
+              "size as `warm_start` does and touch every page, in the same process, over the warm start's time: "
+              "new pages are zeroed by the kernel, memory the C allocator kept from an earlier free is not, so it "
+              "varies with what the process freed before. `warm_start` returns new tensors, so it pays this on "
+              "every call, while the memory-copy reference copies into a buffer it reuses. With a mixing thread "
+              "the shares overlap and may sum past 100%.",
               "",
               "Retrieval: the interleaved loop runs first, so each of its queries fetches its hits' rows from SQLite; "
               "the loops of their own repeat the same queries, whose hits' fields `retrieve` has cached since (entries "
