@@ -33,6 +33,7 @@ import threading
 import warnings
 from dataclasses import dataclass
 from functools import partial
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -57,6 +58,14 @@ class _Run:
     numel: int
     sources: list  # per reader: (mapped file, byte offset of the run in it) or a 1-D tensor (a copy)
     file_start: int  # byte offset of the run in the first reader's file (what is hashed)
+
+
+def neighbour_weights(cosines: Sequence[float], tau: float) -> np.ndarray:
+    """w_j = softmax_j(cos(e, e_j) / tau) over the k neighbours N_k(e) of the query embedding e
+    (the paper's tau 0.1), computed with the largest logit subtracted so that exp cannot overflow."""
+    logits = np.asarray(cosines, dtype=np.float64) / tau
+    weights = np.exp(logits - logits.max())
+    return weights / weights.sum()
 
 
 def mix_verified(readers: list[WeightsReader], weights: np.ndarray,

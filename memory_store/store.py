@@ -61,7 +61,7 @@ from memory_store.errors import (
 from memory_store.fileio import is_abandoned_tmp
 from memory_store.index import IndexFile, IndexFileError, empty_index, index_ids, index_vectors, normalize
 from memory_store.adapters import lora_pairs, mix_adapters_exact
-from memory_store.mixing import mix_verified
+from memory_store.mixing import mix_verified, neighbour_weights
 from memory_store.prune import coverage_order
 from memory_store.records import Entry, EntryMetadata, Hit, Problem, PrunePlan, VerifyReport, WarmStart, WeightsRef
 
@@ -731,9 +731,7 @@ class MemoryStore:
                     search_k = min(total, search_k * 4)
                 if not chosen:
                     return WarmStart(state_dict=None, neighbors=[], skipped=skipped)
-                logits = np.array([hit.cosine for hit, _, _ in chosen], dtype=np.float64) / tau
-                weights = np.exp(logits - logits.max())
-                weights /= weights.sum()
+                weights = neighbour_weights([hit.cosine for hit, _, _ in chosen], tau)
                 state_dict, failed = mix_verified([reader for _, reader, _ in chosen], weights,
                                                   [check for _, _, check in chosen])
                 if not failed:

@@ -193,13 +193,13 @@ MUTANTS = [
            '"trained_with_suggestions", True)', "a policy without the flag counts as trained"),
     Mutant("Q7", "agentic_vla/policy/protocol.py", "    if answer is None:\n", "    if True:\n",
            "a backend's own answer ignored"),
-    # --- the warm start's softmax mixture (memory_store/store.py)
-    Mutant("W1", "memory_store/store.py", "dtype=np.float64) / tau", "dtype=np.float64) * tau", "cos * tau, not cos / tau"),
-    Mutant("W2", "memory_store/store.py", "np.exp(logits - logits.max())", "np.exp(logits.max() - logits)",
+    # --- the warm start's softmax weights (memory_store/mixing.py)
+    Mutant("W1", "memory_store/mixing.py", "dtype=np.float64) / tau", "dtype=np.float64) * tau", "cos * tau, not cos / tau"),
+    Mutant("W2", "memory_store/mixing.py", "np.exp(logits - logits.max())", "np.exp(logits.max() - logits)",
            "softmax of minus the similarity"),
-    Mutant("W3", "memory_store/store.py", "np.exp(logits - logits.max())", "np.exp(logits - logits.min())",
+    Mutant("W3", "memory_store/mixing.py", "np.exp(logits - logits.max())", "np.exp(logits - logits.min())",
            "softmax shifted by the minimum logit"),
-    Mutant("W4", "memory_store/store.py", "weights /= weights.sum()", "weights /= weights.max()",
+    Mutant("W4", "memory_store/mixing.py", "return weights / weights.sum()", "return weights / weights.max()",
            "mixing weights not normalised"),
     # --- prune's greedy coverage and its tie-breaks (memory_store/prune.py)
     Mutant("P1", "memory_store/prune.py", "-float(quality[j]), -int(ids[j]), j)", "float(quality[j]), -int(ids[j]), j)",

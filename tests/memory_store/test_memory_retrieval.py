@@ -113,3 +113,15 @@ def test_warm_start_skips_other_architectures_and_cold_starts_when_nothing_match
     assert not cold and cold.state_dict is None and cold.neighbors == [] and len(cold.skipped) == 2
     with pytest.raises(InvalidInputError, match="tau must be a positive"):
         store.warm_start(query, tau=0, fingerprint=fingerprint(make_state_dict(7)))
+
+
+def test_neighbour_weights_are_the_softmax_of_cosine_over_tau_by_hand():
+    import math
+
+    from memory_store.mixing import neighbour_weights
+
+    w = neighbour_weights([0.9, 0.8], tau=0.1)  # e^9 : e^8
+    assert w == pytest.approx([1 / (1 + math.exp(-1)), math.exp(-1) / (1 + math.exp(-1))], abs=1e-12)
+    w = neighbour_weights([0.5, 0.5, -0.5], tau=1.0)
+    assert w == pytest.approx([1 / (2 + math.exp(-1))] * 2 + [math.exp(-1) / (2 + math.exp(-1))], abs=1e-12)
+    assert neighbour_weights([1.0, -1.0], tau=0.001).tolist() == [1.0, 0.0]  # no overflow at a tiny tau
