@@ -92,6 +92,34 @@ def _timed(fn) -> float:
     return time.perf_counter() - start
 
 
+class _TimedHasher:
+    """XXH3-128 that adds the time of each update to ``clock[0]``."""
+
+    def __init__(self, clock: list[float]) -> None:
+        self._hasher, self._clock = xxhash.xxh3_128(), clock
+
+    def update(self, data) -> None:
+        start = time.perf_counter()
+        self._hasher.update(data)
+        self._clock[0] += time.perf_counter() - start
+
+    def hexdigest(self) -> str:
+        return self._hasher.hexdigest()
+
+
+def hashing_share(call) -> float:
+    """The share of one ``call`` (a serial warm start) spent inside its XXH3 updates, timed there:
+    the updates are disjoint parts of the call, so the share cannot exceed 1."""
+    clock = [0.0]
+    real = mixing.xxhash
+    mixing.xxhash = type("TimedXXHash", (), {"xxh3_128": staticmethod(lambda: _TimedHasher(clock))})
+    try:
+        total = _timed(call)
+    finally:
+        mixing.xxhash = real
+    return clock[0] / total
+
+
 def bench_retrieval(root: Path, queries: int, rng: np.random.Generator) -> tuple[dict, MemoryStore]:
     store = MemoryStore(root / "retrieval")
     weights = [tiny_state_dict(s) for s in range(100)]
@@ -177,7 +205,7 @@ def fresh_output_seconds(nbytes: int) -> float:
     return float(np.median([_timed(touch) for _ in range(5)]))
 
 
-def bench_warm_start(root: Path, rng: np.random.Generator, check_gb_s: float, memcpy: float) -> dict:
+def bench_warm_start(root: Path, rng: np.random.Generator, memcpy: float) -> dict:
     """Each size twice, alternating call by call so that both see the same load: as the store runs
     it (all in the calling thread) and with a second thread mixing while the calling one hashes
     (``mixing.MIXING_THREAD_FROM = 0``); the same bits either way."""
@@ -199,6 +227,8 @@ def bench_warm_start(root: Path, rng: np.random.Generator, check_gb_s: float, me
                 for mode in times:
                     mixing.MIXING_THREAD_FROM = default_from if mode == "default" else 0
                     times[mode].append(_timed(lambda: store.warm_start(anchor, k=3, fingerprint=wanted)))
+            mixing.MIXING_THREAD_FROM = None  # serial: the hash updates are disjoint parts of the call
+            shares = [hashing_share(lambda: store.warm_start(anchor, k=3, fingerprint=wanted)) for _ in range(3)]
         finally:
             mixing.MIXING_THREAD_FROM = default_from
         seconds = float(np.median(times["default"]))
@@ -209,7 +239,7 @@ def bench_warm_start(root: Path, rng: np.random.Generator, check_gb_s: float, me
                               "default_mixing_thread": default_from is not None and size_mb * 1e6 >= default_from and mixing._CPUS >= 2,
                               "with_mixing_thread_seconds": round(threaded, 4),
                               "with_mixing_thread_of_memcpy": round(3 * size_mb / threaded / 1e3 / memcpy, 3),
-                              "hash_check_share": round(3 * size_mb / 1e3 / check_gb_s / seconds, 2),
+                              "hash_check_share": round(float(np.median(shares)), 3),
                               "fresh_output_share": round(fresh_output_seconds(int(size_mb * 1e6)) / seconds, 2)}
         store.close()
     return results
@@ -256,7 +286,7 @@ def markdown(r: dict) -> str:
               f"(the whole flat index file is rewritten). Bulk `insert_many`: {bulk['entries_per_s']:,.0f} entries/s "
               f"({bulk['entries']:,} entries sharing {bulk['distinct_weight_files']} weights files).", "",
               "| model size | `warm_start` k=3 | input read, checked and mixed | of memory copy (target ≥ 50%) | "
-              "with a mixing thread: time, of memory copy | est. share: XXH3 checks | est. share: faulting in the fresh output |",
+              "with a mixing thread: time, of memory copy | share in XXH3 checks (timed) | est. share: faulting in the fresh output |",
         "|---:|---:|---:|---:|---:|---:|---:|"]
     for key, x in r["warm_start"].items():
         lines.append(f"| {x['model_mb']} MB | {1e3 * x['seconds']:.1f} ms | {x['input_mb_per_s']:,.0f} MB/s | "
@@ -277,12 +307,9 @@ def markdown(r: dict) -> str:
               f"load average {load['start']} → {load['end']} on {os.cpu_count()} shared cores).", "",
               f"Prune {p['entries']:,} → {p['capacity']}: {p['dry_run_s']} s scoring (dry run), {p['prune_s']} s with the deletes; "
               f"the kept entries cover {p['distinct_tasks_kept']} of 200 tasks."]
-    # An estimate from two separate measurements, so it is shown unclipped: above 100% it says the
-    # standalone hash rate understates the one inside warm_start, not that hashing took over 100%.
-    lines += ["", "The XXH3 share is an estimate: the bytes checked divided by the standalone XXH3 rate above, over "
-              "the warm start's time. It is not clipped; a value above 100% would mean the standalone rate "
-              "understates the rate inside `warm_start` (the machine is shared), not that checking took longer "
-              "than the whole call. The fresh-output share is the median time to allocate a buffer of the model's "
+    lines += ["", "The XXH3 share is timed inside serial warm starts: each hash update of the call is timed and "
+              "their sum divided by the call's wall time (median of 3 calls), so it cannot exceed 100%. "
+              "The fresh-output share is the median time to allocate a buffer of the model's "
               "size as `warm_start` does and touch every page, in the same process, over the warm start's time: "
               "new pages are zeroed by the kernel, memory the C allocator kept from an earlier free is not, so it "
               "varies with what the process freed before. `warm_start` returns new tensors, so it pays this on "
@@ -330,8 +357,7 @@ def main() -> None:
         big_store.close()
         # Memory copy again just before the warm starts, which are compared with it: the machine is shared.
         record.results["memcpy_gb_s_before_warm_start"] = round(memcpy_gb_s(), 2)
-        record.results["warm_start"] = bench_warm_start(root, rng, record.results["xxh3_gb_s"],
-                                                        record.results["memcpy_gb_s_before_warm_start"])
+        record.results["warm_start"] = bench_warm_start(root, rng, record.results["memcpy_gb_s_before_warm_start"])
         record.results["prune"] = bench_prune(root, rng)
     record.results["load_average_1min"]["end"] = round(os.getloadavg()[0], 2)
     out = Path(args.out)
