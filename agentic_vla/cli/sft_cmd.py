@@ -30,6 +30,10 @@ def register(subparsers) -> None:
         from flows.config import SUGGESTION_BRANCHES, SUGGESTION_FRACTION
 
         add_options(p, *options())
+        p.add_argument("--policy", default=None, metavar="JSON|FILE",
+                       help="the policy's config (SFTRunConfig.policy): a JSON object or a .json file of it, e.g. "
+                            "'{\"type\": \"hf_vla\", \"base_path\": \"/models/openvla-7b\"}' (docs/policies.md); "
+                            "default: TinyVLA's defaults")
         p.add_argument("--suggestions", action="store_true",
                        help="learn to follow LGE suggestions: perturbed demos with counterfactual branches, hindsight "
                             "relabelled (docs/lge.md); without it the policy ignores suggestions")
@@ -53,6 +57,8 @@ def config_from_args(args):
 
     cls, opts = options()
     values = given(args, opts)
+    if args.policy is not None:
+        values["policy"] = policy_option(args.policy)
     if args.suggestions:
         values["perturbation"] = {"branches": args.branches}
         values["train.suggestion_fraction"] = args.suggestion_fraction
@@ -69,3 +75,29 @@ def run(args) -> int:
 
     sft_flow(config)  # prints its closing summary
     return 0
+
+
+def policy_option(text: str) -> dict:
+    """``--policy``: a JSON object, or the path of a file holding one."""
+    import json
+    from pathlib import Path
+
+    from agentic_vla.errors import ConfigError
+
+    source = text
+    if not text.lstrip().startswith("{"):
+        path = Path(text)
+        if not path.is_file():
+            raise ConfigError(f"--policy {text!r} is neither a JSON object nor a file")
+        try:
+            source = path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"--policy {text}: cannot be read ({type(exc).__name__})") from None
+    try:
+        value = json.loads(source)
+    except ValueError as exc:
+        raise ConfigError(f"--policy is not valid JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"--policy must be a JSON object of policy config fields, got {type(value).__name__}")
+    return value
+

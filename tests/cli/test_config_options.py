@@ -163,3 +163,16 @@ def test_help_is_the_field_docs_and_leaving_options_out_is_the_dataclass_default
     flags, kwargs = required[command]
     args = build_parser().parse_args([command, *flags, "--run-dir", str(tmp_path)])
     assert module.config_from_args(args).to_dict() == cls(run_dir=str(tmp_path), **kwargs).to_dict()
+
+
+def test_sft_policy_option_takes_a_json_object_or_a_file(tmp_path, capsys):
+    from agentic_vla.cli import sft_cmd
+
+    parser = build_parser()
+    config = sft_cmd.config_from_args(parser.parse_args(["sft", "--task", TASK, "--policy", '{"type": "hf_vla", "base_path": "/m"}']))
+    assert config.policy == {"type": "hf_vla", "base_path": "/m"}
+    (tmp_path / "policy.json").write_text(json.dumps({"d_model": 64}))
+    config = sft_cmd.config_from_args(parser.parse_args(["sft", "--task", TASK, "--policy", str(tmp_path / "policy.json")]))
+    assert config.policy["d_model"] == 64
+    assert main(["sft", "--task", TASK, "--policy", "[1, 2]"]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0  # one line
