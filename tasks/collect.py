@@ -17,7 +17,7 @@ from pathlib import Path
 
 from prefect import task
 from prefect.cache_policies import NO_CACHE
-from tqdm.auto import tqdm
+from agentic_vla.progress import bar as progress_bar
 
 from agentic_vla.envs import EnvConfig, get_task
 from agentic_vla.errors import AgenticVLAError
@@ -163,7 +163,7 @@ def collect_demos(task_name: str, n_demos: int, data_dir: str | os.PathLike = "d
     branches: dict[int, list] = {}
     failed: list[int] = []
     attempted = 0
-    bar = tqdm(total=n_demos, desc=f"collect {spec.name}", disable=not progress, leave=False)
+    bar = progress_bar(total=n_demos, desc=f"collect {spec.name}", disable=not progress, unit="demo")
     executor = (_InProcess() if workers == 1
                 else ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")))
     with executor as pool:
