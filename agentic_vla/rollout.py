@@ -136,6 +136,40 @@ class RolloutStats:
                 "decisions": self.decisions, "episodes": self.episodes}
 
 
+@dataclass
+class ResetReply:
+    """A worker's answer to ``reset``: the first observation of an episode."""
+
+    obs: dict
+    object_names: tuple[str, ...]
+    task_instruction: str
+    frames: list
+    info: dict
+    suggestion: str | None  # the suggestion in force at the first decision (None: none)
+
+
+@dataclass
+class ChunkReply:
+    """A worker's answer to ``step_chunk``: what the executed actions led to."""
+
+    obs: dict
+    done: bool
+    infos: list[dict]  # one per executed step
+    frames: list
+    suggestion: str | None  # in force at the next decision (None when done)
+    summary: tuple | None  # (progress trace, suggestions acted on) when done, else None
+
+
+@dataclass
+class _Slot:
+    """What the learner holds for a worker while it runs an episode."""
+
+    index: int  # the request's position in ``run``'s list
+    episode: "Episode | None" = None  # None until the reset's reply arrives
+    obs: dict | None = None
+    suggestion: str | None = None
+
+
 class _EnvRunner:
     """Executes episode commands on cached environments; lives in a worker process or in-process.
 
@@ -183,7 +217,8 @@ class _EnvRunner:
         if self.explorer is not None and not plain:
             self.explorer.begin_episode(context, self.subgoals)
             self.schedule = SuggestionSchedule(suggestion_p, self.setup.explorer.interval, np.random.default_rng(seed))
-        return obs, self.env.object_names, self.env.task.instruction, frames, info, self._suggestion(context)
+        return ResetReply(obs, tuple(self.env.object_names), self.env.task.instruction, frames, info,
+                          self._suggestion(context))
 
     def step_chunk(self, actions: np.ndarray):
         obs, done, infos, frames = None, False, [], []
@@ -202,8 +237,8 @@ class _EnvRunner:
                 break  # the next decision is the first to see what is suggested at this step
         if done:
             trace = self.monitor.finish(self._context(obs)) if self.monitor is not None else None
-            return obs, done, infos, frames, None, (trace, self.suggestions)
-        return obs, done, infos, frames, self._suggestion(self._context(obs)), None
+            return ChunkReply(obs, done, infos, frames, None, (trace, self.suggestions))
+        return ChunkReply(obs, done, infos, frames, self._suggestion(self._context(obs)), None)
 
     def _context(self, obs: dict) -> CriticContext:
         return CriticContext(self.instruction, tuple(self.env.object_names), obs, self.steps, self.env)
@@ -400,8 +435,7 @@ class RolloutEngine:
         pending = deque(enumerate(requests))
         generators: dict[int, torch.Generator] = {}  # request index -> its action-sampling generator
         results: list[Episode | None] = [None] * len(requests)
-        # worker -> (request index, episode, last obs, suggestion in force) while it runs an episode
-        active: dict[int, tuple[int, Episode, dict | None, str | None]] = {}
+        active: dict[int, _Slot] = {}  # worker -> the episode it runs
         awaiting: dict[int, str] = {}  # worker -> "reset" | "chunk": a reply it still owes
 
         def start_next(w: int) -> None:
@@ -414,7 +448,7 @@ class RolloutEngine:
             generators[index] = torch.Generator().manual_seed(action_seed)
             # The tag stays here: it is the caller's, and need not be picklable.
             self._send(w, "reset", replace(request, tag=None), p, env_seed, evaluation)
-            active[w] = (index, None, None, None)
+            active[w] = _Slot(index)
             awaiting[w] = "reset"
 
         for w in range(len(self.workers)):
@@ -427,34 +461,33 @@ class RolloutEngine:
             needs_action = []
             for w in ready:
                 kind = awaiting.pop(w)
-                payload = self.workers[w].receive()
-                index, episode, *_ = active[w]
-                request = requests[index]
+                reply = self.workers[w].receive()
+                slot = active[w]
+                request = requests[slot.index]
                 if kind == "reset":
-                    obs, object_names, task_instruction, frames, _info, suggestion = payload
-                    episode = Episode(request, request.instruction or task_instruction, tuple(object_names))
-                    episode.frames.extend(frames)
-                    active[w] = (index, episode, obs, suggestion)
+                    slot.episode = Episode(request, request.instruction or reply.task_instruction, reply.object_names)
+                    slot.episode.frames.extend(reply.frames)
+                    slot.obs, slot.suggestion = reply.obs, reply.suggestion
                     needs_action.append(w)
                 else:
-                    obs, done, infos, frames, suggestion, summary = payload
-                    episode.length += len(infos)
-                    self.stats.env_steps += len(infos)
-                    episode.step_infos.extend(infos)
-                    episode.frames.extend(frames)
+                    episode = slot.episode
+                    episode.length += len(reply.infos)
+                    self.stats.env_steps += len(reply.infos)
+                    episode.step_infos.extend(reply.infos)
+                    episode.frames.extend(reply.frames)
                     if episode.decisions:
-                        episode.decisions[-1].n_executed = len(infos)
-                    if done:
-                        episode.success = bool(infos[-1]["success"])
-                        episode.progress, episode.suggestions = summary
-                        results[index] = episode
+                        episode.decisions[-1].n_executed = len(reply.infos)
+                    if reply.done:
+                        episode.success = bool(reply.infos[-1]["success"])
+                        episode.progress, episode.suggestions = reply.summary
+                        results[slot.index] = episode
                         self.stats.episodes += 1
                         del active[w]
                         if progress is not None:
                             progress(episode)
                         start_next(w)
                     else:
-                        active[w] = (index, episode, obs, suggestion)
+                        slot.obs, slot.suggestion = reply.obs, reply.suggestion
                         needs_action.append(w)
             if needs_action:
                 self._act(needs_action, active, awaiting, collate, generators, decoding, evaluation)
@@ -475,15 +508,15 @@ class RolloutEngine:
         return [conns[c] for c in wait(list(conns))]
 
     @torch.no_grad()
-    def _act(self, worker_ids, active, awaiting, collate, generators: dict[int, torch.Generator],
+    def _act(self, worker_ids, active: dict[int, _Slot], awaiting, collate, generators: dict[int, torch.Generator],
              decoding: tuple[bool, float], plain: bool = False) -> None:
         t0 = time.perf_counter()
-        episodes = [active[w][1] for w in worker_ids]
-        episode_generators = [generators[active[w][0]] for w in worker_ids]
-        observations = [active[w][2] for w in worker_ids]
+        episodes = [active[w].episode for w in worker_ids]
+        episode_generators = [generators[active[w].index] for w in worker_ids]
+        observations = [active[w].obs for w in worker_ids]
         suggestions = None  # and always so in an evaluation (plain): the instruction alone
         if not plain and self.explorer is not None:  # computed in the worker, next to the scene
-            suggestions = [active[w][3] for w in worker_ids]
+            suggestions = [active[w].suggestion for w in worker_ids]
         elif not plain and self.suggestion_fn is not None:
             suggestions = [self.suggestion_fn(ep, obs) for ep, obs in zip(episodes, observations)]
         batch = collate(observations, [list(ep.object_names) for ep in episodes],
