@@ -225,8 +225,8 @@ TEST_FILES = [
     "tests/rl/test_capability.py",
     "tests/rl/test_ars_direction.py",
     "tests/rl/test_weight_schedules.py",
-    "tests/exploration/test_suggestion_frequency.py",
-    "tests/exploration/test_lge_gate.py",
+    "tests/critics/test_suggestion_frequency.py",
+    "tests/critics/test_lge_gate.py",
     # The unit tests of an integration module (its others train bases and run the adapt flow).
     "tests/critics/test_lge_gating.py::test_a_backend_answers_for_itself_and_an_unknown_one_counts_as_not_trained",
     "tests/critics/test_lge_gating.py::test_p_uses_r_bar_per_subgoal",

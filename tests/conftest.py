@@ -49,9 +49,8 @@ INTEGRATION_MODULES = (
     "tests/critics/test_learned_progress.py",  # expert demos, training, a spawned RolloutEngine worker
     "tests/critics/test_lge_gating.py",  # trains bases and runs adapt_flow
     "tests/critics/test_state_progress.py",  # make_env on robosuite and LIBERO scenes
-    "tests/exploration/test_engine_critics.py",  # RolloutEngine, one with a worker process
-    "tests/exploration/test_perturbed_demos.py",  # collect_demos with worker processes
-    "tests/exploration/test_scene_critic.py",  # make_env on LIBERO
+    "tests/critics/test_engine_critics.py",  # RolloutEngine, one with a worker process
+    "tests/critics/test_scene_critic.py",  # make_env on LIBERO
     "tests/memory_store/test_memory_concurrency.py",  # writer subprocesses
     "tests/memory_store/test_memory_crash.py",  # subprocesses killed mid-write
     "tests/policy/test_dagger.py",  # make_env + expert episodes

@@ -26,7 +26,7 @@ from agentic_vla.policy import TinyVLAConfig, TinyVLAPolicy
 from agentic_vla.policy import training
 from agentic_vla.policy.relabel import detour_mask, hindsight_suggestions
 from agentic_vla.policy.training import TrainConfig, train_supervised
-from tests.exploration.scenes import OPEN, lift  # noqa: F401 (lift: a fixture)
+from tests.critics.scenes import OPEN, lift  # noqa: F401 (lift: a fixture)
 
 # Many detours, so that four short Lift episodes hold several of them.
 BUSY = PerturbationConfig(detour_rate=0.1, start_detour=1.0, max_detours=4)

@@ -11,7 +11,7 @@ from agentic_vla.errors import ConfigError
 from agentic_vla.policy import TinyVLAConfig, TinyVLAPolicy
 from agentic_vla.rollout import EpisodeRequest, RolloutEngine
 from tasks.explore import explore_rollouts
-from tests.exploration.scenes import PICK
+from tests.critics.scenes import PICK
 
 ENV = EnvConfig(max_steps=20)
 CRITIC = CriticConfig("state", {"use_text_encoder": False})

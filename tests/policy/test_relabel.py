@@ -16,7 +16,7 @@ from agentic_vla.policy.relabel import (
     instructed_objects,
 )
 from agentic_vla.policy.training import TrainConfig, train_supervised
-from tests.exploration.scenes import CLOSE, OPEN, context, drive, lift  # noqa: F401 (lift: a fixture)
+from tests.critics.scenes import CLOSE, OPEN, context, drive, lift  # noqa: F401 (lift: a fixture)
 
 
 def chunk(translation, grip=OPEN, steps: int = 8) -> np.ndarray:
@@ -67,7 +67,7 @@ def test_relabelling_a_real_approach_agrees_with_the_scene_critic(lift):
     """Drive the gripper to the cube in Lift and record the actions: the hindsight suggestion of the
     first chunk and the scene critic's suggestion at its start point the same way."""
     from agentic_vla.critics.exploration import ExplorationConfig, make_explorer
-    from tests.exploration.scenes import PICK
+    from tests.critics.scenes import PICK
 
     obs, _ = lift.reset(seed=0)
     obs = drive(lift, [0.0, 0.10, 0.08])  # the robot's left of the cube, above it

@@ -3,7 +3,7 @@ the documented direction convention (left = +y, forward = +x, up = +z; gripper +
 
 import numpy as np
 import pytest
-from tests.exploration.scenes import (  # noqa: F401 (lift: a fixture)
+from tests.critics.scenes import (  # noqa: F401 (lift: a fixture)
     CLOSE, GRASP, LIFT, OPEN, PICK, REACH, context, drive, hold, lift,
 )
 

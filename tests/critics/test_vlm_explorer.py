@@ -7,7 +7,7 @@ import logging
 
 import numpy as np
 import pytest
-from tests.exploration.scenes import PICK, context, lift  # noqa: F401 (lift: a fixture)
+from tests.critics.scenes import PICK, context, lift  # noqa: F401 (lift: a fixture)
 
 from agentic_vla.clients import ChatClientConfig, ModelServerError
 from agentic_vla.critics.exploration import (
