@@ -134,18 +134,23 @@ def combine(paths: list[Path], out: Path) -> None:
             config = Path(data["results"]["log"]).parent / "run" / "demo_config.json"
             seed = json.loads(config.read_text()).get("seed", 0) if config.is_file() else None
         runs.append({"source": str(path), "seed": seed, "wall_time_s": data["results"]["wall_time_s"],
+                     "other_processes_share": data["results"].get("cpu", {}).get("other_processes_share_of_machine"),
                      **{k: demo.get(k) for k in ("success_before", "success_before_ci95", "success_after",
                                                  "success_after_ci95", "gain", "gain_ci95", "gain_verdict",
                                                  "eval_episodes", "lge")}})
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "demo_seeds", "runs": runs}, indent=2))
     lines = ["# The main job over seeds (`agentic-vla demo --seed N`, embedded stand-ins)", "",
-             "| seed | before (95% CI) | after (95% CI) | gain (95% CI) | verdict | episodes | wall s | source |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| seed | before (95% CI) | after (95% CI) | gain (95% CI) | verdict | episodes | wall s | other processes' CPU share | source |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         lines.append(f"| {r['seed']} | {r['success_before']:.2f} {_ci(r['success_before_ci95'])} | "
                      f"{r['success_after']:.2f} {_ci(r['success_after_ci95'])} | {r['gain']:+.2f} {_ci(r['gain_ci95'])} | "
-                     f"{r['gain_verdict']} | {r['eval_episodes']} | {r['wall_time_s']:.0f} | `{r['source']}` |")
+                     f"{r['gain_verdict']} | {r['eval_episodes']} | {r['wall_time_s']:.0f} | "
+                     f"{'-' if r['other_processes_share'] is None else format(r['other_processes_share'], '.0%')} | "
+                     f"`{r['source']}` |")
+    lines += ["", "Wall time is the whole command, pre-training included; other processes shared the 2 cores for the "
+              "share shown, so it is an upper bound for the job alone."]
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
 
