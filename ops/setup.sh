@@ -15,7 +15,7 @@ fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet torch==2.13.0
 # hf: peft for the Hugging Face policy backend, whose tests run in CI.
-.venv/bin/python -m pip install --quiet -c requirements.lock -e ".[dev,hf]"
+.venv/bin/python -m pip install --quiet -c requirements.lock -e ".[dev,hf,tensorboard]"
 
 # robosuite warns at every import until a private macro file exists; its own script writes one.
 .venv/bin/python - <<'PY'
