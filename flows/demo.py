@@ -6,27 +6,22 @@
          before and after -> insert into the memory)
       -> summary: success before -> after, memory entry, where to look in the UI
 
-Why these defaults (``DemoConfig``):
+Why these defaults (``DemoConfig``; the measurements behind them are in docs/recipe.md and
+results/demo/, not here):
 
 * Pre-training on the nine other LIBERO-Object tasks (0-3 and 5-9, 5 expert demos each) and
   adapting to ``libero_object/4`` ("pick up the ketchup and place it in the basket"), of which the
   base never saw a demo. Same suite, same pick-and-place-in-the-basket skill, another object: the
-  paper's cross-task setting. The mix matters (probes on this machine, greedy, 1000 SFT steps):
-  after four pre-training tasks (0-3, 10 demos each) the base solved 0/5 episodes of the new task
-  (initial states 0-4, 280-step cap; 0/5 on tasks 5, 6, 7 as well), after nine (5 demos each) 2/10
-  (states 0-9, 240-step cap).
-  TinyVLA scores objects by the similarity of their names to the instruction, and nine
-  instruction-object pairs teach that mapping where four let it memorise; a base at 0% would leave
-  GRPO only ARS's dense progress to climb in a handful of iterations. (With one demo of the new
-  task added to tasks 0-3, the one-shot setting, the base already solved 10/10: nothing left to
-  adapt.)
-* The recipe's operating point (docs/recipe.md): 3000 SFT steps (1000 left the base under-fitted),
-  20 GRPO iterations of 4 groups x 8 rollouts at rollout temperature 0.5 (sampled rollouts then
-  succeed about as often as the greedy policy; at the old 1.2 about a tenth as often), episodes
-  capped at ``max_steps=240`` of LIBERO's 280 (the expert needs ~140 steps on this task), and 50
-  evaluation episodes before and after (all 50 fixed initial states, the paper's protocol). The
-  native control step makes that fit in about 12-13 minutes on 2 cores: results/demo/demo_seeds.md
-  has one measured run per seed.
+  paper's cross-task setting. TinyVLA scores objects by the similarity of their names to the
+  instruction, and nine instruction-object pairs teach that mapping where a few let it memorise;
+  a base that never succeeds would leave GRPO only ARS's dense progress to climb. With a demo of
+  the new task itself (the one-shot setting) the base would leave nothing to adapt.
+* The recipe's operating point (docs/recipe.md): 3000 SFT steps, 20 GRPO iterations of 4 groups x
+  8 rollouts at rollout temperature 0.5 (so that sampled rollouts succeed about as often as the
+  greedy policy), episodes capped at ``max_steps=240`` of LIBERO's 280 (above the expert's episode
+  length on this task), and 50 evaluation episodes before and after (all 50 fixed initial states,
+  the paper's protocol). results/demo/demo_seeds.md has one measured run per seed, with its wall
+  time on 2 cores.
 
 Evaluation protocol (what the success numbers mean): the environment's own success check, greedy
 decoding, the new task's fixed LIBERO initial states ``0..eval_episodes-1`` (all 50 by default),
@@ -39,7 +34,7 @@ lists the training states (sampled-placement seeds) and their overlap with evalu
 (``train_init_states``, ``train_eval_overlap``: empty unless ``train_states="all"``).
 
 LGE needs a base trained to follow suggestions: a base pre-trained on plain demos ignores them
-(results/suggestions: 0.50, no effect), so the adapt flow turns LGE off for it and says so
+(results/suggestions/), so the adapt flow turns LGE off for it and says so
 (``"lge"`` in the summary). ``suggestions=True`` (CLI ``--suggestions``) pre-trains with the recipe
 that makes it follow them, at the cost described at the field.
 

@@ -75,7 +75,7 @@ FEATURE_DIM = 1 + 2 + 3 + 3 + 1 + 3 + 3 + 3 + 2 + len(SKILLS)
 @dataclass(frozen=True)
 class LearnedCriticConfig:
     hidden: int = 128  # units in each of the two hidden layers
-    train_steps: int = 1500  # Adam steps (minibatches); ~10 s for 20 lift demos on one core
+    train_steps: int = 1500  # Adam steps (minibatches)
     batch_size: int = 256
     lr: float = 1e-3
     weight_decay: float = 1e-4

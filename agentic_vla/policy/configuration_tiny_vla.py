@@ -63,8 +63,8 @@ class TinyVLAConfig:
     n_heads: int = 4
     n_layers: int = 2
     ff_dim: int = 256
-    # Off by default: on the toy BC task 0.1 did not lower held-out error, it costs ~12% of a training
-    # step on CPU, and RL must run without it anyway (see protocol.py). Position noise regularises.
+    # Off by default: RL must run without it anyway (see protocol.py), and position noise
+    # regularises the few-demo BC instead.
     dropout: float = 0.0
 
     def __post_init__(self) -> None:
