@@ -270,6 +270,7 @@ def adapt_breakdown(base: str, run_dir: Path, iterations: int, workers: int = 2,
     return {"prefect_api": api, "task": config.task, "control": control, "iteration_s": iteration_s, "iterations": iterations, "batch_size": config.grpo.batch_size,
             "group_size": config.grpo.group_size, "max_steps": max_steps, "workers": workers,
             "eval_episodes": config.eval_episodes, "wall_s": round(wall, 2), "env_steps": training_steps,
+            "lge": result.get("lge"),
             "engine_env_steps_with_evaluation": stats["env_steps"],
             "seconds": {k: round(v, 3) for k, v in seconds.items()},
             "share": {k: round(v / wall, 4) for k, v in seconds.items()},
@@ -314,7 +315,7 @@ def markdown(results: dict) -> str:
         ref, nat = results["adapt_robosuite"], results["adapt"]
         lines += ["", f"**An adapt iteration on both paths** ({nat['task']}, {nat['batch_size']} rollouts of <= "
                       f"{nat['max_steps']} steps, {nat['workers']} workers, ARS rewards with the state critic, LGE "
-                      f"on): {steady_iteration_s(ref):.2f} s (robosuite) -> {steady_iteration_s(nat):.2f} s (native) "
+                      f"{nat.get('lge') or 'as configured'}): {steady_iteration_s(ref):.2f} s (robosuite) -> {steady_iteration_s(nat):.2f} s (native) "
                       f"per iteration, **{results['adapt_iteration_speedup']}x**; median over iterations 2..."
                       f"{nat['iterations']} (metrics.json `charts/iteration_s`; the first includes worker start-up)."]
     adapt = results.get("adapt")
