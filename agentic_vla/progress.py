@@ -106,17 +106,6 @@ def _number(value, spec: str) -> str:
     return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
 
 
-def lge_probability(engine, requests: Sequence, previous_rewards: Sequence[float] | None) -> float | None:
-    """p = p_max exp(-lambda R_bar) the LGE rollouts of this iteration act on (None: LGE off), from
-    the previous iteration's rewards, as ``tasks.explore`` computes it."""
-    explorer = getattr(engine, "explorer", None)
-    if explorer is None:
-        return None
-    from tasks.explore import recent_reward, reward_subgoals
-
-    return float(explorer.probability(recent_reward(previous_rewards, reward_subgoals(engine, requests))))
-
-
 class IterationProgress:
     """The GRPO iterations of one run: a bar with an ETA and the learning numbers in its postfix
     when stdout is a terminal, else one line per iteration on stdout."""

@@ -49,7 +49,7 @@ from safetensors.torch import load_file, save_file
 from agentic_vla.envs import get_task
 from agentic_vla.envs.libero_tasks import SAMPLED_STATE_OFFSET
 from agentic_vla.errors import ConfigError
-from agentic_vla.progress import RunProgress, adapt_closing, lge_probability
+from agentic_vla.progress import RunProgress, adapt_closing
 from agentic_vla.policy import load_policy
 from agentic_vla.rl.capability import CapabilityTracker
 from agentic_vla.rl.update import make_optimizer
@@ -59,7 +59,7 @@ from flows.run_folder import fsync_dir, prepare_run_dir, write_durably
 from tasks.artifacts import publish_media, publish_progress, publish_table
 from tasks.decompose import decompose_task, subgoal_rows
 from tasks.evaluate import ROBOSUITE_EVAL_SEED_OFFSET, evaluate_policy_task, evaluation_init_states
-from tasks.explore import explore_rollouts_task, lge_explorer, suggestion_rows
+from tasks.explore import explore_rollouts_task, lge_explorer, lge_probability, suggestion_rows
 from tasks.intrinsic import CHECKPOINT_FILE as INTRINSIC_FILE
 from tasks.intrinsic import intrinsic_config, intrinsic_rewards_task, load_intrinsic
 from tasks.memorize import memorize_policy_task
@@ -119,7 +119,8 @@ def adapt_flow(config: AdaptRunConfig) -> dict:
             started = time.perf_counter()
             seed = iteration_seed(config.seed, i)
             requests = group_requests(config, tracker, i, seed)
-            lge_p = lge_probability(engine, requests, state.rewards)  # shown with the iteration's line
+            lge_p = lge_probability(engine.explorer, requests, state.rewards,  # shown with the iteration's line
+                                    engine.critic is not None)
             # LGE: suggestions with p = p_max exp(-lambda R_bar) (agentic_vla/critics/exploration.py).
             episodes = rollouts(engine, config, run_dir, requests, state.rewards, i, seed)
             # ARS: R = sum_k w_k Delta_k, w_k = 1 - c_k, or a control's weights (agentic_vla/rl/rewards.py).

@@ -143,8 +143,7 @@ def submit_rollouts(policy_dir: str, requests: list[EpisodeRequest], config, pre
     """The adapt flow's rollouts with ``rollout_backend="dask"``: episodes in request order.
 
     ``policy_dir`` is the policy to roll out, saved where every worker can read it."""
-    from agentic_vla.critics.exploration import recent_reward
-    from tasks.explore import suggestion_rows
+    from tasks.explore import lge_probability, suggestion_rows
 
     results = submit_rollout_groups(policy_dir, requests, config, previous_rewards, iteration)
     publish_table([{"group": r.group, "init_state": r.episodes[0].request.tag if r.episodes else None,
@@ -154,8 +153,7 @@ def submit_rollouts(policy_dir: str, requests: list[EpisodeRequest], config, pre
                   f"iteration {iteration}: where each rollout group ran")
     episodes = [e for r in results for e in r.episodes]
     if config.explorer is not None:  # the table explore_rollouts_task shows on the in-process path
-        k = max(1, len(requests[0].subgoals or ())) if config.reward.needs_critic and requests else 1  # K of R_bar
-        p = config.explorer.probability(recent_reward(previous_rewards, k))
+        p = lge_probability(config.explorer, requests, previous_rewards, config.reward.needs_critic)
         publish_table(suggestion_rows(episodes), f"suggestions-{iteration}",
                       f"iteration {iteration}: suggestions acted on (p = {p:.2f})")
     return episodes

@@ -176,7 +176,7 @@ MUTANTS = [
            "R_bar not divided by K"),
     Mutant("B2", "tasks/explore.py", "return max(1, len(requests[0].subgoals or ()))", "return 1",
            "K = 1 for a dense reward too"),
-    Mutant("B3", "tasks/explore.py", "if engine.critic is None or not requests:", "if not requests:",
+    Mutant("B3", "tasks/explore.py", "if not scores_progress or not requests:", "if not requests:",
            "the binary reward divided by the sub-goals"),
     # --- LGE on a base not trained with suggestions (tasks/explore.py, agentic_vla/policy/protocol.py)
     Mutant("Q1", "tasks/explore.py", "if follows_suggestions(policy):", "if True:",

@@ -55,12 +55,21 @@ def lge_explorer(policy, explorer: ExplorationConfig | None) -> tuple[Exploratio
     return None, LGE_UNTRAINED
 
 
-def reward_subgoals(engine: RolloutEngine, requests: Sequence[EpisodeRequest]) -> int:
-    """K for R_bar: the requests' sub-goals when the engine scores progress (a dense reward, which
+def reward_subgoals(requests: Sequence[EpisodeRequest], scores_progress: bool) -> int:
+    """K for R_bar: the requests' sub-goals when the run scores progress (a dense reward, which
     sums over them), 1 when it does not (the binary reward: success only)."""
-    if engine.critic is None or not requests:
+    if not scores_progress or not requests:
         return 1
     return max(1, len(requests[0].subgoals or ()))
+
+
+def lge_probability(explorer: ExplorationConfig | None, requests: Sequence[EpisodeRequest],
+                    previous_rewards: Sequence[float] | None, scores_progress: bool) -> float | None:
+    """p = p_max exp(-lambda R_bar) this iteration's LGE rollouts act on, from the previous
+    iteration's rewards (None: LGE off)."""
+    if explorer is None:
+        return None
+    return float(explorer.probability(recent_reward(previous_rewards, reward_subgoals(requests, scores_progress))))
 
 
 def suggestion_rows(episodes: Sequence[Episode], limit: int = 20) -> list[dict]:
@@ -82,7 +91,7 @@ def explore_rollouts(engine: RolloutEngine, requests: list[EpisodeRequest],
     if engine.explorer is None:
         raise ValueError("explore_rollouts needs an engine built with explorer=ExplorationConfig(...); "
                          "for rollouts without LGE call engine.run directly")
-    k = reward_subgoals(engine, requests) if n_subgoals is None else n_subgoals
+    k = reward_subgoals(requests, engine.critic is not None) if n_subgoals is None else n_subgoals
     return engine.run(requests, recent_reward=recent_reward(previous_rewards, k), seed=seed)
 
 
@@ -91,7 +100,7 @@ def explore_rollouts_task(engine: RolloutEngine, requests: list[EpisodeRequest],
                           previous_rewards: list[float] | None = None, iteration: int = 0,
                           seed: int | None = None, n_subgoals: int | None = None) -> list[Episode]:
     episodes = explore_rollouts(engine, requests, previous_rewards, seed, n_subgoals)
-    k = reward_subgoals(engine, requests) if n_subgoals is None else n_subgoals
+    k = reward_subgoals(requests, engine.critic is not None) if n_subgoals is None else n_subgoals
     p = engine.explorer.probability(recent_reward(previous_rewards, k))
     publish_table(suggestion_rows(episodes), f"suggestions-{iteration}",
                   f"iteration {iteration}: suggestions acted on (p = {p:.2f})")
