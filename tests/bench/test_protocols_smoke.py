@@ -24,7 +24,7 @@ def test_profiles_say_what_they_cut():
     assert get_profile("paper").cuts == []
     quick = get_profile("quick", protocol="main")
     text = " ".join(quick.cuts)
-    for what in ("Tasks", "GRPO iterations per adaptation: 5", "Seeds: 3", "never below 1.5x the task's scripted expert"):
+    for what in ("Tasks", "GRPO iterations per adaptation: 20", "Seeds: 1", "never below 1.5x the task's scripted expert"):
         assert what in text, (what, quick.cuts)
     assert "Evaluation episodes" not in text  # quick evaluates 50 episodes per task, as the paper does
     assert get_profile("quick", seeds=3).seeds == (0, 1, 2)
@@ -39,25 +39,25 @@ def test_profiles_say_what_they_cut():
         PROFILES["quick"].__class__(name="quick", batch_size=6, group_size=4)
 
 
-def test_quick_profile_is_sized_for_two_hours_on_two_cores():
+def test_quick_profile_is_sized_for_a_few_hours_on_two_cores():
     for name in MINE:
         module = importlib.import_module(f"ops.bench.protocols.{name}")
         quick = plan_hours(module.plan(get_profile("quick", protocol=name)))
         paper = plan_hours(module.plan(get_profile("paper", protocol=name)))
-        # an upper bound (every episode runs to its cap): main's 2.24 h bound ran at 0.8 h per seed
-        assert quick <= 2.25, f"{name}: quick profile bound {quick:.2f} h exceeds about two hours"
+        # an upper bound (every episode runs to its cap); efficiency's 3 seeds make the largest
+        assert quick <= 3.25, f"{name}: quick profile bound {quick:.2f} h exceeds about three hours"
         assert paper > quick, name
 
 
 def test_quick_cap_never_cuts_a_task_below_its_experts_length():
-    """A cap the scripted expert cannot finish within makes every arm fail: quick's 300-step cap
+    """A cap the scripted expert cannot finish within makes every arm fail: quick's 240-step cap
     stretches to 1.5x the expert's mean successful length (libero_10/0 needs ~311 steps)."""
     from agentic_vla.envs import get_task
     from ops.bench.protocols.base import measured_expert_steps
 
     quick, expert = get_profile("quick", protocol="main"), measured_expert_steps()
-    assert quick.step_cap("libero_10/0") == 467 and expert["libero_10/0"] > 300
-    assert quick.step_cap("libero_10/5") == 300  # a 134-step expert: the plain cap
+    assert quick.step_cap("libero_10/0") == 467 and expert["libero_10/0"] > 240
+    assert quick.step_cap("libero_10/5") == 240  # a 134-step expert: the plain cap
     assert quick.step_cap("libero_spatial/0") is None  # the task's own limit (220) is below the cap
     for task, steps in expert.items():
         cap = quick.step_cap(task) or get_task(task).max_steps

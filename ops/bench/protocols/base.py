@@ -240,9 +240,11 @@ def tasks_with_expert(suite: str, demos_per_task: int = 1) -> tuple[list[str], d
 
 _PAPER = Profile(name="paper")
 
+# The recipe's operating point (the demo's: docs/recipe.md): 20 iterations of 4 groups of 8, a 240-step
+# cap; one task per suite and one seed where a protocol compares many arms, to stay near ~2 h each.
 _QUICK = Profile(
-    name="quick", tasks_per_suite=2, demos_per_task=10, sft_steps=600, iterations=5, batch_size=8, group_size=4,
-    max_steps=300, expert_step_margin=1.5, eval_episodes=50, seeds=(0, 1, 2), workers=2,
+    name="quick", tasks_per_suite=1, demos_per_task=10, sft_steps=3000, iterations=20, batch_size=32,
+    group_size=8, max_steps=240, expert_step_margin=1.5, eval_episodes=50, seeds=(0,), workers=2,
 )
 
 # One task, one seed, one iteration, tiny episodes: checks that every protocol runs end to end and
@@ -256,15 +258,17 @@ _SMOKE = Profile(
     seeds=(0,), workers=0,
 )
 
-# Per-protocol adjustments of the quick profile, so that each protocol's cost bound stays under ~2 h
+# Per-protocol adjustments of the quick profile, so that each protocol's cost bound stays near ~2 h
 # on 2 cores (the protocols differ in how many arms they run; see each module's ``plan``).
 QUICK_OVERRIDES: dict[str, dict] = {
     "main": {},
-    "oneshot": {"demos_per_task": 1},
-    "cross_task": {"iterations": 20},
-    "efficiency": {"tasks_per_suite": 1, "iterations": 25},
-    "ablation": {"iterations": 6},
-    "controls": {"tasks_per_suite": 1, "iterations": 6},
+    # The paper's Table 2 is on the four LIBERO suites, where its one-shot claim is averaged.
+    "oneshot": {"demos_per_task": 1, "suites": SUITES[:4]},
+    "cross_task": {},
+    # Iterations to reach a target are the measurement: 3 seeds and the full 20 iterations (~3 h bound).
+    "efficiency": {"seeds": (0, 1, 2)},
+    "ablation": {},
+    "controls": {"iterations": 12},
     "decomposition": {},
     "suggestions": {},
 }
