@@ -1,7 +1,8 @@
 """The FAISS index over entry embeddings and its file.
 
 ``IndexIDMap2(IndexFlatIP)`` over L2-normalised vectors: inner product = cosine, ids = entry ids,
-exact search. The file starts with a header (magic, generation, count, dim, sha256 of the payload)
+exact search. From ``COARSE_FROM`` entries, searches scan a ``CoarseIndex`` of 8-bit codes first, kept
+in memory only, whose re-ranked answer is used only where it is provably the exact one. The file starts with a header (magic, generation, count, dim, sha256 of the payload)
 followed by ``faiss.serialize_index``; a file that fails any check is treated as missing, because
 the database, not this file, is the source of truth.
 """
@@ -108,3 +109,63 @@ class IndexFile:
         # Not fsynced: the index is derived from the database, and a file torn by a power cut fails
         # its checksum and is rebuilt. Syncing 150 MB per insert at 100k entries would cost seconds.
         atomic_write(self.path, header + payload, label="index", durable=False)
+
+
+# Below this many entries the exact scan is as fast as the compressed one (its matrix stays in the caches).
+COARSE_FROM = 4096
+_SLACK = 1e-4  # float32 rounding of a 384-term dot product of unit vectors is below 3e-5
+
+
+class CoarseIndex:
+    """A certified first pass for the exact index: 8-bit scalar-quantized codes of the same vectors
+    (a quarter of the bytes to scan), re-ranked exactly.
+
+    ``reconstruction_error[i]`` is the largest |x_i - decode(code(x))_i| over the stored vectors, so
+    an approximate inner product is within ``eps(q) = sum_i |q_i| err_i`` of the exact one. The exact
+    top k among the ``m`` best approximate candidates is the exact top k of the whole index when
+    its k-th cosine is at least the m-th approximate score plus ``eps``: no other vector can then
+    reach it. Otherwise ``search`` returns None and the caller scans exactly.
+    """
+
+    def __init__(self, index: faiss.IndexIDMap2):
+        self._exact = index.index  # rows are re-ranked from the exact index's own vectors, by position
+        self.ids = index_ids(index)
+        dim = index.d
+        self._codes = faiss.IndexScalarQuantizer(dim, faiss.ScalarQuantizer.QT_8bit, faiss.METRIC_INNER_PRODUCT)
+        error = np.zeros(dim, dtype=np.float64)
+        # In chunks (100k x 384 floats would be 150 MB at once). The quantizer's training is each
+        # dimension's min and max (faiss's default range), so the chunks' minima and maxima suffice.
+        n = len(self.ids)
+        starts = range(0, n, 8192)
+
+        def block(start: int) -> np.ndarray:
+            return self._exact.reconstruct_n(start, min(8192, n - start))
+
+        lows, highs = zip(*((b.min(axis=0), b.max(axis=0)) for b in map(block, starts)))
+        self._codes.train(np.stack(lows + highs))
+        for start in starts:
+            vectors = block(start)
+            self._codes.add(vectors)
+            decoded = self._codes.sa_decode(self._codes.sa_encode(vectors))
+            np.maximum(error, np.abs(decoded - vectors).max(axis=0), out=error)
+        self.reconstruction_error = error
+
+    @property
+    def ntotal(self) -> int:
+        return len(self.ids)
+
+    def search(self, unit: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(cosines, ids) of the exact k nearest to the unit query ``unit`` (shape (1, d)), or None
+        when the candidates cannot be certified to contain them."""
+        total = self.ntotal
+        m = min(total, max(32, 8 * k))
+        if m >= total:
+            return None
+        approx, rows = self._codes.search(unit, m)
+        rows = rows[0]
+        exact = self._exact.reconstruct_batch(rows) @ unit[0]
+        order = np.argsort(-exact, kind="stable")[:k]
+        eps = float(np.abs(unit[0]).astype(np.float64) @ self.reconstruction_error) + _SLACK
+        if exact[order[-1]] < float(approx[0, -1]) + eps:
+            return None
+        return exact[order][None, :], self.ids[rows[order]][None, :]

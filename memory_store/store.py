@@ -59,7 +59,8 @@ from memory_store.errors import (
     StoreNotWritableError,
 )
 from memory_store.fileio import is_abandoned_tmp
-from memory_store.index import IndexFile, IndexFileError, empty_index, index_ids, index_vectors, normalize
+from memory_store.index import (COARSE_FROM, CoarseIndex, IndexFile, IndexFileError, empty_index, index_ids,
+                                index_vectors, normalize)
 from memory_store.adapters import lora_pairs, mix_adapters_exact
 from memory_store.mixing import mix_verified, neighbour_weights
 from memory_store.prune import coverage_order
@@ -263,6 +264,7 @@ class MemoryStore:
         self._index = None  # in-memory FAISS index, valid for self._index_generation
         self._index_generation: int | None = None
         self._index_encoder: str | None = None
+        self._coarse: tuple[int, CoarseIndex] | None = None  # (generation, compressed first pass) of large indexes
         self._rows: dict[int, dict | None] = {}  # fields of the rows found by searches, valid for _rows_generation
         self._rows_generation: int | None = None
 
@@ -634,7 +636,9 @@ class MemoryStore:
         If it still equals the index's, the hits' fields are those cached since then (entries never
         change: every delete or quarantine moves the generation on), else the index is synced and
         the search repeated. The FAISS scan evicts the CPU caches, so everything around it costs
-        several times its warm-cache time: hence the fast paths (query check, cached fields).
+        several times its warm-cache time: hence the fast paths (query check, cached fields), and
+        from ``COARSE_FROM`` entries a scan of 8-bit codes whose exact re-rank is certified to be
+        the exact answer (``CoarseIndex``; uncertified queries scan the exact index).
         """
         unit = _query_unit(embedding)
         for _ in range(3):
@@ -651,7 +655,8 @@ class MemoryStore:
             total = index.ntotal
             found: list[tuple[int, float]] = []
             if total:
-                cosines, ids = index.search(unit, min(k, total))
+                certified = coarse.search(unit, min(k, total)) if (coarse := self._coarse_index(index, generation)) else None
+                cosines, ids = certified if certified is not None else index.search(unit, min(k, total))
                 found = [(i, c) for i, c in zip(ids[0].tolist(), cosines[0].tolist()) if i >= 0]
             if self._rows_generation != generation:
                 self._rows, self._rows_generation = {}, generation
@@ -940,6 +945,15 @@ class MemoryStore:
         with self._index_file.locked():
             self._catch_up(empty_index(dim), dim, save=True, strict=True)
         return self._index.ntotal
+
+    def _coarse_index(self, index, generation: int) -> CoarseIndex | None:
+        """The compressed first pass over ``index`` (built once per generation), or None for an
+        index small enough to scan exactly at the same cost."""
+        if index.ntotal < COARSE_FROM:
+            return None
+        if self._coarse is None or self._coarse[0] != generation or self._coarse[1].ntotal != index.ntotal:
+            self._coarse = (generation, CoarseIndex(index))
+        return self._coarse[1]
 
     def _catch_up(self, index, dim: int, save: bool = True, strict: bool = False) -> None:
         """Add the missing and remove the extra entries of ``index``, then adopt it (and write it,

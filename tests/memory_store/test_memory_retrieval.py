@@ -7,6 +7,9 @@ import pytest
 import torch
 
 from memory_store import InvalidInputError, fingerprint
+from memory_store import index as index_module
+from memory_store import store as store_module
+from memory_store.index import CoarseIndex, empty_index, normalize
 from memstore_helpers import DIM, make_embedding, make_metadata, make_state_dict
 
 
@@ -17,7 +20,15 @@ def brute_force(embeddings: np.ndarray, ids: list[int], query: np.ndarray, k: in
     return [ids[i] for i in order], cosines[order]
 
 
-def test_retrieve_matches_numpy_brute_force(store):
+@pytest.fixture(params=["exact scan", "coarse first pass"])
+def scan(request, monkeypatch):
+    """Both search paths: the exact index alone, and the certified 8-bit first pass from 1 entry on."""
+    if request.param == "coarse first pass":
+        monkeypatch.setattr(store_module, "COARSE_FROM", 1)
+    return request.param
+
+
+def test_retrieve_matches_numpy_brute_force(store, scan):
     rng = np.random.default_rng(10)
     embeddings = np.stack([make_embedding(rng) for _ in range(150)])
     weights = make_state_dict(0)
@@ -125,3 +136,54 @@ def test_neighbour_weights_are_the_softmax_of_cosine_over_tau_by_hand():
     w = neighbour_weights([0.5, 0.5, -0.5], tau=1.0)
     assert w == pytest.approx([1 / (2 + math.exp(-1))] * 2 + [math.exp(-1) / (2 + math.exp(-1))], abs=1e-12)
     assert neighbour_weights([1.0, -1.0], tau=0.001).tolist() == [1.0, 0.0]  # no overflow at a tiny tau
+
+
+def _coarse_and_exact(vectors: np.ndarray) -> tuple[CoarseIndex, object]:
+    exact = empty_index(vectors.shape[1])
+    exact.add_with_ids(normalize(vectors), np.arange(100, 100 + len(vectors), dtype=np.int64))
+    return CoarseIndex(exact), exact
+
+
+def test_the_coarse_pass_answers_only_what_the_exact_scan_answers():
+    rng = np.random.default_rng(13)
+    coarse, exact = _coarse_and_exact(rng.normal(size=(3000, 384)))
+    answered = 0
+    for i in range(60):
+        noise = 0.05 if i % 2 else 1.0  # near an entry, or anywhere
+        query = normalize(exact.index.reconstruct(int(rng.integers(3000)))[None] + noise * rng.normal(size=(1, 384)))
+        want_cos, want_ids = exact.search(query, 3)
+        got = coarse.search(query, 3)
+        if got is not None:
+            answered += 1
+            assert got[1].tolist() == want_ids.tolist()
+            np.testing.assert_allclose(got[0], want_cos, atol=1e-6)
+    assert answered >= 50  # the certificate holds for ordinary embeddings, so the fast path is the usual one
+
+
+def test_near_ties_within_the_quantization_error_fall_back_to_the_exact_scan(monkeypatch):
+    """Entries that differ by less than an 8-bit step: the codes cannot rank them, the certificate
+    fails, and the store answers from the exact index."""
+    rng = np.random.default_rng(14)
+    centre = rng.normal(size=384)
+    vectors = centre + 1e-4 * rng.normal(size=(2000, 384))
+    vectors[:50] = rng.normal(size=(50, 384))  # a spread, so the quantizer's range is wide
+    coarse, exact = _coarse_and_exact(vectors)
+    query = normalize(centre[None] + 1e-4 * rng.normal(size=(1, 384)))
+    assert coarse.search(query, 3) is None
+    monkeypatch.setattr(index_module, "_SLACK", -1.0)  # a broken certificate takes the codes' word ...
+    wrong = coarse.search(query, 3)
+    assert wrong is not None and wrong[1].tolist() != exact.search(query, 3)[1].tolist()  # ... and errs
+
+
+def test_the_store_rebuilds_its_coarse_pass_when_entries_change(store, monkeypatch):
+    monkeypatch.setattr(store_module, "COARSE_FROM", 1)
+    rng = np.random.default_rng(15)
+    weights = make_state_dict(0)
+    ids = store.insert_many([(f"task {i}", make_embedding(rng), weights, make_metadata(i)) for i in range(100)])
+    probe = make_embedding(rng)
+    assert probe.tobytes() not in {store.get(i).embedding.tobytes() for i in ids}
+    store.retrieve(probe, k=3)
+    new = store.insert("new", probe, weights, make_metadata())
+    assert store.retrieve(probe, k=1)[0].id == new
+    store.delete(new)
+    assert new not in [h.id for h in store.retrieve(probe, k=3)]
