@@ -23,6 +23,7 @@ import os
 import re
 import stat
 import struct
+import time
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -311,7 +312,12 @@ class MappedWeights:
 
     def __init__(self, fd: int, relpath: str, sha: str | None = None):
         self.relpath, self.sha = relpath, sha
-        size = os.fstat(fd).st_size
+        st = os.fstat(fd)
+        size = st.st_size
+        self._identity = (st.st_dev, st.st_ino)
+        self._stamp = (size, st.st_mtime_ns, st.st_ctime_ns)
+        # A change within one timestamp tick of the stamp would leave it equal: such a file is not trusted by its stamp.
+        self._settled = time.time_ns() - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS
         if size < 8:
             raise CorruptEntryError(f"weights file {relpath} is truncated ({size} bytes)")
         self.size = size
@@ -328,9 +334,19 @@ class MappedWeights:
             self.close()
             raise
 
-    def verified(self) -> None:
+    def known_intact(self, check: str | None) -> bool:
+        """Whether this very file (device, inode) passed ``check`` earlier in this process and has
+        not changed since: same size, modification and status-change times."""
+        return check is not None and self._settled and _INTACT.get(self._identity) == (*self._stamp, check)
+
+    def verified(self, check: str | None = None) -> None:
         """Record that this file's bytes passed their check: the next file of the same content
-        (same sha256 and size) skips parsing its header. Only verified layouts are remembered."""
+        (same sha256 and size) skips parsing its header, and with its ``check`` value this file
+        is ``known_intact`` until it changes. Only verified layouts are remembered."""
+        if check is not None and self._settled:
+            _INTACT[self._identity] = (*self._stamp, check)
+            while len(_INTACT) > _INTACT_CACHE:
+                _INTACT.pop(next(iter(_INTACT)))
         if self.sha is not None:
             _LAYOUTS[(self.sha, self.size)] = (self.specs, self.names, self.base, self.data_start)
             while len(_LAYOUTS) > _LAYOUT_CACHE:
@@ -340,7 +356,7 @@ class MappedWeights:
         """Whether the whole file hashes to ``check`` (XXH3-128), or to ``sha`` without a check value."""
         ok = check_digest(self.view) == check if check is not None else hashlib.sha256(self.view).hexdigest() == sha
         if ok:
-            self.verified()
+            self.verified(check)
         return ok
 
     def tensor(self, spec: TensorSpec) -> torch.Tensor:
@@ -374,6 +390,16 @@ class MappedWeights:
         except BufferError:  # a tensor still views it: the map goes with that tensor
             pass
 
+
+# Files whose bytes passed their check value in this process, by (device, inode): (size, mtime,
+# ctime, check value). Any write through the file system moves the ctime, which user code cannot
+# set back, so a file with the same stamp holds the bytes that were checked; it is not hashed
+# again on later reads in this process (docs/memory.md says what this does not cover).
+_INTACT: dict[tuple[int, int], tuple] = {}
+_INTACT_CACHE = 4096
+# A file changed less than this before it was stamped is hashed on every read: file systems keep
+# times in coarse ticks (a few ms on Linux, 2 s on FAT), and a change in the stamp's tick keeps it.
+RACY_NS = 2_000_000_000
 
 # Parsed headers of verified files by (sha256, size): content-addressed, so a layout never changes.
 _LAYOUTS: dict[tuple[str, int], tuple] = {}

@@ -106,7 +106,7 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
     failed = [j for j in hashed if digests[j] != checks[j]]
     for j in hashed:
         if j not in failed:
-            readers[j].own.verified()
+            readers[j].own.verified(checks[j])
     return {name: mixed[name] for name in first.names}, failed
 
 

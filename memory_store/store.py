@@ -763,6 +763,8 @@ class MemoryStore:
         nearest chosen one is left to the mixing pass; any other entry is verified here."""
         reader = self._reader(hit, verify=False)
         try:
+            if reader.base is None and reader.own.known_intact(hit.weights.check):
+                return [hit, reader, None]
             first = chosen[0][1] if chosen else None
             fusable = hit.weights.check is not None and hit.weights.base_model is None and (
                 first is None or (chosen[0][2] is not None and reader.same_layout(first)))
@@ -831,6 +833,8 @@ class MemoryStore:
                                 f"base model {row.name!r} of entry {entry.id}")
 
     def _verify_mapped(self, mapped: MappedWeights, sha: str, check: str | None, what: str) -> None:
+        if mapped.known_intact(check):
+            return
         if not mapped.digest_matches(sha, check):
             value = "check value" if check is not None else "sha256"
             raise CorruptEntryError(f"{what}: weights file {mapped.relpath} does not match its {value} (corrupted on disk)")

@@ -8,13 +8,15 @@ float32 query in one step and caches the fields of the rows it found.
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
 import torch
+import xxhash
 
 from memory_store import InvalidInputError, MemoryStore, fingerprint
-from memory_store import mixing
+from memory_store import blobs, mixing
 from memory_store.blobs import _parse
 from memory_store.index import normalize
 from memory_store.store import _query_unit, _validate_embedding
@@ -56,8 +58,12 @@ def tiny_blocks(monkeypatch, request):
     monkeypatch.setattr(mixing, "_CPUS", 2)
 
 
-@pytest.fixture
-def three(sqlite_location, tiny_blocks):
+@pytest.fixture(params=["fresh files", "stamped files"])
+def three(sqlite_location, tiny_blocks, monkeypatch, request):
+    """Three entries, nearest first. "stamped files" are old enough for their stamp to be trusted
+    after one check (``blobs.RACY_NS``), so later reads skip the hash unless the file changed."""
+    if request.param == "stamped files":
+        monkeypatch.setattr(blobs, "RACY_NS", 5_000_000)
     store = sqlite_location.open()
     rng = np.random.default_rng(90)
     policies = [make_state_dict(seed, hidden=HIDDEN) for seed in range(3)]
@@ -65,6 +71,8 @@ def three(sqlite_location, tiny_blocks):
     # Nearest first: entry 0 is the query plus a little noise, entry 2 the farthest.
     embeddings = [query + scale * make_embedding(rng) for scale in (0.05, 0.3, 0.6)]
     ids = [store.insert(f"task {i}", e, p, make_metadata(i)) for i, (e, p) in enumerate(zip(embeddings, policies))]
+    if request.param == "stamped files":
+        time.sleep(0.02)  # older than RACY_NS, and any later write lands in another timestamp tick
     yield store, ids, policies, query
     store.close()
 
@@ -143,6 +151,52 @@ def test_a_failure_in_the_mixing_thread_reaches_the_caller_and_leaves_no_thread(
     monkeypatch.setattr(mixing.torch, "lerp", real)
     assert not [t for t in threading.enumerate() if t.name == "memory-store-mix"]
     assert len(store.warm_start(query, k=3, fingerprint=FP).neighbors) == 3
+
+
+class _CountingXXHash:
+    """Stands in for the xxhash module in ``mixing``: counts the bytes every XXH3 hasher is fed."""
+
+    def __init__(self) -> None:
+        self.bytes = 0
+
+    def xxh3_128(self):
+        counter, hasher = self, xxhash.xxh3_128()
+
+        class Counted:
+            def update(self, data) -> None:
+                counter.bytes += memoryview(data).nbytes
+                hasher.update(data)
+
+            def hexdigest(self) -> str:
+                return hasher.hexdigest()
+
+        return Counted()
+
+
+def test_a_stamped_file_is_hashed_once_until_it_changes(three, monkeypatch):
+    store, ids, policies, query = three
+    counting = _CountingXXHash()
+    monkeypatch.setattr(mixing, "xxhash", counting)  # the checks fused into the mixing pass
+    real_check = blobs.check_digest
+
+    def check_digest(view):  # the checks of files verified on their own
+        counting.bytes += memoryview(view).nbytes
+        return real_check(view)
+
+    monkeypatch.setattr(blobs, "check_digest", check_digest)
+    first = store.warm_start(query, k=3, fingerprint=FP)
+    hashed_first = counting.bytes
+    assert hashed_first >= sum((store.weights_dir / store.get(i).weights.path).stat().st_size for i in ids)
+    again = store.warm_start(query, k=3, fingerprint=FP)
+    stamped = blobs.RACY_NS < 1e9  # the fixture's "stamped files"
+    assert (counting.bytes == hashed_first) is stamped  # stamped: nothing hashed the second time
+    for name in first.state_dict:
+        assert torch.equal(first.state_dict[name], again.state_dict[name]), name
+    if stamped:  # a rewrite with the same bytes moves the ctime: hashed again
+        path = store.weights_dir / store.get(ids[1]).weights.path
+        path.write_bytes(path.read_bytes())
+        store.warm_start(query, k=3, fingerprint=FP)
+        assert counting.bytes - hashed_first == path.stat().st_size
 
 
 # ----------------------------------------------------------------------------- retrieval shortcuts
