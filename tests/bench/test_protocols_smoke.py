@@ -39,6 +39,22 @@ def test_profiles_say_what_they_cut():
         PROFILES["quick"].__class__(name="quick", batch_size=6, group_size=4)
 
 
+def test_a_profile_may_leave_the_binary_arm_out_of_the_suite_tables():
+    from ops.bench.protocols import main
+
+    quick = get_profile("quick", protocol="oneshot")
+    assert quick.suite_arms == ("full",) and any("run only full beside the SFT base" in c for c in quick.cuts)
+    with pytest.raises(ConfigError, match="must hold 'full'"):
+        PROFILES["quick"].__class__(name="quick", suite_arms=("binary",))
+    cell = {"mean": 0.5, "std": 0.0, "n": 1, "values": [0.5]}
+    payload = {"suites": ["libero_object"], "arms": ["sft", "full"], "tasks": {"libero_object": ["libero_object/0"]},
+               "rows": [{"suite": "libero_object", "arm": a, "success": cell} for a in ("sft", "full")],
+               "delta_vs_sft": {"libero_object": {"full": 0.0}}, "demos_per_task": 1, "curriculum": "c",
+               "full_warm_starts": {}}
+    table = main.suite_markdown(payload, "t")
+    assert main.ARM_LABELS["binary"] not in table and main.ARM_LABELS["full"] in table
+
+
 def test_quick_profile_is_sized_for_a_few_hours_on_two_cores():
     for name in MINE:
         module = importlib.import_module(f"ops.bench.protocols.{name}")

@@ -106,6 +106,8 @@ class Profile:
     expert_step_margin: float | None = None
     eval_episodes: int = 50
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    # The adapted arms of the per-suite tables (main, oneshot) beside the SFT base; "full" is the method.
+    suite_arms: tuple[str, ...] = ("binary", "full")
     workers: int | None = None  # environment worker processes; None: one per core; 0: in-process
     cuts: list[str] = field(default_factory=list)
 
@@ -130,6 +132,9 @@ class Profile:
             positive_int(self.max_steps, f"Profile {self.name}: max_steps", unit="or None: each task's own")
         if not self.seeds:
             raise ConfigError(f"Profile {self.name}: seeds is empty")
+        if "full" not in self.suite_arms or not set(self.suite_arms) <= {"binary", "full"}:
+            raise ConfigError(f"Profile {self.name}: suite_arms={self.suite_arms!r} must hold 'full' (the method) and "
+                              "may add 'binary'")
         if self.workers is not None:
             non_negative_int(self.workers, f"Profile {self.name}: workers", zero="runs in-process, None one per core")
 
@@ -262,8 +267,9 @@ _SMOKE = Profile(
 # on 2 cores (the protocols differ in how many arms they run; see each module's ``plan``).
 QUICK_OVERRIDES: dict[str, dict] = {
     "main": {},
-    # The paper's Table 2 is on the four LIBERO suites, where its one-shot claim is averaged.
-    "oneshot": {"demos_per_task": 1, "suites": SUITES[:4]},
+    # The paper's Table 2 is on the four LIBERO suites, where its one-shot claim is averaged; the claim
+    # is full method vs SFT base, and binary GRPO on top would double a run that is already ~1.5 h.
+    "oneshot": {"demos_per_task": 1, "suites": SUITES[:4], "suite_arms": ("full",), "iterations": 12},
     "cross_task": {},
     # Iterations to reach a target are the measurement: 3 seeds and the full 20 iterations (~3 h bound).
     "efficiency": {"seeds": (0, 1, 2)},
@@ -323,6 +329,9 @@ def describe_cuts(profile: Profile, paper: Profile = _PAPER) -> list[str]:
                  "episode length (results/experts; e.g. libero_10/0: 467)")
         cuts.append(f"Episodes are capped at {profile.max_steps} steps where a task allows more{floor} "
                     "(paper: each task's own limit, e.g. 520 on LIBERO-Long).")
+    if profile.suite_arms != paper.suite_arms:
+        cuts.append(f"The per-suite tables run only {', '.join(profile.suite_arms)} beside the SFT base "
+                    f"(paper: {', '.join(paper.suite_arms)}).")
     if len(profile.seeds) != len(paper.seeds):
         cuts.append(f"Seeds: {len(profile.seeds)} ({', '.join(map(str, profile.seeds))}) (paper: {len(paper.seeds)}).")
     return cuts

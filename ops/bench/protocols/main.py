@@ -26,7 +26,7 @@ from prefect import flow
 from ops.bench.protocols.base import (ARMS, SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt,
                                       sft_base, summarise, warm_started, write_results)
 
-TABLE_ARMS = ("sft", "binary", "full")
+TABLE_ARMS = ("sft", "binary", "full")  # the columns, in order; a profile may leave binary out (suite_arms)
 ARM_LABELS = {"sft": "SFT base", "binary": "GRPO, binary reward (SimpleVLA-RL)", "full": "Agentic-VLA (ARS + LGE + EM)"}
 CURRICULUM = ("full arm: the suite's tasks in registry order, one Experience Memory per (suite, seed) growing as "
               "it goes; task i warm-starts from tasks < i that passed the insertion threshold, the first starts cold")
@@ -37,7 +37,8 @@ def plan(profile) -> int:
     steps = 0
     for suite in profile.suites:
         for task in profile.tasks(suite):
-            per_seed = profile.eval_episodes + 2 * (profile.iterations * profile.batch_size + profile.eval_episodes)
+            per_seed = profile.eval_episodes + len(profile.suite_arms) * (profile.iterations * profile.batch_size
+                                                                          + profile.eval_episodes)
             steps += (per_seed * len(profile.seeds) + profile.demos_per_task) * profile.episode_steps(task)
     return steps
 
@@ -47,18 +48,20 @@ def suite_table(ctx: BenchContext, demos_per_task: int) -> dict:
     profile = ctx.profile
     runs: dict = {}  # suite -> arm -> seed -> {task: success}
     warm: dict = {}  # suite -> [warm-started full runs, full runs]
+    arms = [a for a in TABLE_ARMS if a == "sft" or a in profile.suite_arms]
     for seed in ctx.seeds:
         for suite in profile.suites:
             tasks = profile.tasks(suite)
             base = sft_base(ctx, tasks, demos_per_task, seed)
-            per_arm = runs.setdefault(suite, {a: {} for a in TABLE_ARMS})
+            per_arm = runs.setdefault(suite, {a: {} for a in arms})
             per_arm["sft"][seed] = evaluate_arm(ctx, f"sft-{suite}", base, tasks, seed)["tasks"]
-            per_arm["binary"][seed], per_arm["full"][seed] = {}, {}
+            for arm in arms[1:]:
+                per_arm[arm][seed] = {}
             for task in tasks:  # curriculum order: the full arm's memory grows task by task
-                binary = adapt_arm(ctx, "binary", task, base, seed, **ARMS["binary"])
+                if "binary" in arms:
+                    per_arm["binary"][seed][task] = adapt_arm(ctx, "binary", task, base, seed, **ARMS["binary"])["success_after"]
                 full = adapt_arm(ctx, "full", task, base, seed, memory=str(ctx.memory_dir(f"full-{suite}", seed)),
                                  **ARMS["full"])
-                per_arm["binary"][seed][task] = binary["success_after"]
                 per_arm["full"][seed][task] = full["success_after"]
                 counts = warm.setdefault(suite, [0, 0])
                 counts[0] += int(warm_started(full))
@@ -66,14 +69,14 @@ def suite_table(ctx: BenchContext, demos_per_task: int) -> dict:
     rows, delta = [], {}
     for suite in profile.suites:
         tasks = profile.tasks(suite)
-        for arm in TABLE_ARMS:
+        for arm in arms:
             per_seed = runs[suite][arm]
             rows.append({"suite": suite, "arm": arm, "label": ARM_LABELS[arm],
                          "success": summarise(sum(per_seed[s].values()) / len(tasks) for s in ctx.seeds),
                          "tasks": {t: summarise(per_seed[s][t] for s in ctx.seeds) for t in tasks}})
         by_arm = {r["arm"]: r["success"]["mean"] for r in rows if r["suite"] == suite}
-        delta[suite] = {arm: round(100.0 * (by_arm[arm] - by_arm["sft"]), 2) for arm in ("binary", "full")}
-    return {"rows": rows, "delta_vs_sft": delta, "curriculum": CURRICULUM, "demos_per_task": demos_per_task,
+        delta[suite] = {arm: round(100.0 * (by_arm[arm] - by_arm["sft"]), 2) for arm in arms[1:]}
+    return {"rows": rows, "arms": arms, "delta_vs_sft": delta, "curriculum": CURRICULUM, "demos_per_task": demos_per_task,
             "suites": list(profile.suites), "tasks": {s: profile.tasks(s) for s in profile.suites},
             "full_warm_starts": {s: {"warm": w, "runs": n} for s, (w, n) in warm.items()},
             "eval_episodes_per_task": profile.eval_episodes,
@@ -81,12 +84,13 @@ def suite_table(ctx: BenchContext, demos_per_task: int) -> dict:
 
 
 def suite_markdown(payload: dict, title: str) -> str:
+    arms = payload.get("arms", TABLE_ARMS)
     lines = [f"# {title}", "",
-             "| suite | " + " | ".join(ARM_LABELS[a] for a in TABLE_ARMS) + " | full − SFT (points) |",
-             "|---|" + "---|" * (len(TABLE_ARMS) + 1)]
+             "| suite | " + " | ".join(ARM_LABELS[a] for a in arms) + " | full − SFT (points) |",
+             "|---|" + "---|" * (len(arms) + 1)]
     for suite in payload["suites"]:
         cells = {r["arm"]: fmt(r["success"]) for r in payload["rows"] if r["suite"] == suite}
-        lines.append(f"| {SUITE_LABELS.get(suite, suite)} | " + " | ".join(cells[a] for a in TABLE_ARMS)
+        lines.append(f"| {SUITE_LABELS.get(suite, suite)} | " + " | ".join(cells[a] for a in arms)
                      + f" | {payload['delta_vs_sft'][suite]['full']:+.1f} |")
     warm = "; ".join(f"{SUITE_LABELS.get(s, s)} {v['warm']}/{v['runs']}" for s, v in payload["full_warm_starts"].items())
     lines += ["", "Success rate in percent, mean ± std over seeds of the mean over each suite's tasks "
@@ -104,7 +108,7 @@ def suite_markdown(payload: dict, title: str) -> str:
 def plot(payload: dict, path: Path) -> Path:
     suites = payload["suites"]
     series = {ARM_LABELS[a]: [next(r["success"] for r in payload["rows"] if r["suite"] == s and r["arm"] == a)
-                              for s in suites] for a in TABLE_ARMS}
+                              for s in suites] for a in payload.get("arms", TABLE_ARMS)}
     return bar_plot([SUITE_LABELS.get(s, s) for s in suites], series, path, "success rate (%)")
 
 
