@@ -268,8 +268,8 @@ _SMOKE = Profile(
 QUICK_OVERRIDES: dict[str, dict] = {
     "main": {},
     # The paper's Table 2 is on the four LIBERO suites, where its one-shot claim is averaged; the claim
-    # is full method vs SFT base, and binary GRPO on top would double a run that is already ~1.5 h.
-    "oneshot": {"demos_per_task": 1, "suites": SUITES[:4], "suite_arms": ("full",), "iterations": 12},
+    # is full method vs SFT base, and binary GRPO on top would double a run that is already ~2 h.
+    "oneshot": {"demos_per_task": 1, "suites": SUITES[:4], "suite_arms": ("full",)},
     "cross_task": {},
     # Iterations to reach a target are the measurement: 3 seeds and the full 20 iterations (~3 h bound).
     "efficiency": {"seeds": (0, 1, 2)},
