@@ -10,13 +10,14 @@ thread aside) in one process, on stores in a temporary folder on the local disk.
   content-addressed weights files (the index and the database hold 100k real rows);
 * inserts: ``insert`` one at a time of a 0.5 MB policy with its own weights, each a full durable
   write (file fsync, commit, index file);
-* warm start: k=3 entries of each model size, distinct weights, files in the page cache; every
-  call checks every byte it mixes against the entries' XXH3-128 check values, in the mixing pass
-  (block by block: hash, then mix while in the cache), into one freshly allocated output. Each size
-  is timed as the store runs it (all in the calling thread) and with a second thread mixing while
-  the calling one hashes (the XXH3 binding holds the GIL, torch's kernels release it), alternating
-  call by call so both see the same load; the reference is a memory copy (numpy ``copyto`` of
-  512 MiB, best of 5) measured just before;
+* warm start: k=3 entries of each model size, distinct weights, files in the page cache and older
+  than the stamps' racy window, into one freshly allocated output each call. Timed three ways,
+  alternating call by call so all see the same load: later reads (the files passed their check
+  earlier in this process and are unchanged: nothing hashed), a process's first read (every byte
+  checked against the entries' XXH3-128 values in the mixing pass, block by block: hash, then mix
+  while in the cache), and the first read with a second thread mixing while the calling one hashes
+  (the XXH3 binding holds the GIL, torch's kernels release it); the reference is a memory copy
+  (numpy ``copyto`` of 512 MiB, best of 5) measured just before;
 * prune: a fresh 10k-entry store (200 clustered tasks, random success rates) pruned to 100.
 """
 
@@ -39,7 +40,7 @@ import numpy as np
 import torch
 import xxhash
 
-from memory_store import EntryMetadata, MemoryStore, fingerprint, mixing
+from memory_store import EntryMetadata, MemoryStore, blobs, fingerprint, mixing
 from memory_store.index import normalize
 from ops.bench.common import BenchmarkRecord
 
@@ -206,9 +207,15 @@ def fresh_output_seconds(nbytes: int) -> float:
 
 
 def bench_warm_start(root: Path, rng: np.random.Generator, memcpy: float) -> dict:
-    """Each size twice, alternating call by call so that both see the same load: as the store runs
-    it (all in the calling thread) and with a second thread mixing while the calling one hashes
-    (``mixing.MIXING_THREAD_FROM = 0``); the same bits either way."""
+    """Each size three ways, alternating call by call so that all see the same load:
+
+    * ``later``: the files passed their check earlier in this process and are unchanged (their stamp,
+      ``blobs.RACY_NS``): nothing is hashed, as for every warm start of a store in use but the first;
+    * ``first``: a process's first read of these files (the stamps forgotten before each call): every
+      byte is hashed in the mixing pass, in the calling thread;
+    * ``first_mixing_thread``: the same with a second thread mixing while this one hashes.
+
+    The files are written and then left older than ``RACY_NS``, as the entries of a store in use are."""
     results = {}
     default_from = mixing.MIXING_THREAD_FROM
     for mb in MODEL_MB:
@@ -220,27 +227,32 @@ def bench_warm_start(root: Path, rng: np.random.Generator, memcpy: float) -> dic
         size_mb = sum(t.numel() * t.element_size() for t in policies[0].values()) / 1e6
         wanted = fingerprint(policies[0])
         del policies
-        store.warm_start(anchor, k=3, fingerprint=wanted)  # page cache warm, as for a store in use
-        times: dict[str, list[float]] = {"default": [], "mixing_thread": []}
+        time.sleep(blobs.RACY_NS / 1e9 + 0.2)  # older than a stamp's racy window
+        store.warm_start(anchor, k=3, fingerprint=wanted)  # page cache warm, stamps taken
+        call = lambda: store.warm_start(anchor, k=3, fingerprint=wanted)  # noqa: E731
+        times: dict[str, list[float]] = {"later": [], "first": [], "first_mixing_thread": []}
         try:
             for _ in range(5):
                 for mode in times:
-                    mixing.MIXING_THREAD_FROM = default_from if mode == "default" else 0
-                    times[mode].append(_timed(lambda: store.warm_start(anchor, k=3, fingerprint=wanted)))
+                    mixing.MIXING_THREAD_FROM = 0 if mode == "first_mixing_thread" else default_from
+                    if mode != "later":
+                        blobs._INTACT.clear()
+                    times[mode].append(_timed(call))
             mixing.MIXING_THREAD_FROM = None  # serial: the hash updates are disjoint parts of the call
-            shares = [hashing_share(lambda: store.warm_start(anchor, k=3, fingerprint=wanted)) for _ in range(3)]
+            shares = []
+            for _ in range(3):
+                blobs._INTACT.clear()
+                shares.append(hashing_share(call))
         finally:
             mixing.MIXING_THREAD_FROM = default_from
-        seconds = float(np.median(times["default"]))
-        threaded = float(np.median(times["mixing_thread"]))
-        rate = 3 * size_mb / seconds
-        results[f"{mb}MB"] = {"model_mb": round(size_mb, 2), "seconds": round(seconds, 4),
-                              "input_mb_per_s": round(rate, 1), "of_memcpy": round(rate / 1e3 / memcpy, 3),
-                              "default_mixing_thread": default_from is not None and size_mb * 1e6 >= default_from and mixing._CPUS >= 2,
-                              "with_mixing_thread_seconds": round(threaded, 4),
-                              "with_mixing_thread_of_memcpy": round(3 * size_mb / threaded / 1e3 / memcpy, 3),
-                              "hash_check_share": round(float(np.median(shares)), 3),
-                              "fresh_output_share": round(fresh_output_seconds(int(size_mb * 1e6)) / seconds, 2)}
+        row = {"model_mb": round(size_mb, 2)}
+        for mode, samples in times.items():
+            seconds = float(np.median(samples))
+            rate = 3 * size_mb / seconds
+            row[mode] = {"seconds": round(seconds, 4), "input_mb_per_s": round(rate, 1), "of_memcpy": round(rate / 1e3 / memcpy, 3)}
+        row["first_hash_check_share"] = round(float(np.median(shares)), 3)
+        row["fresh_output_share"] = round(fresh_output_seconds(int(size_mb * 1e6)) / row["later"]["seconds"], 2)
+        results[f"{mb}MB"] = row
         store.close()
     return results
 
@@ -285,21 +297,24 @@ def markdown(r: dict) -> str:
               f"({ins['mean_ms']} ms each); into the 100k store {r['inserts']['into_100k_store_median_ms']} ms each "
               f"(the whole flat index file is rewritten). Bulk `insert_many`: {bulk['entries_per_s']:,.0f} entries/s "
               f"({bulk['entries']:,} entries sharing {bulk['distinct_weight_files']} weights files).", "",
-              "| model size | `warm_start` k=3 | input read, checked and mixed | of memory copy (target ≥ 50%) | "
-              "with a mixing thread: time, of memory copy | share in XXH3 checks (timed) | est. share: faulting in the fresh output |",
-        "|---:|---:|---:|---:|---:|---:|---:|"]
+              "| model size | later reads: `warm_start` k=3, input read and mixed, of memory copy (target ≥ 50%) | "
+              "a process's first read, every byte hashed: time, of memory copy | first read with a mixing thread | "
+              "first read: share in XXH3 checks (timed) | est. share of later reads: faulting in the fresh output |",
+              "|---:|---:|---:|---:|---:|---:|"]
     for key, x in r["warm_start"].items():
-        lines.append(f"| {x['model_mb']} MB | {1e3 * x['seconds']:.1f} ms | {x['input_mb_per_s']:,.0f} MB/s | "
-                     f"{x['of_memcpy']:.0%} | "
-                     f"{1e3 * x['with_mixing_thread_seconds']:.1f} ms, {x['with_mixing_thread_of_memcpy']:.0%} | "
-                     f"{x['hash_check_share']:.0%} | {x['fresh_output_share']:.0%} |")
+        later, first, threaded = x["later"], x["first"], x["first_mixing_thread"]
+        lines.append(f"| {x['model_mb']} MB | {1e3 * later['seconds']:.1f} ms, {later['input_mb_per_s']:,.0f} MB/s, "
+                     f"**{later['of_memcpy']:.0%}** | {1e3 * first['seconds']:.1f} ms, {first['of_memcpy']:.0%} | "
+                     f"{1e3 * threaded['seconds']:.1f} ms, {threaded['of_memcpy']:.0%} | "
+                     f"{x['first_hash_check_share']:.0%} | {x['fresh_output_share']:.0%} |")
     p = r["prune"]
     load = r["load_average_1min"]
     ten_k = r["retrieval"]["10000"]
     lines += ["", f"Targets: `retrieve` k=3 at 10,000 entries p50 {ten_k['own_loop']['store_retrieve']['p50_us']:.0f} µs in its own "
               f"loop, {ten_k['store_retrieve']['p50_us']:.0f} µs interleaved (target < 1000 µs); `warm_start` at "
-              + ", ".join(f"{x['of_memcpy']:.0%}" for x in r["warm_start"].values()) + " of memory copy by model size "
-              "(target ≥ 50%)."]
+              + ", ".join(f"{x['later']['of_memcpy']:.0%}" for x in r["warm_start"].values()) + " of memory copy by model "
+              "size on later reads, " + ", ".join(f"{x['first']['of_memcpy']:.0%}" for x in r["warm_start"].values())
+              + " on a process's first read (target ≥ 50%)."]
     lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s at the start, "
               f"{r['memcpy_gb_s_before_warm_start']:.1f} GB/s just before the warm starts (their reference); "
               f"XXH3-128: {r['xxh3_gb_s']:.1f} GB/s; "
@@ -307,7 +322,11 @@ def markdown(r: dict) -> str:
               f"load average {load['start']} → {load['end']} on {os.cpu_count()} shared cores).", "",
               f"Prune {p['entries']:,} → {p['capacity']}: {p['dry_run_s']} s scoring (dry run), {p['prune_s']} s with the deletes; "
               f"the kept entries cover {p['distinct_tasks_kept']} of 200 tasks."]
-    lines += ["", "The XXH3 share is timed inside serial warm starts: each hash update of the call is timed and "
+    lines += ["", "A weights file is hashed (XXH3-128) on its first read in a process; later reads of an unchanged "
+              "file (same device, inode, size, modification and status-change times, older than "
+              f"{blobs.RACY_NS / 1e9:g} s) skip the hash, so a store in use pays it once per file and process "
+              "(docs/memory.md). The first-read columns forget the stamps before each call.",
+              "", "The XXH3 share is timed inside serial warm starts: each hash update of the call is timed and "
               "their sum divided by the call's wall time (median of 3 calls), so it cannot exceed 100%. "
               "The fresh-output share is the median time to allocate a buffer of the model's "
               "size as `warm_start` does and touch every page, in the same process, over the warm start's time: "
