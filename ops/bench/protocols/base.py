@@ -19,7 +19,7 @@ Cost model: rollouts are the whole cost, at ``CALIBRATION_STEPS_PER_S`` env step
 processes on the native control step (results/rollout_throughput). Failing episodes run to the
 step cap, so an upper bound of a protocol's cost is (episodes x step cap) / that rate;
 ``plan_hours`` computes it and the quick profile is sized so that each protocol's bound is at most
-about two hours.
+about three hours.
 """
 
 from __future__ import annotations
@@ -246,7 +246,7 @@ def tasks_with_expert(suite: str, demos_per_task: int = 1) -> tuple[list[str], d
 _PAPER = Profile(name="paper")
 
 # The recipe's operating point (the demo's: docs/recipe.md): 20 iterations of 4 groups of 8, a 240-step
-# cap; one task per suite and one seed where a protocol compares many arms, to stay near ~2 h each.
+# cap; one task per suite and one seed where a protocol compares many arms, to stay within ~3 h each.
 _QUICK = Profile(
     name="quick", tasks_per_suite=1, demos_per_task=10, sft_steps=3000, iterations=20, batch_size=32,
     group_size=8, max_steps=240, expert_step_margin=1.5, eval_episodes=50, seeds=(0,), workers=2,
@@ -263,7 +263,7 @@ _SMOKE = Profile(
     seeds=(0,), workers=0,
 )
 
-# Per-protocol adjustments of the quick profile, so that each protocol's cost bound stays near ~2 h
+# Per-protocol adjustments of the quick profile, so that each protocol's cost bound stays within ~3 h
 # on 2 cores (the protocols differ in how many arms they run; see each module's ``plan``).
 QUICK_OVERRIDES: dict[str, dict] = {
     "main": {},
