@@ -519,14 +519,18 @@ class RolloutEngine:
             suggestions = [active[w].suggestion for w in worker_ids]
         elif not plain and self.suggestion_fn is not None:
             suggestions = [self.suggestion_fn(ep, obs) for ep, obs in zip(episodes, observations)]
-        batch = collate(observations, [list(ep.object_names) for ep in episodes],
-                        [ep.instruction for ep in episodes], suggestions)
         greedy, temperature = decoding
-        out = self.policy.act(batch, temperature=temperature, greedy=greedy, generator=episode_generators)
-        n_steps = int(getattr(self.policy.config, "n_action_steps", out.actions.shape[1]))
-        actions = out.actions[:, :n_steps].cpu().numpy()
-        tokens = out.tokens.cpu().numpy()
-        log_probs = out.log_probs.cpu().numpy()
+        # One forward per episode: batched, a sample's logits round differently (~1e-7) with other
+        # samples beside it, and which replies share a batch depends on worker timing, so two runs
+        # of one seed drifted apart. Replies rarely arrive together, so this adds few forwards.
+        outs = [self.policy.act(collate([observations[i]], [list(episodes[i].object_names)], [episodes[i].instruction],
+                                        None if suggestions is None else [suggestions[i]]),
+                                temperature=temperature, greedy=greedy, generator=[episode_generators[i]])
+                for i in range(len(worker_ids))]
+        n_steps = int(getattr(self.policy.config, "n_action_steps", outs[0].actions.shape[1]))
+        actions = torch.cat([o.actions[:, :n_steps] for o in outs]).cpu().numpy()
+        tokens = torch.cat([o.tokens for o in outs]).cpu().numpy()
+        log_probs = torch.cat([o.log_probs for o in outs]).cpu().numpy()
         self.stats.policy_s += time.perf_counter() - t0
         self.stats.decisions += len(worker_ids)
         for i, w in enumerate(worker_ids):

@@ -12,7 +12,7 @@ import torch
 
 from agentic_vla.envs import EnvConfig
 from agentic_vla.policy import TinyVLAConfig, TinyVLAPolicy
-from agentic_vla.rollout import EpisodeRequest, RolloutEngine
+from agentic_vla.rollout import EpisodeRequest, RolloutEngine, _LocalWorker, _WorkerSetup
 
 ENV = EnvConfig(max_steps=24)
 
@@ -30,6 +30,10 @@ def _requests():
 
 def _tokens(episodes):
     return [torch.stack([torch.as_tensor(d.tokens) for d in e.decisions]) for e in episodes]
+
+
+def _log_probs(episodes):
+    return [torch.stack([torch.as_tensor(d.log_probs) for d in e.decisions]) for e in episodes]
 
 
 def test_the_same_run_seed_gives_the_same_episodes_in_process_and_on_two_worker_processes(policy):
@@ -54,3 +58,19 @@ def test_without_a_run_seed_successive_runs_differ_and_repeat_with_the_engine_se
     assert not torch.equal(first, second)
     again = two_runs(3)
     assert torch.equal(first, again[0]) and torch.equal(second, again[1])
+
+
+def test_an_episode_is_the_same_bit_for_bit_whether_or_not_it_shared_an_inference_batch(policy):
+    """Two in-process workers are always ready together, so every decision is asked for in pairs;
+    a batched forward would round each sample's log-probabilities by its neighbour (~1e-7), and
+    GRPO's ratios and the next iteration's weights would inherit the drift."""
+    with RolloutEngine(policy, ENV, workers=0, temperature=1.2) as engine:
+        alone = engine.run(_requests(), seed=77)
+    with RolloutEngine(policy, ENV, workers=0, temperature=1.2) as engine:
+        engine.workers.append(_LocalWorker(_WorkerSetup(ENV, None, None, 16, 0)))
+        paired = engine.run(_requests(), seed=77)
+    assert engine.stats.decisions > 0
+    for a, b in zip(_log_probs(alone), _log_probs(paired)):
+        assert torch.equal(a, b)
+    for a, b in zip(_tokens(alone), _tokens(paired)):
+        assert torch.equal(a, b)
