@@ -7,6 +7,7 @@ robosuite environment into the contract of ``agentic_vla.envs.base``; the family
 
 from __future__ import annotations
 
+import gc
 import logging
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -99,6 +100,28 @@ def fast_render_xml(xml: str) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+class _YoungGC:
+    """Stands in for the ``gc`` module inside robosuite's ``binding_utils``: ``collect`` collects
+    the youngest generation only. robosuite's ``MjSim.free`` ends in a full ``gc.collect()`` on
+    every hard reset and close, which scans the whole heap: ~0.6 s in a process that holds torch
+    and Prefect, most of a robosuite task's reset. A reset's old sim is in no reference cycle (it
+    goes by reference count: ``tests/envs/test_envs.py`` counts the sims alive across resets); a
+    closed environment's objects that are in cycles wait for Python's next full collection."""
+
+    def collect(self, generation: int = 2) -> int:
+        return gc.collect(0)
+
+    def __getattr__(self, name: str):
+        return getattr(gc, name)
+
+
+def _cheap_sim_free() -> None:
+    import robosuite.utils.binding_utils as binding
+
+    if not isinstance(binding.gc, _YoungGC):
+        binding.gc = _YoungGC()
+
+
 class SimEnv:
     """A robosuite or LIBERO scene behind the project's environment contract."""
 
@@ -117,6 +140,7 @@ class SimEnv:
         sampled_states_from: int | None = None,
         sampled_joint_noise: Callable[[bool], None] | None = None,
     ) -> None:
+        _cheap_sim_free()
         self.task = task
         self.config = config
         self.raw = raw_env  # the robosuite environment (for LIBERO: ControlEnv.env)

@@ -158,3 +158,26 @@ def test_camera_mode_gives_upright_images_of_the_configured_size():
         assert frame.shape == (32, 32, 3)
     finally:
         env.close()
+
+
+def test_hard_resets_leave_one_sim_alive_without_robosuites_full_collection():
+    """robosuite frees the old sim on every hard reset and ended each with a full gc.collect();
+    the environments collect the youngest generation only, so the old sims must go by reference
+    count: after many resets exactly one MjSim is alive, without a full collection."""
+    import gc
+
+    import robosuite.utils.binding_utils as binding
+
+    def sims() -> int:
+        return sum(type(o).__name__ == "MjSim" for o in gc.get_objects())
+
+    env = make_env("robosuite/lift")
+    try:
+        assert binding.gc.collect.__qualname__ == "_YoungGC.collect"
+        env.reset(seed=0)
+        before = sims()  # with any an earlier test's closed envs left for the collector
+        for seed in range(1, 16):
+            env.reset(seed=seed)
+        assert sims() == before
+    finally:
+        env.close()
