@@ -330,6 +330,7 @@ class MappedWeights:
         try:
             layout = _LAYOUTS.get((sha, size)) if sha is not None else None
             self.specs, self.names, self.base, self.data_start = layout or _parse(self.view, relpath)
+            self.layout_key = (sha, size) if layout else None  # parsed from a verified file of this content
         except BaseException:
             self.close()
             raise
@@ -403,6 +404,7 @@ RACY_NS = 2_000_000_000
 
 # Parsed headers of verified files by (sha256, size): content-addressed, so a layout never changes.
 _LAYOUTS: dict[tuple[str, int], tuple] = {}
+_LAYOUT_FINGERPRINTS: dict[tuple[str, int], str] = {}  # the architecture fingerprints of those layouts
 _LAYOUT_CACHE = 256
 _ITEMSIZE = {dtype: torch.empty((), dtype=dtype).element_size() for dtype in _DTYPES.values()}
 
@@ -477,10 +479,18 @@ class WeightsReader:
                 raise CorruptEntryError(f"weights file {own.relpath} and its base lack {missing[:3]}")
 
     def fingerprint(self) -> str:
-        """The architecture fingerprint of the state dict these files hold, from their headers."""
+        """The architecture fingerprint of the state dict these files hold, from their headers
+        (for a plain file with a remembered layout, remembered with it)."""
         if self._fingerprint is None:
-            self._fingerprint = _fingerprint((name, list(spec.shape), spec.dtype)
-                                             for name in self.names for spec in [self.spec(name)[1]])
+            key = self.own.layout_key if self.base is None else None
+            self._fingerprint = _LAYOUT_FINGERPRINTS.get(key) if key is not None else None
+            if self._fingerprint is None:
+                self._fingerprint = _fingerprint((name, list(spec.shape), spec.dtype)
+                                                 for name in self.names for spec in [self.spec(name)[1]])
+                if key is not None:
+                    _LAYOUT_FINGERPRINTS[key] = self._fingerprint
+                    while len(_LAYOUT_FINGERPRINTS) > _LAYOUT_CACHE:
+                        _LAYOUT_FINGERPRINTS.pop(next(iter(_LAYOUT_FINGERPRINTS)))
         return self._fingerprint
 
     def same_layout(self, other: "WeightsReader") -> bool:
