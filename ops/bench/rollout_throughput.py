@@ -8,7 +8,9 @@ camera), in one run: the old single raw environment (robosuite's own ``env.step`
 robosuite env, one process: what every rollout used to cost), then the ``RolloutEngine`` with 1
 and 2 worker processes on each control path (``EnvConfig.control``: "robosuite" and "native"),
 running a freshly initialised TinyVLA for ``episodes`` full-length low-dim episodes (camera:
-short ones). Engine steps/s are env steps over the wall time of ``engine.run`` and so include
+short ones), ``--rounds`` times in one engine (the median is reported: one run of 8 episodes
+lasts a few seconds, too short to resolve a ratio on a shared machine). Engine steps/s are env
+steps over the wall time of ``engine.run`` and so include
 resets, policy inference in the learner and the pipes; worker start-up (spawn, imports, building
 the env) is measured apart, on a warm-up episode. ``RolloutEngine.stats`` splits the run into
 policy inference and waiting for the workers.
@@ -87,11 +89,12 @@ def raw_robosuite(task: str, mode: str, steps: int, rounds: int, seed: int = 0) 
 
 
 def engine_throughput(tasks, mode: str, workers: int, episodes: int, max_steps: int | None, image_size: int = 84,
-                      control: str = "native") -> dict:
-    """Steps/s of ``RolloutEngine.run`` over ``episodes`` episodes per task, one engine for all
-    ``tasks`` (its workers cache one env per task). Before each task's measurement, a warm-up
-    run of one episode per worker builds that task's env; its wall time (spawning the workers
-    included, for the first task) is ``startup_s``. ``max_steps`` None: each task's own limit."""
+                      control: str = "native", rounds: int = 1) -> dict:
+    """Steps/s of ``RolloutEngine.run`` over ``episodes`` episodes per task, the median of
+    ``rounds`` runs of the same episodes, one engine for all ``tasks`` (its workers cache one env
+    per task). Before each task's measurement, a warm-up run of one episode per worker builds that
+    task's env; its wall time (spawning the workers included, for the first task) is ``startup_s``.
+    The shares are over all rounds. ``max_steps`` None: each task's own limit."""
     from agentic_vla.envs import EnvConfig
     from agentic_vla.rollout import EpisodeRequest, RolloutEngine
 
@@ -104,14 +107,19 @@ def engine_throughput(tasks, mode: str, workers: int, episodes: int, max_steps: 
             engine.run([EpisodeRequest(task, init_state_index=i) for i in range(max(1, workers))])
             startup_s = time.perf_counter() - start
             engine.stats.reset()
-            episodes_run = engine.run([EpisodeRequest(task, init_state_index=i) for i in range(episodes)])
+            rates, run_s = [], 0.0
+            for _ in range(max(1, rounds)):
+                before = engine.stats.to_dict()["run_s"]
+                episodes_run = engine.run([EpisodeRequest(task, init_state_index=i) for i in range(episodes)])
+                steps = sum(e.length for e in episodes_run)
+                run_s = engine.stats.to_dict()["run_s"] - before
+                rates.append(steps / run_s)
             stats = engine.stats.to_dict()
-            steps = sum(e.length for e in episodes_run)
             out[task] = {"control": control, "workers": workers, "episodes": episodes, "env_steps": steps,
-                         "steps_per_s": round(steps / stats["run_s"], 1), "run_s": round(stats["run_s"], 2),
-                         "policy_share": round(stats["policy_s"] / stats["run_s"], 3),
+                         "steps_per_s": round(float(np.median(rates)), 1), "rounds": [round(r, 1) for r in rates],
+                         "run_s": round(run_s, 2), "policy_share": round(stats["policy_s"] / stats["run_s"], 3),
                          "env_wait_share": round(stats["env_s"] / stats["run_s"], 3),
-                         "decisions": stats["decisions"], "startup_s": round(startup_s, 2)}
+                         "decisions": stats["decisions"] // max(1, rounds), "startup_s": round(startup_s, 2)}
             start = time.perf_counter()
     return out
 
@@ -123,7 +131,8 @@ def measure_mode(tasks, mode: str, raw_steps: int, rounds: int, episodes: int, m
     out = {task: {"raw_robosuite": raw_robosuite(task, mode, raw_steps, rounds)} for task in tasks}
     for control in controls:
         for w in worker_counts:
-            for task, result in engine_throughput(tasks, mode, w, episodes, max_steps, control=control).items():
+            for task, result in engine_throughput(tasks, mode, w, episodes, max_steps, control=control,
+                                                  rounds=rounds).items():
                 out[task].setdefault(control, {})[f"workers_{w}"] = result
     for task, r in out.items():
         raw = r["raw_robosuite"]["steps_per_s"]
@@ -307,10 +316,12 @@ def markdown(results: dict) -> str:
     first = next(iter(results["engine"].values()))
     sample = next(v for k, v in first.items() if k in CONTROLS)
     run = next(v for k, v in sample.items() if k.startswith("workers_"))
+    rounds = len(run.get("rounds", [None]))
     lines += ["", f"Engine runs: {run['episodes']} episodes per measurement, low-dim ones at the task's own length "
                   "(an untrained policy runs them to the limit), camera ones shortened; a reset per episode is "
-                  "included. Raw env: robosuite's own step on the raw robosuite env in one process, medians of "
-                  "rounds. Engine / raw env uses the most workers measured. Single runs on a shared 2-core machine."]
+                  f"included; the median of {rounds} round(s) of the same episodes in one engine. Raw env: "
+                  "robosuite's own step on the raw robosuite env in one process, medians of rounds. Engine / raw "
+                  "env uses the most workers measured. One run on a shared 2-core machine."]
     if "adapt_robosuite" in results and "adapt" in results:
         ref, nat = results["adapt_robosuite"], results["adapt"]
         lines += ["", f"**An adapt iteration on both paths** ({nat['task']}, {nat['batch_size']} rollouts of <= "

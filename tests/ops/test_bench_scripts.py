@@ -4,6 +4,7 @@ env workers, Prefect's harness server)."""
 
 import json
 
+import numpy as np
 import pytest
 
 
@@ -17,7 +18,7 @@ def test_rollout_throughput_writes_engine_and_adapt_breakdown(prefect_api, tmp_p
     from ops.bench.rollout_throughput import run
 
     out = tmp_path / "rollout_throughput.json"
-    run(out, tasks=["robosuite/lift"], modes=["lowdim"], raw_steps=10, rounds=1, episodes=2, max_steps=4,
+    run(out, tasks=["robosuite/lift"], modes=["lowdim"], raw_steps=10, rounds=2, episodes=2, max_steps=4,
         adapt_iterations=2, adapt_max_steps=4, worker_counts=(0,), adapt_workers=0, adapt_task="robosuite/lift",
         adapt_sizes={"batch_size": 4, "group_size": 2, "eval_episodes": 1}, prefect_api_url=prefect_api)
     data = json.loads(out.read_text())
@@ -28,7 +29,8 @@ def test_rollout_throughput_writes_engine_and_adapt_breakdown(prefect_api, tmp_p
     for control in ("robosuite", "native"):
         engine = lift[control]["workers_0"]
         assert engine["control"] == control
-        assert engine["env_steps"] == 8 and engine["steps_per_s"] > 0  # 2 episodes x 4 steps
+        assert engine["env_steps"] == 8 and engine["steps_per_s"] > 0  # 2 episodes x 4 steps, per round
+        assert len(engine["rounds"]) == 2 and engine["steps_per_s"] == pytest.approx(float(np.median(engine["rounds"])), abs=0.11)
         assert 0.0 < engine["policy_share"] < 1.0 and engine["policy_share"] + engine["env_wait_share"] <= 1.0
         assert lift[control]["vs_raw_robosuite"] > 0
     adapt = results["adapt"]
