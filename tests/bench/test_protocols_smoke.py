@@ -55,6 +55,22 @@ def test_a_profile_may_leave_the_binary_arm_out_of_the_suite_tables():
     assert main.ARM_LABELS["binary"] not in table and main.ARM_LABELS["full"] in table
 
 
+def test_the_suite_table_says_when_the_flow_turned_lge_off(tmp_path):
+    """The full arm asks for LGE; the adapt flow refuses it for a base not trained to follow
+    suggestions. The table must say which runs explored with it, not what was asked."""
+    from ops.bench.protocols import main
+    from ops.bench.protocols.base import lge_ran
+
+    off = "off: base not trained to follow suggestions"
+    assert lge_ran({"lge": "on"}) and not lge_ran({"lge": off}) and not lge_ran({"lge": True})
+    cell = {"mean": 0.5, "std": 0.0, "n": 1, "values": [0.5]}
+    payload = {"suites": ["libero_object"], "arms": ["sft", "full"], "tasks": {"libero_object": ["libero_object/0"]},
+               "rows": [{"suite": "libero_object", "arm": a, "success": cell} for a in ("sft", "full")],
+               "delta_vs_sft": {"libero_object": {"full": 0.0}}, "demos_per_task": 1, "curriculum": "c",
+               "full_warm_starts": {}, "full_lge": {"libero_object": {"on": 0, "runs": 1}}, "full_lge_off_reasons": [off]}
+    assert f"explored with LGE: LIBERO-Object 0/1 (the others: LGE {off})." in main.suite_markdown(payload, "t")
+
+
 def test_quick_profile_is_sized_for_a_few_hours_on_two_cores():
     for name in MINE:
         module = importlib.import_module(f"ops.bench.protocols.{name}")
@@ -214,6 +230,8 @@ def test_protocol_smoke_writes_every_readme_field(prefect_harness, make_ctx, pro
         assert (ctx.out_dir / name).stat().st_size > 0
     table = (ctx.out_dir / f"{protocol}.md").read_text()
     assert "|---" in table and "cut from the paper's settings" in table
+    if protocol in ("main", "oneshot", "cross_task"):  # what the flow did with the full arm's LGE, not what was asked
+        assert "Full-method runs that explored with LGE: " in table
     # --render-only rebuilds the same Markdown from the JSON alone (presentation changes re-measure nothing)
     (ctx.out_dir / f"{protocol}.md").write_text("stale")
     rerender_markdown(ctx.out_dir / f"{protocol}.json", module.markdown)

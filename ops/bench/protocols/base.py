@@ -503,6 +503,9 @@ def adapt_arm(ctx: BenchContext, arm: str, task: str, base: str, seed: int, **ad
     key = settings_hash(_result_settings(config.to_dict()))
     cached = _read_json(run_dir / "bench_arm.json")
     if cached is not None and cached.get("settings_hash") == key:
+        if isinstance(cached.get("lge"), bool):  # written before "lge" kept what the flow did: ask its result
+            cached["lge_requested"] = cached["lge"]
+            cached["lge"] = (_read_json(run_dir / "adapt_result.json") or {}).get("lge", "not recorded")
         ctx.runs["adapt_reused"] += 1
         ctx.runs["adapt_wall_s"] += cached.get("wall_time_s", 0.0)
         return cached
@@ -518,7 +521,8 @@ def adapt_arm(ctx: BenchContext, arm: str, task: str, base: str, seed: int, **ad
     metrics = _read_json(run_dir / "metrics.json") or []
     result.update({"arm": arm, "seed": seed, "settings_hash": key, "metrics": metrics,
                    "rollouts": config.iterations * config.grpo.batch_size,
-                   "reward_kind": config.reward.kind, "lge": config.explorer is not None,
+                   "reward_kind": config.reward.kind, "lge_requested": config.explorer is not None,
+                   "lge": result.get("lge", "not recorded"),  # what the flow did: "on", or "off: <why>"
                    "em": config.use_memory, "retrieval_mode": config.retrieval,
                    "memory_dir": config.memory, "wall_time_s": round(time.perf_counter() - start, 2)})
     _write_json(run_dir / "bench_arm.json", result)
@@ -675,6 +679,17 @@ ARMS: dict[str, dict] = {
     "progress": {"reward": "progress", "explorer": None, "use_memory": False},  # dense progress, no weights
     "full": {"reward": "ars"},  # ARS + LGE + EM: the method
 }
+
+
+def lge_ran(result: dict) -> bool:
+    """Whether an adapt result explored with LGE (the flow turns it off for a base not trained to
+    follow suggestions, and says why)."""
+    return isinstance(result.get("lge"), str) and result["lge"].startswith("on")
+
+
+def lge_note(counts: dict[str, list[int]], labels: dict[str, str] | None = None) -> str:
+    """'LIBERO-Spatial 0/1; ...' from {group: [runs with LGE on, runs]}."""
+    return "; ".join(f"{(labels or {}).get(g, g)} {on}/{n}" for g, (on, n) in counts.items())
 
 
 def warm_started(result: dict) -> bool:
