@@ -41,6 +41,8 @@ SECTIONS = [
      "Training steps, learning rate, receding-horizon execution and DAgger, one at a time, 50 held-out episodes."),
     ("results/bc_recipe/bc_recipe_libero", "Behaviour-cloning recipe on LIBERO",
      "Demos from sampled placements, evaluation on the 50 fixed states: 50 demos, 5000 steps, per suite."),
+    ("results/bc_recipe/bc_demo_curve", "Behaviour cloning against the number of demos",
+     "The default BC recipe (5000 steps; 8 or 4 actions executed per chunk) on 1, 5, 10 and 50 demos, 50 held-out episodes."),
     ("results/demo/demo_job_suggestions", "Main job with the suggestion recipe (`agentic-vla demo --suggestions`)",
      "The same job with the base pre-trained to follow suggestions (then the default; now opt-in)."),
     ("results/memory/memory_bench", "Experience Memory",
