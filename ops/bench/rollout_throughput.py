@@ -99,6 +99,7 @@ def engine_throughput(tasks, mode: str, workers: int, episodes: int, max_steps: 
     from agentic_vla.rollout import EpisodeRequest, RolloutEngine
 
     config = EnvConfig(obs_mode=mode, image_size=image_size, max_steps=max_steps, control=control)
+    rounds = max(1, rounds)
     policy = fresh_policy(mode == "camera")
     out = {}
     start = time.perf_counter()
@@ -108,7 +109,7 @@ def engine_throughput(tasks, mode: str, workers: int, episodes: int, max_steps: 
             startup_s = time.perf_counter() - start
             engine.stats.reset()
             rates, run_s = [], 0.0
-            for _ in range(max(1, rounds)):
+            for _ in range(rounds):
                 before = engine.stats.to_dict()["run_s"]
                 episodes_run = engine.run([EpisodeRequest(task, init_state_index=i) for i in range(episodes)])
                 steps = sum(e.length for e in episodes_run)
@@ -119,7 +120,7 @@ def engine_throughput(tasks, mode: str, workers: int, episodes: int, max_steps: 
                          "steps_per_s": round(float(np.median(rates)), 1), "rounds": [round(r, 1) for r in rates],
                          "run_s": round(run_s, 2), "policy_share": round(stats["policy_s"] / stats["run_s"], 3),
                          "env_wait_share": round(stats["env_s"] / stats["run_s"], 3),
-                         "decisions": stats["decisions"] // max(1, rounds), "startup_s": round(startup_s, 2)}
+                         "decisions": stats["decisions"] // rounds, "startup_s": round(startup_s, 2)}
             start = time.perf_counter()
     return out
 

@@ -39,6 +39,15 @@ def test_profiles_say_what_they_cut():
         PROFILES["quick"].__class__(name="quick", batch_size=6, group_size=4)
 
 
+def _one_suite_payload(**extra) -> dict:
+    """A suite table's payload with the SFT base and the full arm on libero_object only."""
+    cell = {"mean": 0.5, "std": 0.0, "n": 1, "values": [0.5]}
+    return {"suites": ["libero_object"], "arms": ["sft", "full"], "tasks": {"libero_object": ["libero_object/0"]},
+            "rows": [{"suite": "libero_object", "arm": a, "success": cell} for a in ("sft", "full")],
+            "delta_vs_sft": {"libero_object": {"full": 0.0}}, "demos_per_task": 1, "curriculum": "c",
+            "full_warm_starts": {}, **extra}
+
+
 def test_a_profile_may_leave_the_binary_arm_out_of_the_suite_tables():
     from ops.bench.protocols import main
 
@@ -46,16 +55,11 @@ def test_a_profile_may_leave_the_binary_arm_out_of_the_suite_tables():
     assert quick.suite_arms == ("full",) and any("run only full beside the SFT base" in c for c in quick.cuts)
     with pytest.raises(ConfigError, match="must hold 'full'"):
         PROFILES["quick"].__class__(name="quick", suite_arms=("binary",))
-    cell = {"mean": 0.5, "std": 0.0, "n": 1, "values": [0.5]}
-    payload = {"suites": ["libero_object"], "arms": ["sft", "full"], "tasks": {"libero_object": ["libero_object/0"]},
-               "rows": [{"suite": "libero_object", "arm": a, "success": cell} for a in ("sft", "full")],
-               "delta_vs_sft": {"libero_object": {"full": 0.0}}, "demos_per_task": 1, "curriculum": "c",
-               "full_warm_starts": {}}
-    table = main.suite_markdown(payload, "t")
+    table = main.suite_markdown(_one_suite_payload(), "t")
     assert main.ARM_LABELS["binary"] not in table and main.ARM_LABELS["full"] in table
 
 
-def test_the_suite_table_says_when_the_flow_turned_lge_off(tmp_path):
+def test_the_suite_table_says_when_the_flow_turned_lge_off():
     """The full arm asks for LGE; the adapt flow refuses it for a base not trained to follow
     suggestions. The table must say which runs explored with it, not what was asked."""
     from ops.bench.protocols import main
@@ -63,11 +67,7 @@ def test_the_suite_table_says_when_the_flow_turned_lge_off(tmp_path):
 
     off = "off: base not trained to follow suggestions"
     assert lge_ran({"lge": "on"}) and not lge_ran({"lge": off}) and not lge_ran({"lge": True})
-    cell = {"mean": 0.5, "std": 0.0, "n": 1, "values": [0.5]}
-    payload = {"suites": ["libero_object"], "arms": ["sft", "full"], "tasks": {"libero_object": ["libero_object/0"]},
-               "rows": [{"suite": "libero_object", "arm": a, "success": cell} for a in ("sft", "full")],
-               "delta_vs_sft": {"libero_object": {"full": 0.0}}, "demos_per_task": 1, "curriculum": "c",
-               "full_warm_starts": {}, "full_lge": {"libero_object": {"on": 0, "runs": 1}}, "full_lge_off_reasons": [off]}
+    payload = _one_suite_payload(full_lge={"libero_object": {"on": 0, "runs": 1}}, full_lge_off_reasons=[off])
     assert f"explored with LGE: LIBERO-Object 0/1 (the others: LGE {off})." in main.suite_markdown(payload, "t")
 
 

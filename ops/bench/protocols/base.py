@@ -687,9 +687,19 @@ def lge_ran(result: dict) -> bool:
     return isinstance(result.get("lge"), str) and result["lge"].startswith("on")
 
 
-def lge_note(counts: dict[str, list[int]], labels: dict[str, str] | None = None) -> str:
-    """'LIBERO-Spatial 0/1; ...' from {group: [runs with LGE on, runs]}."""
-    return "; ".join(f"{(labels or {}).get(g, g)} {on}/{n}" for g, (on, n) in counts.items())
+def tally_lge(tally: list[int], reasons: set[str], result: dict) -> None:
+    """Count one full-method run in ``tally`` ([runs with LGE on, runs]); why LGE was off into ``reasons``."""
+    ran = lge_ran(result)
+    tally[0] += int(ran)
+    tally[1] += 1
+    if not ran:
+        reasons.add(str(result.get("lge")))
+
+
+def lge_sentence(counts: str, reasons: Sequence[str] | None) -> str:
+    """The tables' line on LGE: ``counts`` ('0/1', or 'LIBERO-Spatial 0/1; ...') and why it was off."""
+    why = "; ".join(reasons or [])
+    return f"Full-method runs that explored with LGE: {counts}" + (f" (the others: LGE {why})." if why else ".")
 
 
 def warm_started(result: dict) -> bool:

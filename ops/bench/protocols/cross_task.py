@@ -26,7 +26,8 @@ from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
 from ops.bench.protocols.base import (ARMS, BenchContext, _read_json, _write_json, adapt_arm, bar_plot, fmt,
-                                      lge_ran, sft_base, summarise, warm_started, write_results)
+                                      lge_sentence, sft_base, summarise, tally_lge,
+                                      warm_started, write_results)
 
 SOURCE_SUITE, TARGET_SUITE = "libero_10", "libero_object"
 CROSS_ARMS = ("direct", "progress", "full")
@@ -108,7 +109,7 @@ def measure(ctx: BenchContext) -> dict:
     profile = ctx.profile
     sources, targets = source_and_targets(profile)
     evals: dict[str, dict[int, list[dict]]] = {arm: {} for arm in CROSS_ARMS}
-    warm, lge_on, lge_off = 0, 0, set()
+    warm, lge, lge_off = 0, [0, 0], set()
     for seed in ctx.seeds:
         base = sft_base(ctx, sources, profile.demos_per_task, seed)
         for target in targets:  # curriculum order for the full arm's memory
@@ -118,9 +119,7 @@ def measure(ctx: BenchContext) -> dict:
                 result = adapt_arm(ctx, arm, target, base, seed, **ARMS[arm], **extra)
                 warm += int(arm == "full" and warm_started(result))
                 if arm == "full":
-                    lge_on += int(lge_ran(result))
-                    if not lge_ran(result):
-                        lge_off.add(str(result.get("lge")))
+                    tally_lge(lge, lge_off, result)
                 evals[arm].setdefault(seed, []).append(_evaluate_cached(ctx, arm, adapted_checkpoint(result),
                                                                         target, seed))
     rows = []
@@ -134,7 +133,7 @@ def measure(ctx: BenchContext) -> dict:
                                    "final_progress": summarise(per_seed[s][i]["final_progress_mean"] for s in ctx.seeds)}
                                for i, t in enumerate(targets)}})
     return {"rows": rows, "source_tasks": sources, "target_tasks": targets, "full_warm_starts": {"warm": warm, "runs": len(targets) * len(ctx.seeds)},
-            "full_lge": {"on": lge_on, "runs": len(targets) * len(ctx.seeds)}, "full_lge_off_reasons": sorted(lge_off),
+            "full_lge": {"on": lge[0], "runs": lge[1]}, "full_lge_off_reasons": sorted(lge_off),
             "final_progress_definition": "mean over the task's sub-goals of the state critic's progress at the last "
                                          "step, averaged over evaluation episodes (greedy)"}
 
@@ -152,9 +151,8 @@ def markdown(payload: dict) -> str:
               "policies of targets < i that passed the memory's insertion threshold (a minimum success rate), the "
               f"first starts cold; warm starts: {w['warm']}/{w['runs']}."]
     if "full_lge" in payload:
-        on, why = payload["full_lge"], "; ".join(payload.get("full_lge_off_reasons") or [])
-        lines.append(f"Full-method runs that explored with LGE: {on['on']}/{on['runs']}"
-                     + (f" (the others: LGE {why})." if why else "."))
+        on = payload["full_lge"]
+        lines.append(lge_sentence(f"{on['on']}/{on['runs']}", payload.get("full_lge_off_reasons")))
     return "\n".join(lines) + "\n"
 
 

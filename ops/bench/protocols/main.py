@@ -24,7 +24,8 @@ from pathlib import Path
 from prefect import flow
 
 from ops.bench.protocols.base import (ARMS, SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt,
-                                      lge_note, lge_ran, sft_base, summarise, warm_started, write_results)
+                                      lge_sentence, sft_base, summarise, tally_lge, warm_started,
+                                      write_results)
 
 TABLE_ARMS = ("sft", "binary", "full")  # the columns, in order; a profile may leave binary out (suite_arms)
 ARM_LABELS = {"sft": "SFT base", "binary": "GRPO, binary reward (SimpleVLA-RL)", "full": "Agentic-VLA (ARS + LGE + EM)"}
@@ -68,11 +69,7 @@ def suite_table(ctx: BenchContext, demos_per_task: int) -> dict:
                 counts = warm.setdefault(suite, [0, 0])
                 counts[0] += int(warm_started(full))
                 counts[1] += 1
-                on = lge.setdefault(suite, [0, 0])
-                on[0] += int(lge_ran(full))
-                on[1] += 1
-                if not lge_ran(full):
-                    reasons.add(str(full.get("lge")))
+                tally_lge(lge.setdefault(suite, [0, 0]), reasons, full)
     rows, delta = [], {}
     for suite in profile.suites:
         tasks = profile.tasks(suite)
@@ -106,9 +103,8 @@ def suite_markdown(payload: dict, title: str) -> str:
               + "; ".join(f"{SUITE_LABELS.get(s, s)}: {', '.join(t)}" for s, t in payload["tasks"].items()) + ".",
               f"EM curriculum: {payload['curriculum']}. Full-method runs that warm-started from the memory: {warm}."]
     if "full_lge" in payload:  # the full arm asks for LGE; the flow refuses it for a base not trained to follow suggestions
-        on = lge_note({s: [v["on"], v["runs"]] for s, v in payload["full_lge"].items()}, SUITE_LABELS)
-        why = "; ".join(payload.get("full_lge_off_reasons") or [])
-        lines.append(f"Full-method runs that explored with LGE: {on}" + (f" (the others: LGE {why})." if why else "."))
+        on = "; ".join(f"{SUITE_LABELS.get(s, s)} {v['on']}/{v['runs']}" for s, v in payload["full_lge"].items())
+        lines.append(lge_sentence(on, payload.get("full_lge_off_reasons")))
     if payload.get("eval_episodes_per_task"):  # how coarse a cell is: one episode's share of a suite's score
         per = payload["eval_episodes_per_task"]
         points = sorted({100.0 / (per * len(t)) for t in payload["tasks"].values()})
