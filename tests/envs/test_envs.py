@@ -175,9 +175,14 @@ def test_hard_resets_leave_one_sim_alive_without_robosuites_full_collection():
     try:
         assert binding.gc.collect.__qualname__ == "_YoungGC.collect"
         env.reset(seed=0)
-        before = sims()  # with any an earlier test's closed envs left for the collector
+        # Earlier tests' closed envs wait for a full collection: do it now, and keep the automatic
+        # collector off, so that only what the resets free can change the count.
+        gc.collect()
+        gc.disable()
+        before = sims()
         for seed in range(1, 16):
             env.reset(seed=seed)
         assert sims() == before
     finally:
+        gc.enable()
         env.close()
