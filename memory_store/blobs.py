@@ -203,6 +203,19 @@ class BlobStore:
             raise CorruptEntryError(f"weights file {relpath} is not a regular file")
         return fd
 
+    def lstat(self, sha: str) -> os.stat_result | None:
+        """The status of ``sha``'s file, links not followed: None unless its sub-folder is a folder
+        and it a regular file (then ``open`` would refuse it, or it is missing)."""
+        relpath = self.relpath(sha)
+        root = os.fspath(self.root)
+        try:
+            if not stat.S_ISDIR(os.lstat(f"{root}/{sha[:2]}").st_mode):
+                return None
+            status = os.lstat(f"{root}/{relpath}")
+        except OSError:
+            return None
+        return status if stat.S_ISREG(status.st_mode) else None
+
     def state(self, sha: str) -> str:
         """"ok" (a regular file), "missing" or "foreign" (a link, a special file, a bad sha)."""
         try:
@@ -327,6 +340,8 @@ class MappedWeights:
         self.view = memoryview(self._map)
         self._bytes = None  # the whole map as one uint8 tensor, made on first use
         self.row = None  # the base model's row, when this file is one
+        self.kept = False  # kept mapped by its store between reads (see release)
+        self.users = 0  # readers of a kept map that have not released it yet
         try:
             layout = _LAYOUTS.get((sha, size)) if sha is not None else None
             self.specs, self.names, self.base, self.data_start = layout or _parse(self.view, relpath)
@@ -334,6 +349,16 @@ class MappedWeights:
         except BaseException:
             self.close()
             raise
+
+    def same_file(self, status: os.stat_result | None) -> bool:
+        """Whether ``status`` (of the file's path now) is this very file, unchanged since it was
+        mapped: same device, inode, size, modification and status-change times. The map then shows
+        the bytes the path holds, and the stamp rule of ``known_intact`` applies as to a new map."""
+        if status is None or (status.st_dev, status.st_ino) != self._identity \
+                or (status.st_size, status.st_mtime_ns, status.st_ctime_ns) != self._stamp:
+            return False
+        self._settled = time.time_ns() - max(status.st_mtime_ns, status.st_ctime_ns) > RACY_NS
+        return True
 
     def known_intact(self, check: str | None) -> bool:
         """Whether this very file (device, inode) passed ``check`` earlier in this process and has
@@ -350,6 +375,7 @@ class MappedWeights:
                 _INTACT.pop(next(iter(_INTACT)))
         if self.sha is not None:
             _LAYOUTS[(self.sha, self.size)] = (self.specs, self.names, self.base, self.data_start)
+            self.layout_key = (self.sha, self.size)  # its header is now a verified layout too
             while len(_LAYOUTS) > _LAYOUT_CACHE:
                 _LAYOUTS.pop(next(iter(_LAYOUTS)))
 
@@ -383,7 +409,14 @@ class MappedWeights:
             return self.tensor(spec).reshape(-1)
         return torch.frombuffer(self._map, dtype=spec.dtype, count=count, offset=spec.start)
 
+    def release(self) -> None:
+        """A reader is done with the file: close it unless its store keeps it or another reader uses it."""
+        self.users = max(0, self.users - 1)
+        if not self.kept and not self.users:
+            self.close()
+
     def close(self) -> None:
+        self.kept = False
         self._bytes = None
         try:
             self.view.release()
@@ -525,6 +558,6 @@ class WeightsReader:
         return self
 
     def __exit__(self, *exc) -> None:
-        self._own.close()
+        self._own.release()
         if self._base is not None:
-            self._base.close()
+            self._base.release()

@@ -58,6 +58,16 @@ class _Run:
     numel: int
     sources: list  # per reader: (mapped file, byte offset of the run in it) or a 1-D tensor (a copy)
     file_start: int  # byte offset of the run in the first reader's file (what is hashed)
+    numels: list = None  # of the tensors ``names``
+    blocks: list = None  # (first element, end element, the inputs' 1-D views of those elements) per block
+
+
+@dataclass
+class _Plan:
+    """How to mix a set of files: their runs, the output's size, and where each tensor lands in it."""
+    runs: list
+    total: int
+    tensors: list  # per name of readers[0], in its order: (name, run index or None when empty, piece index, shape, dtype)
 
 
 def neighbour_weights(cosines: Sequence[float], tau: float) -> np.ndarray:
@@ -68,52 +78,74 @@ def neighbour_weights(cosines: Sequence[float], tau: float) -> np.ndarray:
     return weights / weights.sum()
 
 
-def mix_verified(readers: list[WeightsReader], weights: np.ndarray,
-                 checks: list[str | None]) -> tuple[dict[str, torch.Tensor], list[int]]:
+def mix_verified(readers: list[WeightsReader], weights: np.ndarray, checks: list[str | None],
+                 plans: dict | None = None) -> tuple[dict[str, torch.Tensor], list[int]]:
     """(the mixture of the readers' state dicts by ``weights``, the positions whose file failed its check).
 
     ``checks[j]`` is the XXH3-128 hex digest reader j's own file must have, hashed during the
     mixture; None where that file was verified already. A reader with a check must have the layout
     of ``readers[0]`` (``WeightsReader.same_layout``), because the blocks are visited in the order
     of ``readers[0]``'s file. When a position is returned the mixture must be thrown away.
+
+    ``plans``: a cache of the plans of mixtures with nothing to hash, by the readers' mapped files;
+    the caller keeps those files mapped and unchanged while their plans are in it, and empties it
+    before it closes one (a plan views the maps).
     """
     first = readers[0]
     hashed = [j for j, check in enumerate(checks) if check is not None]
     hashers = {j: xxhash.xxh3_128() for j in hashed}
     for j in hashed:
         hashers[j].update(readers[j].own.view[: readers[j].own.data_start])
-    if hashed:  # file order, so that each file's digest is fed front to back
-        names = sorted(first.names, key=lambda n: first.own.specs[n].start)
-    else:
-        names = list(first.names)
     cumulative = np.cumsum(weights)
     ratios = [float(weights[j] / cumulative[j]) for j in range(len(weights))]
-    with warnings.catch_warnings():  # the mapped buffers are read-only on purpose
-        warnings.simplefilter("ignore", UserWarning)
-        runs, empty, total = _plan(readers, names)
-        out = torch.from_numpy(np.empty(total, dtype=np.uint8))
-        steps = (step for run in runs for step in _steps(run, readers, out, ratios))
-        views = {j: readers[j].own.view for j in hashed}
-        overlap = hashed and MIXING_THREAD_FROM is not None and total >= MIXING_THREAD_FROM and _CPUS >= 2
-        (_run_overlapped if overlap else _run_serial)(steps, hashers, views)
-        hashed_to = runs[-1].file_start + runs[-1].numel * _itemsize(runs[-1].dtype) if hashed and runs else first.own.data_start
-        for j in hashed:  # bytes after the last run (none in a valid file: parsing refuses gaps)
-            hashers[j].update(readers[j].own.view[hashed_to:])
-        mixed = {name: out[start:start + numel * _itemsize(run.dtype)].view(run.dtype).view(first.spec(name)[1].shape)
-                 for run in runs for name, start, numel in _placed(run, first)}
-    mixed.update({name: torch.empty(first.spec(name)[1].shape, dtype=first.spec(name)[1].dtype) for name in empty})
+    key = tuple((id(reader.own), id(reader.base)) for reader in readers) if plans is not None and not hashed else None
+    plan = plans.pop(key, None) if key is not None else None
+    if plan is None:
+        if hashed:  # file order, so that each file's digest is fed front to back
+            names = sorted(first.names, key=lambda n: first.own.specs[n].start)
+        else:
+            names = list(first.names)
+        with warnings.catch_warnings():  # the mapped buffers are read-only on purpose
+            warnings.simplefilter("ignore", UserWarning)
+            plan = _plan(readers, names)
+    if key is not None:
+        plans[key] = plan  # the most recently used last
+        while len(plans) > _PLANS:
+            plans.pop(next(iter(plans)))
+    runs = plan.runs
+    out = torch.from_numpy(np.empty(plan.total, dtype=np.uint8))
+    steps = (step for run in runs for step in _steps(run, out, ratios))
+    views = {j: readers[j].own.view for j in hashed}
+    overlap = hashed and MIXING_THREAD_FROM is not None and plan.total >= MIXING_THREAD_FROM and _CPUS >= 2
+    (_run_overlapped if overlap else _run_serial)(steps, hashers, views)
+    hashed_to = runs[-1].file_start + runs[-1].numel * _itemsize(runs[-1].dtype) if hashed and runs else first.own.data_start
+    for j in hashed:  # bytes after the last run (none in a valid file: parsing refuses gaps)
+        hashers[j].update(readers[j].own.view[hashed_to:])
     digests = {j: hashers[j].hexdigest() for j in hashed}
     failed = [j for j in hashed if digests[j] != checks[j]]
     for j in hashed:
         if j not in failed:
             readers[j].own.verified(checks[j])
-    return {name: mixed[name] for name in first.names}, failed
+    return _tensors(plan, out), failed
 
 
-def _plan(readers: list[WeightsReader], names: list[str]) -> tuple[list[_Run], list[str], int]:
-    """(the runs in ``names`` order, the names of empty tensors, the output's size in bytes)."""
+_PLANS = 8  # plans a cache keeps
+
+
+def _tensors(plan: _Plan, out: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The mixed tensors of ``plan``, as views of its output ``out``, in the order of readers[0]."""
+    pieces = [out[run.out_start : run.out_start + run.numel * _itemsize(run.dtype)].view(run.dtype).split_with_sizes(run.numels)
+              for run in plan.runs]
+    return {name: torch.empty(shape, dtype=dtype) if run is None
+            else (pieces[run][piece] if len(shape) == 1 else pieces[run][piece].view(shape))
+            for name, run, piece, shape, dtype in plan.tensors}
+
+
+def _plan(readers: list[WeightsReader], names: list[str]) -> _Plan:
+    """The runs of ``names`` (in that order) with their inputs' views, the output's size in bytes,
+    and where each tensor lands in it."""
     runs: list[_Run] = []
-    empty: list[str] = []
+    placed: dict[str, tuple] = {}
     position = 0
     previous_ends: list | None = None  # per reader: (mapped file, end byte) of the last tensor placed
     for name in names:
@@ -121,7 +153,7 @@ def _plan(readers: list[WeightsReader], names: list[str]) -> tuple[list[_Run], l
         dtype, itemsize = spec0.dtype, _itemsize(spec0.dtype)
         numel = (spec0.end - spec0.start) // itemsize
         if numel == 0:
-            empty.append(name)
+            placed[name] = (name, None, None, spec0.shape, dtype)
             continue
         located = [reader.spec(name) for reader in readers]
         aligned = all(spec.start % itemsize == 0 for _, spec in located)
@@ -130,24 +162,24 @@ def _plan(readers: list[WeightsReader], names: list[str]) -> tuple[list[_Run], l
                 and not any(isinstance(source, torch.Tensor) for source in run.sources)
                 and all(mapped is end_map and spec.start == end for (mapped, spec), (end_map, end) in zip(located, previous_ends))):
             run.names.append(name)
+            run.numels.append(numel)
             run.numel += numel
         else:
             position = -(-position // itemsize) * itemsize  # natural alignment for the dtype
             sources = [(mapped, spec.start) if aligned else reader.flat(name) for reader, (mapped, spec) in zip(readers, located)]
-            runs.append(_Run(dtype, [name], position, numel, sources, spec0.start))
+            runs.append(_Run(dtype, [name], position, numel, sources, spec0.start, [numel]))
+        placed[name] = (name, len(runs) - 1, len(runs[-1].names) - 1, spec0.shape, dtype)
         position += numel * itemsize
         previous_ends = [(mapped, spec.end) for mapped, spec in located] if aligned else None
-    return runs, empty, position
-
-
-def _placed(run: _Run, first: WeightsReader):
-    """(name, byte offset in the output, numel) of each tensor of ``run``."""
-    start = run.out_start
-    for name in run.names:
-        spec = first.spec(name)[1]
-        numel = (spec.end - spec.start) // _itemsize(spec.dtype)
-        yield name, start, numel
-        start += numel * _itemsize(spec.dtype)
+    for run in runs:
+        flats = [_source(source, run.dtype, run.numel) for source in run.sources]
+        block = max(1, BLOCK_BYTES // _itemsize(run.dtype))
+        if run.numel <= block:  # one block: no slicing at all
+            run.blocks = [(0, run.numel, flats)]
+        else:
+            run.blocks = [(start, min(run.numel, start + block), [flat[start : start + block] for flat in flats])
+                          for start in range(0, run.numel, block)]
+    return _Plan(runs, position, [placed[name] for name in readers[0].names])
 
 
 def _source(source, dtype: torch.dtype, numel: int) -> torch.Tensor:
@@ -158,18 +190,18 @@ def _source(source, dtype: torch.dtype, numel: int) -> torch.Tensor:
     return torch.frombuffer(mapped._map, dtype=dtype, count=numel, offset=offset)
 
 
-def _steps(run: _Run, readers: list[WeightsReader], out_bytes: torch.Tensor, ratios: list[float]):
+def _steps(run: _Run, out_bytes: torch.Tensor, ratios: list[float]):
     """Per block of ``run``: (its byte range in the first file, a function mixing it into the output).
     ``ratios[j]`` is w_j / W_j of the lerp chain."""
     dtype, numel = run.dtype, run.numel
     itemsize = _itemsize(dtype)
-    flats = [_source(source, dtype, numel) for source in run.sources]
     out = out_bytes[run.out_start : run.out_start + numel * itemsize].view(dtype)
     floating = dtype.is_floating_point
     native = dtype in (torch.float32, torch.float64)
-    block = max(1, BLOCK_BYTES // itemsize)
-    scratch = torch.empty(min(block, numel), dtype=torch.float32) if floating and not native and len(flats) > 1 else None
-    whole = numel <= block  # one block: no slicing at all
+    inputs = len(run.sources)
+    block = run.blocks[0][1]
+    scratch = torch.empty(block, dtype=torch.float32) if floating and not native and inputs > 1 else None
+    whole = len(run.blocks) == 1
 
     def mix(o: torch.Tensor, blocks: list[torch.Tensor]) -> None:
         if not floating or len(blocks) == 1:
@@ -185,11 +217,10 @@ def _steps(run: _Run, readers: list[WeightsReader], out_bytes: torch.Tensor, rat
                 acc.lerp_(blocks[j].float(), ratios[j])
             o.copy_(acc)
 
-    for start in range(0, numel, block):
-        stop = min(numel, start + block)
+    file_start = run.file_start
+    for start, stop, blocks in run.blocks:
         o = out if whole else out[start:stop]
-        blocks = flats if whole else [flat[start:stop] for flat in flats]
-        yield run.file_start + start * itemsize, run.file_start + stop * itemsize, partial(mix, o, blocks)
+        yield file_start + start * itemsize, file_start + stop * itemsize, partial(mix, o, blocks)
 
 
 def _run_serial(steps, hashers: dict, views: dict) -> None:

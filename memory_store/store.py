@@ -76,6 +76,9 @@ _S = schema.store_state
 _ACTIVE = _E.c.quarantined_at.is_(None)
 _GENERATION = sa.select(_S.c.generation).where(_S.c.id == 1)
 _NAME_MAX = 200  # String(200) columns: encoder and base model names
+# Weights files a store keeps mapped between warm starts (a deleted one holds its disk space until
+# it is dropped from here): a few times k, so that alternating neighbourhoods reuse their maps.
+KEEP_MAPPED = 16
 logger = logging.getLogger("memory_store")
 
 
@@ -267,6 +270,10 @@ class MemoryStore:
         self._coarse: tuple[int, CoarseIndex] | None = None  # (generation, compressed first pass) of large indexes
         self._rows: dict[int, dict | None] = {}  # fields of the rows found by searches, valid for _rows_generation
         self._rows_generation: int | None = None
+        # Weights files warm_start keeps mapped between calls, by sha256, least recently used first:
+        # each read checks that the path still holds that very, unchanged file (``_map``).
+        self._kept: dict[str, MappedWeights] = {}
+        self._plans: dict = {}  # warm_start's mixing plans over kept files (mixing.mix_verified)
 
     @property
     def url(self) -> str:
@@ -274,6 +281,7 @@ class MemoryStore:
         return self._db.url.render_as_string(hide_password=True)
 
     def close(self) -> None:
+        self._forget_kept()
         self._db.dispose()
 
     def __enter__(self) -> "MemoryStore":
@@ -660,6 +668,7 @@ class MemoryStore:
                 found = [(i, c) for i, c in zip(ids[0].tolist(), cosines[0].tolist()) if i >= 0]
             if self._rows_generation != generation:
                 self._rows, self._rows_generation = {}, generation
+                self._recheck_kept()
             cached = self._rows
             missing = [i for i, _ in found if i not in cached]
 
@@ -737,8 +746,11 @@ class MemoryStore:
                 if not chosen:
                     return WarmStart(state_dict=None, neighbors=[], skipped=skipped)
                 weights = neighbour_weights([hit.cosine for hit, _, _ in chosen], tau)
-                state_dict, failed = mix_verified([reader for _, reader, _ in chosen], weights,
-                                                  [check for _, _, check in chosen])
+                readers = [reader for _, reader, _ in chosen]
+                kept = all(m.kept for reader in readers for m in (reader.own, reader.base) if m is not None)
+                state_dict, failed = mix_verified(readers, weights, [check for _, _, check in chosen],
+                                                  self._plans if kept else None)
+                del readers
                 if not failed:
                     if lora_pairs(state_dict) is not None:  # adapters mix as their deltas B A, exactly (rank k r)
                         state_dict = mix_adapters_exact([reader.state_dict() for _, reader, _ in chosen], weights)
@@ -748,6 +760,7 @@ class MemoryStore:
                 for position in sorted(failed, reverse=True):
                     hit, reader, _ = chosen.pop(position)
                     reader.__exit__(None, None, None)
+                    self._forget_kept(reader)
                     reason = (f"entry {hit.id}: weights file {hit.weights.path} does not match its check value "
                               "(corrupted on disk)")
                     self._quarantine([hit.id], reason)
@@ -761,7 +774,7 @@ class MemoryStore:
     def _candidate(self, hit: Hit, chosen: list[list]) -> list:
         """[hit, reader, check] for warm_start. The check (XXH3) of a plain entry laid out like the
         nearest chosen one is left to the mixing pass; any other entry is verified here."""
-        reader = self._reader(hit, verify=False)
+        reader = self._reader(hit, verify=False, keep=True)
         try:
             if reader.base is None and reader.own.known_intact(hit.weights.check):
                 return [hit, reader, None]
@@ -773,25 +786,28 @@ class MemoryStore:
             return [hit, reader, hit.weights.check if fusable else None]
         except CorruptEntryError as exc:
             reader.__exit__(None, None, None)
+            self._forget_kept(reader)
             self._quarantine([hit.id], str(exc))
             raise CorruptEntryError(f"{exc}; entry {hit.id} is quarantined (see `agentic-vla memory verify`)") from None
         except BaseException:
             reader.__exit__(None, None, None)
+            self._forget_kept(reader)
             raise
 
-    def _reader(self, entry: Entry, verify: bool = True) -> WeightsReader:
+    def _reader(self, entry: Entry, verify: bool = True, keep: bool = False) -> WeightsReader:
         """A reader of the entry's weights (and its base's); with ``verify``, every file's bytes are
-        checked first. A damaged file quarantines the entry and raises ``CorruptEntryError``."""
+        checked first. A damaged file quarantines the entry and raises ``CorruptEntryError``.
+        With ``keep`` the files stay mapped after the reader is done (``_map``)."""
         w = entry.weights
         own = base = None
         try:
             try:
-                own = self._map(w.sha256, w.path, f"entry {entry.id}")
+                own = self._map(w.sha256, w.path, f"entry {entry.id}", keep)
                 if w.base_model is not None:
                     row = self._db.read(lambda conn: conn.execute(sa.select(_B).where(_B.c.name == w.base_model)).first())
                     if row is None:
                         raise CorruptEntryError(f"entry {entry.id}: its base model {w.base_model!r} is not registered")
-                    base = self._map(row.weights_sha256, row.weights_path, f"base model {w.base_model!r} of entry {entry.id}")
+                    base = self._map(row.weights_sha256, row.weights_path, f"base model {w.base_model!r} of entry {entry.id}", keep)
                     base.row = row
                 reader = WeightsReader(own, base)
                 if reader.fingerprint() != w.fingerprint:  # the file holds another architecture than its row says
@@ -803,24 +819,65 @@ class MemoryStore:
             except BaseException:
                 for mapped in (own, base):
                     if mapped is not None:
-                        mapped.close()
+                        mapped.release()
+                        self._forget_kept(mapped)
                 raise
         except CorruptEntryError as exc:
             self._quarantine([entry.id], str(exc))
             raise CorruptEntryError(f"{exc}; entry {entry.id} is quarantined (see `agentic-vla memory verify`)") from None
 
-    def _map(self, sha: str, recorded_path: str, what: str) -> MappedWeights:
+    def _map(self, sha: str, recorded_path: str, what: str, keep: bool = False) -> MappedWeights:
+        """The file of ``sha`` mapped. With ``keep`` it stays mapped for the next call, and a map kept
+        from an earlier call is used again when the path holds that very file, unchanged (its
+        sub-folder a folder and it a regular file, links not followed, with the same device, inode,
+        size and times): what the map shows is then what opening the path again would show."""
         relpath = self._blobs.checked_relpath(sha, recorded_path, what)
+        if keep and (kept := self._kept.pop(sha, None)) is not None:
+            if kept.same_file(self._blobs.lstat(sha)):
+                self._kept[sha] = kept  # now the most recently used
+                kept.users += 1
+                return kept
+            self._forget_kept(kept)
         try:
             fd = self._blobs.open(sha)
         except CorruptEntryError as exc:
             raise CorruptEntryError(f"{what}: {exc}") from None
         try:
-            return MappedWeights(fd, relpath, sha)
+            mapped = MappedWeights(fd, relpath, sha)
         except CorruptEntryError as exc:
             raise CorruptEntryError(f"{what}: {exc}") from None
         finally:
             os.close(fd)
+        if keep:
+            while len(self._kept) >= KEEP_MAPPED:
+                self._forget_kept(next(iter(self._kept.values())))
+            mapped.kept, mapped.users = True, 1
+            self._kept[sha] = mapped
+        return mapped
+
+    def _recheck_kept(self) -> None:
+        """Stop keeping the files that changed or went (the entries changed: a removed file must
+        not stay allocated because this store still maps it)."""
+        for sha, mapped in list(self._kept.items()):
+            if not mapped.same_file(self._blobs.lstat(sha)):
+                self._forget_kept(mapped)
+
+    def _forget_kept(self, what: MappedWeights | WeightsReader | None = None) -> None:
+        """Stop keeping a file mapped (those of a reader; every kept file when None), dropping the
+        plans over it; it is closed once no reader uses it any more."""
+        if what is None:
+            maps = list(self._kept.values())
+        elif isinstance(what, WeightsReader):
+            maps = [m for m in (what.own, what.base) if m is not None]
+        else:
+            maps = [what]
+        self._plans.clear()  # they view the files' maps, which could not be closed under them
+        for mapped in maps:
+            if self._kept.get(mapped.sha) is mapped:
+                del self._kept[mapped.sha]
+            mapped.kept = False
+            if not mapped.users:
+                mapped.close()
 
     def _verify_reader(self, entry: Entry, reader: WeightsReader) -> None:
         """Check the bytes of the entry's file, and of its base's, against their check values (or

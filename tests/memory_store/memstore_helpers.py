@@ -28,6 +28,23 @@ def make_state_dict(seed: int, hidden: int = 8) -> dict[str, torch.Tensor]:
     }
 
 
+def lerp_chain(tensors: list[torch.Tensor], weights: np.ndarray) -> torch.Tensor:
+    """The mixture as the module documents it, one whole tensor at a time."""
+    ratios = weights / np.cumsum(weights)
+    head = tensors[0]
+    if not head.is_floating_point() or len(tensors) == 1:
+        return head.clone()
+    if head.dtype in (torch.float32, torch.float64):
+        mixed = torch.lerp(head, tensors[1], float(ratios[1]))
+        for j in range(2, len(tensors)):
+            mixed.lerp_(tensors[j], float(ratios[j]))
+        return mixed
+    acc = head.float()
+    for j in range(1, len(tensors)):
+        acc.lerp_(tensors[j].float(), float(ratios[j]))
+    return acc.to(head.dtype)
+
+
 def make_embedding(rng: np.random.Generator, dim: int = DIM) -> np.ndarray:
     return rng.normal(size=dim).astype(np.float32)
 

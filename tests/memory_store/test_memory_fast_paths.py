@@ -20,27 +20,10 @@ from memory_store import blobs, mixing
 from memory_store.blobs import _parse
 from memory_store.index import normalize
 from memory_store.store import _query_unit, _validate_embedding
-from memstore_helpers import DIM, make_embedding, make_metadata, make_state_dict
+from memstore_helpers import DIM, lerp_chain, make_embedding, make_metadata, make_state_dict
 
 HIDDEN = 50  # encoder.bias + encoder.weight: one float32 run of 300 elements, 1200 bytes
 FP = fingerprint(make_state_dict(0, hidden=HIDDEN))
-
-
-def lerp_chain(tensors: list[torch.Tensor], weights: np.ndarray) -> torch.Tensor:
-    """The mixture as the module documents it, one whole tensor at a time."""
-    ratios = weights / np.cumsum(weights)
-    head = tensors[0]
-    if not head.is_floating_point() or len(tensors) == 1:
-        return head.clone()
-    if head.dtype in (torch.float32, torch.float64):
-        mixed = torch.lerp(head, tensors[1], float(ratios[1]))
-        for j in range(2, len(tensors)):
-            mixed.lerp_(tensors[j], float(ratios[j]))
-        return mixed
-    acc = head.float()
-    for j in range(1, len(tensors)):
-        acc.lerp_(tensors[j].float(), float(ratios[j]))
-    return acc.to(head.dtype)
 
 
 @pytest.fixture
