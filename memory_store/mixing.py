@@ -96,8 +96,10 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray, checks: list
     hashers = {j: xxhash.xxh3_128() for j in hashed}
     for j in hashed:
         hashers[j].update(readers[j].own.view[: readers[j].own.data_start])
-    cumulative = np.cumsum(weights)
-    ratios = [float(weights[j] / cumulative[j]) for j in range(len(weights))]
+    ratios, cumulative = [], 0.0
+    for weight in np.asarray(weights, dtype=np.float64).tolist():  # w_j / W_j, W_j summed in order as a cumsum does
+        cumulative += weight
+        ratios.append(weight / cumulative)
     key = tuple((id(reader.own), id(reader.base)) for reader in readers) if plans is not None and not hashed else None
     plan = plans.pop(key, None) if key is not None else None
     if plan is None:
@@ -134,7 +136,8 @@ _PLANS = 8  # plans a cache keeps
 
 def _tensors(plan: _Plan, out: torch.Tensor) -> dict[str, torch.Tensor]:
     """The mixed tensors of ``plan``, as views of its output ``out``, in the order of readers[0]."""
-    pieces = [out[run.out_start : run.out_start + run.numel * _itemsize(run.dtype)].view(run.dtype).split_with_sizes(run.numels)
+    pieces = [(out.view(run.dtype),) if len(plan.runs) == 1 and len(run.numels) == 1 and run.numel * _itemsize(run.dtype) == plan.total
+              else out[run.out_start : run.out_start + run.numel * _itemsize(run.dtype)].view(run.dtype).split_with_sizes(run.numels)
               for run in plan.runs]
     return {name: torch.empty(shape, dtype=dtype) if run is None
             else (pieces[run][piece] if len(shape) == 1 else pieces[run][piece].view(shape))

@@ -31,6 +31,7 @@ import hashlib
 import logging
 import math
 import os
+from collections import namedtuple
 from collections.abc import Iterable, Mapping, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
@@ -80,6 +81,7 @@ _NAME_MAX = 200  # String(200) columns: encoder and base model names
 # it is dropped from here): a few times k, so that alternating neighbourhoods reuse their maps.
 KEEP_MAPPED = 16
 logger = logging.getLogger("memory_store")
+_Neighbour = namedtuple("_Neighbour", "id weights cosine")  # what warm_start needs of a hit
 
 
 def _validate_text(value: object, what: str, max_length: int | None = None) -> str:
@@ -274,6 +276,7 @@ class MemoryStore:
         # each read checks that the path still holds that very, unchanged file (``_map``).
         self._kept: dict[str, MappedWeights] = {}
         self._plans: dict = {}  # warm_start's mixing plans over kept files (mixing.mix_verified)
+        self._lora_architectures: dict[str, bool] = {}  # fingerprint: whether it is a LoRA adapter's
 
     @property
     def url(self) -> str:
@@ -637,8 +640,9 @@ class MemoryStore:
             raise InvalidInputError(f"k must be a positive int, got {k!r}")
         return self._nearest(embedding, k, encoder)[0]
 
-    def _nearest(self, embedding: Any, k: int, encoder: str | None) -> tuple[list[Hit], int]:
-        """(the k nearest hits, the number of indexed entries).
+    def _nearest(self, embedding: Any, k: int, encoder: str | None, hits: bool = True) -> tuple[list, int]:
+        """(the k nearest hits, the number of indexed entries); without ``hits``, ``_Neighbour``s
+        (id, weights, cosine: all warm_start reads, without building and copying the whole entries).
 
         With an index in memory it is searched first; then one query reads the store's generation.
         If it still equals the index's, the hits' fields are those cached since then (entries never
@@ -680,6 +684,8 @@ class MemoryStore:
                 cached[row.id] = self._fields(row)
             for i in missing:
                 cached.setdefault(i, None)  # not active any more (a row deleted before this generation)
+            if not hits:
+                return [_Neighbour(i, fields["weights"], c) for i, c in found if (fields := cached.get(i)) is not None], total
             # Each hit gets its own copy of the embedding: the cached fields must not change under a caller.
             return [Hit(**{**fields, "embedding": fields["embedding"].copy()}, cosine=c)
                     for i, c in found if (fields := cached.get(i)) is not None], total
@@ -727,7 +733,7 @@ class MemoryStore:
             while True:
                 search_k, exhausted = k, False
                 while len(chosen) < k and not exhausted:
-                    hits, total = self._nearest(embedding, search_k, encoder)
+                    hits, total = self._nearest(embedding, search_k, encoder, hits=False)
                     for hit in hits:
                         if len(chosen) == k:
                             break
@@ -752,7 +758,12 @@ class MemoryStore:
                                                   self._plans if kept else None)
                 del readers
                 if not failed:
-                    if lora_pairs(state_dict) is not None:  # adapters mix as their deltas B A, exactly (rank k r)
+                    lora = self._lora_architectures.get(wanted)  # a property of the architecture alone
+                    if lora is None:
+                        lora = self._lora_architectures[wanted] = lora_pairs(state_dict) is not None
+                        while len(self._lora_architectures) > 64:
+                            self._lora_architectures.pop(next(iter(self._lora_architectures)))
+                    if lora:  # adapters mix as their deltas B A, exactly (rank k r)
                         state_dict = mix_adapters_exact([reader.state_dict() for _, reader, _ in chosen], weights)
                     return WarmStart(state_dict=state_dict, neighbors=[(hit.id, float(w)) for (hit, _, _), w in zip(chosen, weights)],
                                      skipped=skipped)
