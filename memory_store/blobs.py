@@ -203,15 +203,20 @@ class BlobStore:
             raise CorruptEntryError(f"weights file {relpath} is not a regular file")
         return fd
 
-    def lstat(self, sha: str) -> os.stat_result | None:
-        """The status of ``sha``'s file, links not followed: None unless its sub-folder is a folder
-        and it a regular file (then ``open`` would refuse it, or it is missing)."""
+    def stat_paths(self, sha: str) -> tuple[str, str]:
+        """(the sub-folder's path, the file's path) of ``sha``, for ``lstat``."""
         relpath = self.relpath(sha)
         root = os.fspath(self.root)
+        return f"{root}/{sha[:2]}", f"{root}/{relpath}"
+
+    def lstat(self, sha: str, paths: tuple[str, str] | None = None) -> os.stat_result | None:
+        """The status of ``sha``'s file (``paths``: its ``stat_paths``), links not followed: None
+        unless its sub-folder is a folder and it a regular file (else ``open`` would refuse it)."""
+        sub, path = paths or self.stat_paths(sha)
         try:
-            if not stat.S_ISDIR(os.lstat(f"{root}/{sha[:2]}").st_mode):
+            if not stat.S_ISDIR(os.lstat(sub).st_mode):
                 return None
-            status = os.lstat(f"{root}/{relpath}")
+            status = os.lstat(path)
         except OSError:
             return None
         return status if stat.S_ISREG(status.st_mode) else None
@@ -342,6 +347,7 @@ class MappedWeights:
         self.row = None  # the base model's row, when this file is one
         self.kept = False  # kept mapped by its store between reads (see release)
         self.users = 0  # readers of a kept map that have not released it yet
+        self.paths = None  # of a kept map: BlobStore.stat_paths
         try:
             layout = _LAYOUTS.get((sha, size)) if sha is not None else None
             self.specs, self.names, self.base, self.data_start = layout or _parse(self.view, relpath)

@@ -131,11 +131,17 @@ class Database:
             self._columns = ", ".join(f'e."{c.name}"' for c in entries.columns)
         if self._hot is None:  # one driver connection kept for the searches of this (single-threaded) store
             self._hot = self.engine.raw_connection()
-        # One statement is one snapshot (WAL), so no transaction is needed around it.
-        found = self._hot.cursor().execute(
-            f"SELECT s.generation, {self._columns} FROM store_state AS s LEFT JOIN entries AS e "
-            f"ON e.id IN ({', '.join('?' * len(ids)) or 'NULL'}) AND e.quarantined_at IS NULL WHERE s.id = 1",
-            tuple(ids)).fetchall()
+            self._hot_sql = {}
+        sql = self._hot_sql.get(len(ids))
+        if sql is None:
+            sql = self._hot_sql[len(ids)] = (
+                f"SELECT s.generation, {self._columns} FROM store_state AS s LEFT JOIN entries AS e "
+                f"ON e.id IN ({', '.join('?' * len(ids)) or 'NULL'}) AND e.quarantined_at IS NULL WHERE s.id = 1")
+            while len(self._hot_sql) > 64:
+                self._hot_sql.pop(next(iter(self._hot_sql)))
+        # One statement is one snapshot (WAL), so no transaction is needed around it. Straight on the
+        # sqlite3 connection: the pool's proxy of a cursor costs as much as the query.
+        found = self._hot.dbapi_connection.execute(sql, tuple(ids)).fetchall()
         generation = found[0][0]
         found = [values[1:] for values in found if values[1] is not None]
         processors = self._processors

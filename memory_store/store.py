@@ -132,9 +132,10 @@ def _query_unit(embedding: object) -> np.ndarray:
     zero norm and cannot underflow, so it skips the general checks (a few µs each on the cold
     caches a search leaves); anything else takes them."""
     if type(embedding) is np.ndarray and embedding.dtype == np.float32 and embedding.ndim == 1 and embedding.size:
-        square = float(np.dot(embedding, embedding))
-        if 1e-30 < square < 1e30:
-            return normalize(embedding[None])
+        row = embedding[None]
+        square = np.add.reduce(row * row, axis=1, keepdims=True)  # normalize's own steps, checked on the way
+        if 1e-30 < float(square[0, 0]) < 1e30:
+            return row / np.sqrt(square)
     query = _validate_embedding(embedding, check_norm=False)
     with np.errstate(all="ignore"):
         unit = normalize(query[None])
@@ -842,13 +843,14 @@ class MemoryStore:
         from an earlier call is used again when the path holds that very file, unchanged (its
         sub-folder a folder and it a regular file, links not followed, with the same device, inode,
         size and times): what the map shows is then what opening the path again would show."""
-        relpath = self._blobs.checked_relpath(sha, recorded_path, what)
         if keep and (kept := self._kept.pop(sha, None)) is not None:
-            if kept.same_file(self._blobs.lstat(sha)):
+            # kept.relpath is the checked path of ``sha``, so the row's must be that very string.
+            if recorded_path == kept.relpath and kept.same_file(self._blobs.lstat(sha, kept.paths)):
                 self._kept[sha] = kept  # now the most recently used
                 kept.users += 1
                 return kept
             self._forget_kept(kept)
+        relpath = self._blobs.checked_relpath(sha, recorded_path, what)
         try:
             fd = self._blobs.open(sha)
         except CorruptEntryError as exc:
@@ -862,7 +864,7 @@ class MemoryStore:
         if keep:
             while len(self._kept) >= KEEP_MAPPED:
                 self._forget_kept(next(iter(self._kept.values())))
-            mapped.kept, mapped.users = True, 1
+            mapped.kept, mapped.users, mapped.paths = True, 1, self._blobs.stat_paths(sha)
             self._kept[sha] = mapped
         return mapped
 
@@ -870,7 +872,7 @@ class MemoryStore:
         """Stop keeping the files that changed or went (the entries changed: a removed file must
         not stay allocated because this store still maps it)."""
         for sha, mapped in list(self._kept.items()):
-            if not mapped.same_file(self._blobs.lstat(sha)):
+            if not mapped.same_file(self._blobs.lstat(sha, mapped.paths)):
                 self._forget_kept(mapped)
 
     def _forget_kept(self, what: MappedWeights | WeightsReader | None = None) -> None:
