@@ -131,19 +131,26 @@ class Database:
             self._columns = ", ".join(f'e."{c.name}"' for c in entries.columns)
         if self._hot is None:  # one driver connection kept for the searches of this (single-threaded) store
             self._hot = self.engine.raw_connection()
-            self._hot_sql = {}
+            self._hot_sql, self._hot_seen = {}, None
+        connection = self._hot.dbapi_connection  # straight: the pool's proxy of a cursor costs as much as the query
+        if not ids and self._hot_seen is not None:
+            # This connection only reads, so an unchanged data_version means that no connection
+            # committed anything since the generation was read on it: it is still the generation.
+            if connection.execute("PRAGMA data_version").fetchone()[0] == self._hot_seen[0]:
+                return self._hot_seen[1], []
         sql = self._hot_sql.get(len(ids))
         if sql is None:
             sql = self._hot_sql[len(ids)] = (
-                f"SELECT s.generation, {self._columns} FROM store_state AS s LEFT JOIN entries AS e "
+                f"SELECT s.generation, (SELECT data_version FROM pragma_data_version), {self._columns} "
+                f"FROM store_state AS s LEFT JOIN entries AS e "
                 f"ON e.id IN ({', '.join('?' * len(ids)) or 'NULL'}) AND e.quarantined_at IS NULL WHERE s.id = 1")
             while len(self._hot_sql) > 64:
                 self._hot_sql.pop(next(iter(self._hot_sql)))
-        # One statement is one snapshot (WAL), so no transaction is needed around it. Straight on the
-        # sqlite3 connection: the pool's proxy of a cursor costs as much as the query.
-        found = self._hot.dbapi_connection.execute(sql, tuple(ids)).fetchall()
-        generation = found[0][0]
-        found = [values[1:] for values in found if values[1] is not None]
+        # One statement is one snapshot (WAL), so no transaction is needed around it.
+        found = connection.execute(sql, tuple(ids)).fetchall()
+        generation, version = found[0][0], found[0][1]
+        self._hot_seen = (version, int(generation))
+        found = [values[2:] for values in found if values[2] is not None]
         processors = self._processors
         rows = [self._row_type(*(value if proc is None else proc(value) for value, proc in zip(values, processors)))
                 for values in found]
@@ -176,5 +183,5 @@ class Database:
     def dispose(self) -> None:
         if self._hot is not None:
             self._hot.close()
-            self._hot = None
+            self._hot, self._hot_seen = None, None
         self.engine.dispose()

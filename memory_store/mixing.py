@@ -73,8 +73,9 @@ class _Plan:
 def neighbour_weights(cosines: Sequence[float], tau: float) -> np.ndarray:
     """w_j = softmax_j(cos(e, e_j) / tau) over the k neighbours N_k(e) of the query embedding e
     (the paper's tau 0.1), computed with the largest logit subtracted so that exp cannot overflow."""
-    logits = np.asarray(cosines, dtype=np.float64) / tau
-    weights = np.exp(logits - logits.max())
+    logits = [float(c) / float(tau) for c in cosines]  # the float64 operations numpy would do, without its calls
+    top = max(logits)
+    weights = np.exp(np.array([logit - top for logit in logits], dtype=np.float64))
     return weights / weights.sum()
 
 

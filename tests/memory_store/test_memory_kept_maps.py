@@ -207,3 +207,20 @@ def test_adapters_mix_as_their_deltas_on_every_read_and_other_architectures_line
     assert sorted(i for i, _ in ws.neighbors) == plain_ids
     assert_reference(ws, plain, plain_ids)
     store.close()
+
+
+def test_searches_that_skip_the_generation_query_still_see_every_write_of_another_store(sqlite_location, stamped):
+    store, ids, policies, query = stored(sqlite_location, make_state_dict)
+    fp = fingerprint(policies[0])
+    for _ in range(3):  # nothing changed: the later searches only ask SQLite whether anything did
+        assert [h.id for h in store.retrieve(query, k=3)] == ids
+    with sqlite_location.open() as other:
+        newest = other.insert("closest", query, make_state_dict(9), make_metadata(9))
+        assert [h.id for h in store.retrieve(query, k=1)] == [newest]
+        assert [i for i, _ in store.warm_start(query, k=1, fingerprint=fp).neighbors] == [newest]
+        other.delete(newest)
+        assert [h.id for h in store.retrieve(query, k=3)] == ids
+        other.prune(capacity=1)
+        assert [h.id for h in store.retrieve(query, k=3)] == [h.id for h in other.retrieve(query, k=3)]
+        assert len(store.retrieve(query, k=3)) == 1
+    store.close()

@@ -138,6 +138,20 @@ def test_neighbour_weights_are_the_softmax_of_cosine_over_tau_by_hand():
     assert neighbour_weights([1.0, -1.0], tau=0.001).tolist() == [1.0, 0.0]  # no overflow at a tiny tau
 
 
+def test_neighbour_weights_are_numpys_softmax_bit_for_bit():
+    from memory_store.mixing import neighbour_weights
+
+    rng = np.random.default_rng(11)
+    for k in (1, 2, 3, 5, 8, 9, 17):
+        for tau in (0.1, 1, 0.003, 2.5):
+            cosines = rng.uniform(-1, 1, size=k).astype(np.float32).tolist()  # what a search returns
+            logits = np.asarray(cosines, dtype=np.float64) / tau
+            want = np.exp(logits - logits.max())
+            want = want / want.sum()
+            got = neighbour_weights(cosines, tau)
+            assert got.dtype == np.float64 and got.tobytes() == want.tobytes(), (k, tau)
+
+
 def _coarse_and_exact(vectors: np.ndarray) -> tuple[CoarseIndex, object]:
     exact = empty_index(vectors.shape[1])
     exact.add_with_ids(normalize(vectors), np.arange(100, 100 + len(vectors), dtype=np.int64))
