@@ -85,6 +85,18 @@ def _quat_conj_xyzw(q: np.ndarray) -> np.ndarray:
     return np.array([-q[0], -q[1], -q[2], q[3]])
 
 
+# L(conj(q)) of _quat_mul_xyzw_rows as signed entries of q: negations are exact, so the matrix
+# (and the product) is the same to the bit, without building it element by element.
+_CONJ_LEFT_INDEX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
+_CONJ_LEFT_SIGN = np.array([[1.0, 1.0, -1.0, -1.0], [-1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, -1.0],
+                            [1.0, 1.0, 1.0, 1.0]])
+
+
+def _relative_quats_xyzw(q: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """conj(q) * b[i] for every row of ``b`` (n, 4): ``_quat_mul_xyzw_rows(_quat_conj_xyzw(q), b)``."""
+    return b @ (q[_CONJ_LEFT_INDEX] * _CONJ_LEFT_SIGN).T
+
+
 def fast_render_xml(xml: str) -> str:
     """Turn MSAA and shadows off in a scene's MJCF: CPU rendering cost is per frame, and these two
     dominate it (PLATFORM.md: ~47 ms -> ~13 ms per frame with MSAA off)."""
@@ -120,6 +132,27 @@ def _cheap_sim_free() -> None:
 
     if not isinstance(binding.gc, _YoungGC):
         binding.gc = _YoungGC()
+
+
+_WXYZ_TO_XYZW = np.array([1, 2, 3, 0])
+
+
+class _ObservationReaders:
+    """Ids and array views ``SimEnv._observation`` reads, for one built sim: MuJoCo's arrays are
+    views of the mjData's buffers, valid as long as it lives, and the ids belong to its model."""
+
+    def __init__(self, raw: Any, objects: list[ObjectRef]) -> None:
+        model, self.data = raw.sim.model, raw.sim.data._data
+        rows = [i for i, o in enumerate(objects) if hasattr(o.pose, "body_name")]
+        self.rows = np.array(rows, dtype=np.int64)
+        self.ids = np.array([model.body_name2id(objects[i].pose.body_name) for i in rows], dtype=np.int64)
+        self.other_rows = [i for i in range(len(objects)) if i not in rows]  # read by their own pose()
+        self.all_bodies = not self.other_rows
+        robot = raw.robots[0]
+        self.eef_site, self.eef_body = robot.eef_site_id, model.body_name2id(robot.robot_model.eef_name)
+        self.finger_index = np.array(robot._ref_gripper_joint_pos_indexes, dtype=np.int64)
+        d = self.data
+        self.site_xpos, self.body_xpos, self.body_xquat, self.qpos = d.site_xpos, d.xpos, d.xquat, d.qpos
 
 
 class SimEnv:
@@ -164,7 +197,7 @@ class SimEnv:
         self._soft_reset = soft_reset and config.fast_reset
         self._hard_reset_done = False
         self._native = None
-        self._rows_model = None  # the model _body_rows' ids were looked up in
+        self._obs_readers: _ObservationReaders | None = None
         self.control = config.control
         if config.control == "native":
             from agentic_vla.envs import native
@@ -325,6 +358,8 @@ class SimEnv:
         return obs
 
     def _restore(self, state: np.ndarray) -> None:
+        if self._native is not None:
+            self._native.invalidate()
         self.raw.sim.set_state_from_flattened(state)
         self.raw.sim.forward()
         if self._after_state_restore is not None:
@@ -346,43 +381,37 @@ class SimEnv:
         ids = [model.body_name2id(o.root_body) for o in getattr(self.raw, "objects_dict", {}).values()]
         return np.array(data.body_xpos[ids]).reshape(-1, 3)
 
-    def _body_rows(self) -> tuple[np.ndarray, np.ndarray]:
-        """(rows of ``objects`` read from a body, their body ids), looked up once per built model."""
-        model = self.raw.sim.model
-        if self._rows_model is not model:
-            rows = [i for i, o in enumerate(self.objects) if hasattr(o.pose, "body_name")]
-            ids = [model.body_name2id(self.objects[i].pose.body_name) for i in rows]
-            robot = self.raw.robots[0]
-            # (grip site, end-effector body, finger qpos indices): what _observation reads every step
-            self._robot_ids = (robot.eef_site_id, model.body_name2id(robot.robot_model.eef_name),
-                               np.array(robot._ref_gripper_joint_pos_indexes, dtype=np.int64))
-            self._rows_model, self._rows = model, (np.array(rows, dtype=np.int64), np.array(ids, dtype=np.int64))
-        return self._rows
+    def _readers(self) -> "_ObservationReaders":
+        """What ``_observation`` reads, looked up once per built sim (a hard reset builds a new one)."""
+        data = self.raw.sim.data._data
+        if self._obs_readers is None or self._obs_readers.data is not data:
+            self._obs_readers = _ObservationReaders(self.raw, self.objects)
+        return self._obs_readers
 
     def _observation(self) -> dict:
         raw = self._raw_obs
         # Read the robot from the simulator rather than robosuite's observables, which were
         # computed before the forward() in step(): proprio and object poses share one instant.
-        data = self.raw.sim.data
-        rows, ids = self._body_rows()
-        eef_site, eef_body, finger_index = self._robot_ids
-        eef_pos = np.array(data.site_xpos[eef_site])
-        wxyz = data.body_xquat[eef_body]
-        eef_quat = np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
-        gripper = data.qpos[finger_index]
-        n = len(self.objects)
-        pos, quat = np.zeros((n, 3)), np.zeros((n, 4))
-        if len(rows):
-            pos[rows] = data.body_xpos[ids]
-            quat[rows] = np.asarray(data.body_xquat[ids])[:, [1, 2, 3, 0]]
-        for i, obj in enumerate(self.objects):
-            if not hasattr(obj.pose, "body_name"):
-                pos[i], quat[i] = obj.pose(self.raw)
-        poses = np.empty((n, OBJECT_POSE_DIM), dtype=np.float32)
+        r = self._readers()
+        eef_pos = r.site_xpos[r.eef_site].copy()
+        eef_quat = r.body_xquat[r.eef_body, _WXYZ_TO_XYZW]
+        gripper = r.qpos[r.finger_index]
+        if r.all_bodies:
+            pos = r.body_xpos[r.ids]
+            quat = r.body_xquat[r.ids[:, None], _WXYZ_TO_XYZW]
+        else:
+            n = len(self.objects)
+            pos, quat = np.zeros((n, 3)), np.zeros((n, 4))
+            if len(r.rows):
+                pos[r.rows] = r.body_xpos[r.ids]
+                quat[r.rows] = r.body_xquat[r.ids[:, None], _WXYZ_TO_XYZW]
+            for i in r.other_rows:
+                pos[i], quat[i] = self.objects[i].pose(self.raw)
+        poses = np.empty((len(self.objects), OBJECT_POSE_DIM), dtype=np.float32)
         poses[:, 0:3] = pos
         poses[:, 3:7] = quat
         poses[:, 7:10] = pos - eef_pos
-        poses[:, 10:14] = _quat_mul_xyzw_rows(_quat_conj_xyzw(eef_quat), quat)
+        poses[:, 10:14] = _relative_quats_xyzw(eef_quat, quat)
         obs = {
             "proprio": np.concatenate([eef_pos, eef_quat, gripper]).astype(np.float32),
             "object_poses": poses,

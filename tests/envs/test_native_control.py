@@ -202,3 +202,119 @@ def test_the_library_is_built_once_per_source_and_mujoco_version(tmp_path, monke
     assert path.parent == tmp_path / "native" and path.exists()
     mtime = path.stat().st_mtime_ns
     assert native.build() == path and path.stat().st_mtime_ns == mtime
+
+
+def _free_joint_z(env) -> int:
+    """The qpos address of the last free joint's z (an object, never the robot)."""
+    model = env.raw.sim.model
+    free = [j for j in range(model.njnt) if model.jnt_type[j] == 0]
+    return int(model.jnt_qposadr[free[-1]]) + 2
+
+
+def _reuse_scenario(env, reuse: bool) -> tuple[list, list[int]]:
+    """Two episodes (the second reset rebuilds robosuite's model and soft-resets LIBERO's) with a
+    mid-episode restore and an object teleported without a forward: everything a step can leave
+    behind for the next, recorded bit for bit."""
+    trace, reused = [], []
+
+    def record(obs, success):
+        d = env.raw.sim.data
+        trace.append([env.get_state(), obs["proprio"], obs["object_poses"], np.array(success),
+                      np.array(d.ncon), np.array(d.contact.geom[:d.ncon]), np.array(d.contact.dist[:d.ncon]),
+                      np.array(d.xpos), np.array(d.site_xpos), np.array(d.cvel)])
+
+    rng = np.random.default_rng(3)
+    for index in (0, 1):
+        env.reset(init_state_index=index)
+        env._native.reuse_position = reuse
+        start = env._native.reused_steps
+        for k in range(100):
+            obs, _, _, _, info = env.step(rng.uniform(-0.6, 0.6, 7))
+            record(obs, info["success"])
+            if k == 20:
+                saved = env.get_state()
+            elif k == 50:
+                obs = env.set_state(saved)
+                record(obs, env.check_success())
+            elif k == 70:
+                env.raw.sim.data.qpos[_free_joint_z(env)] += 0.01
+        reused.append(env._native.reused_steps - start)
+    return trace, reused
+
+
+@pytest.mark.parametrize("task", ["libero_spatial/0", "robosuite/lift"])
+def test_reusing_the_last_position_stage_changes_nothing(task):
+    """The first substep of a step reuses the previous step's closing kinematics and contacts
+    unless the state changed in between: trajectories, contacts, observations and success are the
+    same to the bit as with the position stage recomputed every substep."""
+    env = make_env(task, NATIVE)
+    try:
+        fast, reused = _reuse_scenario(env, True)
+        slow, recomputed = _reuse_scenario(env, False)
+    finally:
+        env.close()
+    assert len(fast) == len(slow) == 202
+    for a, b in zip(fast, slow):
+        for x, y in zip(a, b):
+            assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+    # Every step reused it but the one after the restore and the one after the teleport.
+    assert reused == [98, 98] and recomputed == [0, 0]
+
+
+def test_relative_quaternions_are_the_hamilton_product_to_the_bit():
+    from agentic_vla.envs.sim_env import _quat_conj_xyzw, _quat_mul_xyzw_rows, _relative_quats_xyzw
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        q, b = rng.normal(size=4), rng.normal(size=(5, 4))
+        q[rng.integers(4)] = rng.choice([0.0, -0.0, q[0]])
+        assert _relative_quats_xyzw(q, b).tobytes() == _quat_mul_xyzw_rows(_quat_conj_xyzw(q), b).tobytes()
+
+
+@pytest.mark.parametrize("task", ["robosuite/nut_assembly_square", "libero_spatial/0"])
+def test_observations_read_what_the_object_refs_read(task):
+    """``_observation`` reads through ids and array views cached per built sim: they give what
+    each object's own ``pose`` reads (body, site and fixed rows alike), also after a reset that
+    rebuilds the sim (robosuite tasks) or keeps it (LIBERO)."""
+    from agentic_vla.envs.sim_env import _quat_conj_xyzw, _quat_mul_xyzw_rows, eef_position, finger_qpos
+
+    env = make_env(task, NATIVE)
+    try:
+        rng = np.random.default_rng(1)
+        sims = []
+        for index in (0, 1):
+            obs, _ = env.reset(init_state_index=index)
+            sims.append(env.raw.sim)
+            for k in range(30):
+                raw = env.raw
+                assert env._obs_readers.data is raw.sim.data._data
+                pos = np.array([o.pose(raw)[0] for o in env.objects])
+                quat = np.array([o.pose(raw)[1] for o in env.objects])
+                eef = eef_position(raw)
+                wxyz = raw.sim.data.body_xquat[raw.sim.model.body_name2id(raw.robots[0].robot_model.eef_name)]
+                eef_quat = np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
+                expected = np.concatenate([pos, quat, pos - eef, _quat_mul_xyzw_rows(_quat_conj_xyzw(eef_quat), quat)],
+                                          axis=1).astype(np.float32)
+                assert obs["object_poses"].tobytes() == expected.tobytes()
+                proprio = np.concatenate([eef, eef_quat, finger_qpos(raw)]).astype(np.float32)
+                assert obs["proprio"].tobytes() == proprio.tobytes()
+                obs, *_ = env.step(rng.uniform(-0.5, 0.5, 7))
+        assert (sims[0] is sims[1]) == task.startswith("libero")
+    finally:
+        env.close()
+
+
+def test_joint_address_lookups_are_memoized_per_built_model():
+    env = make_env("libero_spatial/0", NATIVE)
+    try:
+        env.reset(init_state_index=0)
+        model = env.raw.sim.model
+        assert "get_joint_qpos_addr" in vars(model)  # installed when the native step binds
+        original = type(model).get_joint_qpos_addr
+        for name in model.joint_names:
+            assert model.get_joint_qpos_addr(name) == original(model, name)
+            assert model.get_joint_qpos_addr(name) == original(model, name)  # the memo's answer
+        with pytest.raises(ValueError):
+            model.get_joint_qpos_addr("no_such_joint")
+    finally:
+        env.close()

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 SOURCE = Path(__file__).with_name("osc_step.c")
-ABI_VERSION = 1
+ABI_VERSION = 2
 MAX_ARM = 7
 MAX_GRIP = 2
 _MJ_INT_RK4 = 1  # mjtIntegrator: mj_step1/mj_step2 are exact for Euler and the implicit integrators only
@@ -132,7 +132,10 @@ def _library() -> ctypes.CDLL:
         raise NativeControlError(f"{library_path()} has ABI {lib.avla_abi_version()}, expected {ABI_VERSION}")
     lib.avla_osc_step.restype = ctypes.c_int
     lib.avla_osc_step.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(_Params), ctypes.c_void_p,
-                                  ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p, ctypes.c_int]
+                                  ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p, ctypes.c_int,
+                                  ctypes.c_void_p, ctypes.c_void_p]
+    lib.avla_snapshot_size.restype = ctypes.c_int
+    lib.avla_snapshot_size.argtypes = [ctypes.c_void_p]
     lib.avla_osc_control.restype = ctypes.c_int
     lib.avla_osc_control.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(_Params), ctypes.c_void_p,
                                      ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p]
@@ -175,6 +178,24 @@ def unsupported_reason(raw: Any) -> str | None:
     return None
 
 
+def _memoize_joint_addresses(model: Any) -> None:
+    """Remember robosuite's ``get_joint_qpos_addr`` answers on this model wrapper: LIBERO's
+    ``_post_process`` looks joints up by name every step, and a compiled model's joint addresses
+    never change (a rebuilt sim comes with a new wrapper, and so with an empty memo)."""
+    if "get_joint_qpos_addr" in vars(model):
+        return
+    lookup, memo = model.get_joint_qpos_addr, {}
+
+    def get_joint_qpos_addr(name):
+        try:
+            return memo[name]
+        except KeyError:
+            memo[name] = address = lookup(name)
+            return address
+
+    model.get_joint_qpos_addr = get_joint_qpos_addr
+
+
 class NativeOSC:
     """Steps one robosuite environment with the compiled controller; re-``bind`` after every reset.
 
@@ -182,7 +203,14 @@ class NativeOSC:
     physics, the episode clock, LIBERO's ``_post_process``) and leaves positions, velocities,
     camera poses and contacts current (forces, accelerations and sensor data are the last
     substep's), but updates no observables and renders nothing: the caller reads what it needs.
+
+    The first substep of a step reuses the previous step's closing kinematics and contacts where
+    the state is still the one they were computed on (``osc_step.c`` checks the positions);
+    ``invalidate`` after anything else that may have changed the model or state, and ``bind``
+    does so too. ``reuse_position = False`` recomputes them every time (tests compare the two).
     """
+
+    reuse_position = True
 
     def __init__(self, raw: Any) -> None:
         reason = unsupported_reason(raw)
@@ -194,6 +222,9 @@ class NativeOSC:
         self.params = _Params()
         self._params_ref = ctypes.byref(self.params)
         self.nstep = int(raw.control_timestep / raw.model_timestep)  # robosuite's own substep count
+        # The goal handed to the compiled step, copied here each step (fixed addresses).
+        self._goal_pos, self._goal_ori = np.zeros(3), np.zeros((3, 3))
+        self._goal_pos_ptr, self._goal_ori_ptr = self._goal_pos.ctypes.data, self._goal_ori.ctypes.data
         self.bind()
 
     def bind(self) -> None:
@@ -229,6 +260,23 @@ class NativeOSC:
         self.model_ptr = raw.sim.model._model._address
         self.data_ptr = raw.sim.data._data._address
         self.data = raw.sim.data._data
+        _memoize_joint_addresses(raw.sim.model)
+        # Views into this mjData's buffers, which live as long as it does (a rebuild binds again).
+        self._site_xpos, self._site_xmat = self.data.site_xpos, self.data.site_xmat
+        self._snapshot = np.zeros(self.lib.avla_snapshot_size(self.model_ptr))
+        self._snapshot_ptr = self._snapshot.ctypes.data
+        # [the snapshot describes the current state, steps that reused it so far] (osc_step.c)
+        self._reuse = np.zeros(2, dtype=np.intc)
+        self._reuse_ptr = self._reuse.ctypes.data
+
+    def invalidate(self) -> None:
+        """The next step computes its first substep's position stage afresh."""
+        self._reuse[0] = 0
+
+    @property
+    def reused_steps(self) -> int:
+        """Steps since the last bind whose first substep reused the previous step's position stage."""
+        return int(self._reuse[1])
 
     def control(self, goal_pos: np.ndarray, goal_ori: np.ndarray, gripper_command: float,
                 gripper_state: np.ndarray) -> np.ndarray:
@@ -249,17 +297,20 @@ class NativeOSC:
         # robosuite's set_goal reads the pose its update() caches; the data is forwarded, so the
         # pose is the current one and update() itself (a forward, Jacobians, mass matrix) is skipped.
         site = self.params.site
-        c.ee_pos = np.array(self.data.site_xpos[site])
-        c.ee_ori_mat = np.array(self.data.site_xmat[site].reshape(3, 3))
+        c.ee_pos = np.array(self._site_xpos[site])
+        c.ee_ori_mat = np.array(self._site_xmat[site].reshape(3, 3))
         c.new_update = False
         c.set_goal(action[:6])
-        goal_pos = np.ascontiguousarray(c.goal_pos, dtype=np.float64)
-        goal_ori = np.ascontiguousarray(c.goal_ori, dtype=np.float64)
+        self._goal_pos[:] = c.goal_pos
+        self._goal_ori[:] = c.goal_ori
         # The ramp starts as zeros(dof) and broadcasts to one value per finger on first use.
         grip = np.empty(self.params.n_grip)
         grip[:] = self.gripper.current_action
-        failed = self.lib.avla_osc_step(self.model_ptr, self.data_ptr, self._params_ref, goal_pos.ctypes.data,
-                                        goal_ori.ctypes.data, float(action[6]), grip.ctypes.data, self.nstep)
+        if not self.reuse_position:
+            self._reuse[0] = 0
+        failed = self.lib.avla_osc_step(self.model_ptr, self.data_ptr, self._params_ref, self._goal_pos_ptr,
+                                        self._goal_ori_ptr, float(action[6]), grip.ctypes.data, self.nstep,
+                                        self._snapshot_ptr, self._reuse_ptr)
         self.gripper.current_action = grip
         c.new_update = True  # a later robosuite-side update() must re-read the sim
         raw.cur_time += raw.control_timestep

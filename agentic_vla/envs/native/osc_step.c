@@ -18,7 +18,7 @@
 
 #define AVLA_MAX_ARM 7
 #define AVLA_MAX_GRIP 2
-#define AVLA_ABI 1
+#define AVLA_ABI 2
 
 typedef struct {
   int n_arm;                          /* arm joints driven by torque actuators */
@@ -251,17 +251,88 @@ int avla_osc_control(const mjModel* m, mjData* d, const avla_osc_params* p, cons
   return osc_control(m, d, p, goal_pos, goal_ori, grip_sign, grip_state);
 }
 
+/* The MuJoCo release whose mj_step1 / mj_fwdPosition sequence step1_reusing_position() repeats. */
+#define AVLA_REUSE_MJ_VERSION 337
+
+/* The inputs of the position stage that a control step can see change: where they equal the
+ * snapshot taken after the last step's closing kinematics and collision, so do their outputs. */
+static int snapshot_size(const mjModel* m) { return m->nq + 7 * m->nmocap; }
+
+static void take_snapshot(const mjModel* m, const mjData* d, double* snap) {
+  memcpy(snap, d->qpos, sizeof(double) * m->nq);
+  memcpy(snap + m->nq, d->mocap_pos, sizeof(double) * 3 * m->nmocap);
+  memcpy(snap + m->nq + 3 * m->nmocap, d->mocap_quat, sizeof(double) * 4 * m->nmocap);
+}
+
+static int matches_snapshot(const mjModel* m, const mjData* d, const double* snap) {
+  /* The arena still holds the contacts alone (as mj_collision leaves it): no forward since. */
+  if (d->parena != (size_t)d->ncon * sizeof(mjContact) || d->pstack != 0) return 0;
+  return !memcmp(snap, d->qpos, sizeof(double) * m->nq)
+      && !memcmp(snap + m->nq, d->mocap_pos, sizeof(double) * 3 * m->nmocap)
+      && !memcmp(snap + m->nq + 3 * m->nmocap, d->mocap_quat, sizeof(double) * 4 * m->nmocap);
+}
+
+/* Whether mj_step1 may be replaced by step1_reusing_position(): the sequence below is MuJoCo
+ * 3.3.7's; energy bookkeeping, flexes and thread pools (none in robosuite's scenes) are left to
+ * mj_step1. */
+static int reuse_supported(const mjModel* m, const mjData* d) {
+  if (mj_version() != AVLA_REUSE_MJ_VERSION || mjENABLED(mjENBL_ENERGY) || m->nflex || d->threadpool) return 0;
+  for (int i = 0; i < m->nsensor; i++)
+    if (m->sensor_type[i] == mjSENS_E_POTENTIAL || m->sensor_type[i] == mjSENS_E_KINETIC) return 0;
+  return 1;
+}
+
+/* mj_step1, after its mj_checkPos and mj_checkVel, for a state whose kinematics, com positions,
+ * cameras, lights and contacts are current (mj_kinematics, mj_comPos, mj_camlight and
+ * mj_collision ran on exactly this qpos and mocap, and nothing was allocated on the arena since):
+ * the rest of mj_fwdPosition, then the rest of mj_step1, in MuJoCo 3.3.7's order. */
+static void step1_reusing_position(const mjModel* m, mjData* d) {
+  mj_flex(m, d);
+  mj_tendon(m, d);
+  mj_makeM(m, d);
+  mj_factorM(m, d);
+  mj_makeConstraint(m, d);
+  mj_island(m, d);
+  mj_transmission(m, d);
+  mj_projectConstraint(m, d);
+  mj_sensorPos(m, d);
+  d->energy[0] = d->energy[1] = 0;  /* what mj_step1 does with energy disabled */
+  mj_fwdVelocity(m, d);
+  mj_sensorVel(m, d);
+  if (mjcb_control) mjcb_control(m, d);
+}
+
 /* nstep substeps of (mj_step1, controller, mj_step2), then the part of mj_forward that describes
  * the state reached: body, site and camera poses, velocities and contacts (what observations,
  * predicates and cameras read). Forces, accelerations and sensors stay those of the last substep;
  * the next step recomputes everything, so the dynamics do not depend on this.
+ *
+ * snapshot (snapshot_size doubles) and reuse[2] belong to the caller: when reuse[0] is set and
+ * the state still matches the snapshot, the first substep reuses that closing position stage
+ * instead of computing it again (same values: the same functions on the same inputs), and
+ * reuse[1] counts it. The caller clears reuse[0] whenever it may have changed the model or the
+ * state behind this call.
  * Returns the number of substeps whose controller failed (a singular matrix; 0 when all is well). */
 int avla_osc_step(const mjModel* m, mjData* d, const avla_osc_params* p, const double* goal_pos,
-                  const double* goal_ori, double grip_command, double* grip_state, int nstep) {
+                  const double* goal_ori, double grip_command, double* grip_state, int nstep,
+                  double* snapshot, int* reuse) {
   double grip_sign = (grip_command > 0) - (grip_command < 0);
   int failed = 0;
+  int fresh = reuse[0] && reuse_supported(m, d) && matches_snapshot(m, d, snapshot);
+  reuse[0] = 0;
   for (int i = 0; i < nstep; i++) {
-    mj_step1(m, d);
+    if (i == 0 && fresh) {
+      mj_checkPos(m, d);  /* a bad state is reset to qpos0, which the snapshot then no longer matches */
+      mj_checkVel(m, d);
+      if (matches_snapshot(m, d, snapshot)) {
+        step1_reusing_position(m, d);
+        reuse[1]++;
+      } else {
+        mj_step1(m, d);
+      }
+    } else {
+      mj_step1(m, d);
+    }
     failed += !osc_control(m, d, p, goal_pos, goal_ori, grip_sign, grip_state);
     mj_step2(m, d);
   }
@@ -270,5 +341,9 @@ int avla_osc_step(const mjModel* m, mjData* d, const avla_osc_params* p, const d
   mj_camlight(m, d);
   mj_comVel(m, d);
   mj_collision(m, d);
+  take_snapshot(m, d, snapshot);
+  reuse[0] = 1;
   return failed;
 }
+
+int avla_snapshot_size(const mjModel* m) { return snapshot_size(m); }
