@@ -754,7 +754,7 @@ class MemoryStore:
                     return WarmStart(state_dict=None, neighbors=[], skipped=skipped)
                 weights = neighbour_weights([hit.cosine for hit, _, _ in chosen], tau)
                 readers = [reader for _, reader, _ in chosen]
-                kept = all(m.kept for reader in readers for m in (reader.own, reader.base) if m is not None)
+                kept = all(reader.own.kept and (reader.base is None or reader.base.kept) for reader in readers)
                 state_dict, failed = mix_verified(readers, weights, [check for _, _, check in chosen],
                                                   self._plans if kept else None)
                 del readers
@@ -766,7 +766,7 @@ class MemoryStore:
                             self._lora_architectures.pop(next(iter(self._lora_architectures)))
                     if lora:  # adapters mix as their deltas B A, exactly (rank k r)
                         state_dict = mix_adapters_exact([reader.state_dict() for _, reader, _ in chosen], weights)
-                    return WarmStart(state_dict=state_dict, neighbors=[(hit.id, float(w)) for (hit, _, _), w in zip(chosen, weights)],
+                    return WarmStart(state_dict=state_dict, neighbors=[(hit.id, w) for (hit, _, _), w in zip(chosen, weights.tolist())],
                                      skipped=skipped)
                 del state_dict
                 for position in sorted(failed, reverse=True):
@@ -786,7 +786,7 @@ class MemoryStore:
     def _candidate(self, hit: Hit, chosen: list[list]) -> list:
         """[hit, reader, check] for warm_start. The check (XXH3) of a plain entry laid out like the
         nearest chosen one is left to the mixing pass; any other entry is verified here."""
-        reader = self._reader(hit, verify=False, keep=True)
+        reader = self._kept_reader(hit) or self._reader(hit, verify=False, keep=True)
         try:
             if reader.base is None and reader.own.known_intact(hit.weights.check):
                 return [hit, reader, None]
@@ -805,6 +805,22 @@ class MemoryStore:
             reader.__exit__(None, None, None)
             self._forget_kept(reader)
             raise
+
+    def _kept_reader(self, entry) -> WeightsReader | None:
+        """A reader of a plain entry over its kept map, when the path still holds that very file
+        unchanged and it holds the row's architecture (``_map``); else None, and ``_reader`` maps it."""
+        w = entry.weights
+        kept = self._kept.get(w.sha256) if w.base_model is None else None
+        if kept is None or kept.base is not None or w.path != kept.relpath \
+                or not kept.same_file(self._blobs.lstat(w.sha256, kept.paths)):
+            return None
+        reader = WeightsReader(kept, None)
+        if reader.fingerprint() != w.fingerprint:
+            return None
+        del self._kept[w.sha256]
+        self._kept[w.sha256] = kept  # now the most recently used
+        kept.users += 1
+        return reader
 
     def _reader(self, entry: Entry, verify: bool = True, keep: bool = False) -> WeightsReader:
         """A reader of the entry's weights (and its base's); with ``verify``, every file's bytes are
