@@ -7,6 +7,10 @@ feeding the file's running digest in file order) and then mixed while it is stil
 cache, so the weights files are read from memory once, and a model of many small tensors costs a
 few Python calls per megabyte rather than a few per tensor.
 
+With nothing to hash (every file known intact) over files its caller keeps mapped, the plan of a
+mixture (its runs, the inputs' block views, where each tensor lands) is taken from the caller's
+cache (``plans``), so a later read costs a few Python calls per block and one view per tensor.
+
 The output of one call is one buffer allocated by numpy (which asks the kernel for huge pages for
 it), laid out like the nearest entry's file; the returned tensors are views of it. Fresh memory
 must be faulted in and zeroed by the kernel: in 4 KiB pages (torch's allocator, or numpy below
