@@ -122,6 +122,7 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray, checks: list
     runs = plan.runs
     out = torch.from_numpy(np.empty(plan.total, dtype=np.uint8))
     steps = (step for run in runs for step in _steps(run, out, ratios))
+    mixed = _tensors(plan, out)  # before the pass, which leaves the caches cold for such small work
     views = {j: readers[j].own.view for j in hashed}
     overlap = hashed and MIXING_THREAD_FROM is not None and plan.total >= MIXING_THREAD_FROM and _CPUS >= 2
     (_run_overlapped if overlap else _run_serial)(steps, hashers, views)
@@ -133,7 +134,7 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray, checks: list
     for j in hashed:
         if j not in failed:
             readers[j].own.verified(checks[j])
-    return _tensors(plan, out), failed
+    return mixed, failed
 
 
 _PLANS = 8  # plans a cache keeps
