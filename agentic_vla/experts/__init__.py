@@ -8,6 +8,8 @@ from agentic_vla.experts.base import ExpertEpisode, ScriptedExpert, expert_for, 
 
 # Bumped whenever an expert's behaviour changes, so that demo files written by an older one are
 # collected again instead of reused (tasks/collect.py). 2: finger Holds end when the fingers stop.
-EXPERT_VERSION = 2
+# 3: wrist turns capped at ROT_SPEED while holding a heading; near-square boxes gripped along the
+# side that needs the smaller turn.
+EXPERT_VERSION = 3
 
 __all__ = ["EXPERT_VERSION", "ExpertEpisode", "ScriptedExpert", "expert_for", "has_expert", "run_expert_episode"]

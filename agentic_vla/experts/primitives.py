@@ -60,6 +60,10 @@ OPEN = -1.0
 CLOSE = 1.0
 POS_GAIN = 10.0  # action per metre of position error (saturates at 10 cm)
 ROT_GAIN = 3.0  # action per radian of orientation error (a unit action is ~0.5 rad commanded)
+# Largest rotation action while holding a heading. OSC_POSE takes deltas, so the lateral drift a fast
+# wrist turn throws the hand into stays until corrected, and it depends on the arm's motion, which
+# no observation shows (results/bc_recipe).
+ROT_SPEED = 0.3
 
 Target = Union[Sequence[float], np.ndarray, Callable[["Context"], np.ndarray]]
 
@@ -106,13 +110,38 @@ def fingers_along(axis: np.ndarray, current_yaw: float) -> np.ndarray:
     return down_rot(current_yaw + delta)
 
 
-def orientation_action(current: np.ndarray, target: np.ndarray, gain: float = ROT_GAIN) -> np.ndarray:
+def grip_axis(box: "ObjectBox", current_yaw: float, square_within: float = 0.2) -> np.ndarray:
+    """The horizontal axis the fingers close along: the box's thin one, or, where its footprint is
+    square within ``square_within`` (relative), whichever needs the smaller wrist turn.
+
+    robosuite draws a cube's sides independently (Lift: 20-22 mm half widths), so "the thin side" of
+    a near-square box is set by a millimetre that no observation shows, and the same scene then
+    asks for turns a quarter turn apart; for such a box either side fits the hand.
+    """
+    thin, w_thin, long_, w_long = box.horizontal_axes()
+    if w_long - w_thin > square_within * w_thin:
+        return thin
+
+    def turn(axis: np.ndarray) -> float:
+        return abs((float(np.arctan2(axis[1], axis[0])) - current_yaw + np.pi / 2) % np.pi - np.pi / 2)
+
+    return min((thin, long_), key=turn)
+
+
+def orientation_action(current: np.ndarray, target: np.ndarray, gain: float = ROT_GAIN,
+                       speed: float | None = None) -> np.ndarray:
     """Rotation part of an action that turns orientation matrix ``current`` toward ``target``.
 
     OSC_POSE applies a rotation delta on the left (world frame): goal = R(delta) @ current, so the
-    error to correct is target @ current.T expressed as a rotation vector.
+    error to correct is target @ current.T expressed as a rotation vector. ``speed`` caps the
+    largest component, scaling the vector so that the turn keeps its axis; without it each
+    component is clipped to the action range.
     """
-    return np.clip(gain * mat_to_rotvec(target @ current.T), -1.0, 1.0)
+    a = gain * mat_to_rotvec(target @ current.T)
+    if speed is None:
+        return np.clip(a, -1.0, 1.0)
+    peak = float(np.abs(a).max())
+    return a * (speed / peak) if peak > speed else a
 
 
 def position_action(eef: np.ndarray, target: np.ndarray, gain: float = POS_GAIN,
@@ -151,7 +180,7 @@ class Context:
         ``bias`` is added to the position command before the speed limit (an integral term)."""
         a = np.zeros(7)
         a[:3] = position_action(self.eef(), target_pos, gain, speed, bias)
-        a[3:6] = orientation_action(self.eef_rot(), self.target_rot)
+        a[3:6] = orientation_action(self.eef_rot(), self.target_rot, speed=ROT_SPEED)
         a[6] = gripper
         return a
 

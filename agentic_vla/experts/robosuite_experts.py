@@ -16,7 +16,7 @@ import numpy as np
 from agentic_vla.envs.base import TaskSpec
 from agentic_vla.experts.primitives import (
     CLOSE, OPEN, Context, Hold, MoveTo, Phase, RotateZ, SetHeading, TurnAbout, TurnTo, WaypointExpert, centre_grasp,
-    fingers_along, mat_to_rotvec, object_box, on_object, pick, place, yaw_of,
+    fingers_along, grip_axis, mat_to_rotvec, object_box, on_object, pick, place, yaw_of,
 )
 
 
@@ -34,14 +34,14 @@ def _pick_and_place(obj: str, goal: Callable[[Context], np.ndarray] | None, rele
     def plan(ctx: Context) -> list[Phase]:
         box = object_box(ctx, obj)
         if grasp_site is None:
-            thin_axis = box.horizontal_axes()[0]
+            axis = lambda yaw: grip_axis(box, yaw)  # noqa: E731
             grasp = centre_grasp(ctx, obj)
         else:
             # Nut handles stick out along the body x axis and are thinner across it: close along body y.
-            thin_axis = box.rot[:2, 1]
+            axis = lambda yaw: box.rot[:2, 1]  # noqa: E731
             grasp = on_object(obj, ctx.priv.object_pos(grasp_site) - ctx.priv.object_pos(obj))
         phases: list[Phase] = [
-            SetHeading("orient", lambda c: fingers_along(thin_axis, yaw_of(c.target_rot))),
+            SetHeading("orient", lambda c: fingers_along(axis(yaw_of(c.target_rot)), yaw_of(c.target_rot))),
             *pick(obj, grasp, lift=lift),
         ]
         if align is not None:
