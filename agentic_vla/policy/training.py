@@ -48,6 +48,10 @@ class TrainConfig:
     log_every: int = 50
     # Share of samples given a hindsight suggestion; 0 trains on instructions alone (as before).
     suggestion_fraction: float = 0.0
+    # Std, in bins, of a Gaussian over the action bins used as the target instead of the one-hot bin
+    # (HL-Gauss): neighbouring bins then share the signal, which one-hot cross-entropy ignores, and
+    # held-out Lift success rose with it (results/bc_recipe). 0 trains on one-hot targets.
+    target_sigma_bins: float = 2.0
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.log_every < 1:
@@ -55,6 +59,9 @@ class TrainConfig:
                               f"steps={self.steps}, batch_size={self.batch_size}, log_every={self.log_every}")
         if not 0.0 <= self.suggestion_fraction <= 1.0:
             raise ConfigError(f"TrainConfig: suggestion_fraction is a share, in [0, 1]; got {self.suggestion_fraction}")
+        if self.target_sigma_bins < 0:
+            raise ConfigError(f"TrainConfig: target_sigma_bins is a std in bins, >= 0 (0: one-hot targets); "
+                              f"got {self.target_sigma_bins}")
         if self.lr <= 0 or self.position_noise < 0:
             raise ConfigError(f"TrainConfig: lr must be positive and position_noise non-negative; got lr={self.lr}, "
                               f"position_noise={self.position_noise}")
@@ -110,11 +117,26 @@ def augment(batch: PolicyInput, position_noise: float, generator: torch.Generato
     return replace(batch, proprio=proprio, object_poses=poses)
 
 
-def bc_loss(policy, batch: PolicyInput, targets: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, dict]:
-    """Mean token cross-entropy over valid chunk steps, and the token accuracy (argmax == target)."""
+def gaussian_bin_targets(targets: torch.Tensor, n_bins: int, sigma_bins: float) -> torch.Tensor:
+    """(..., n_bins) target distributions: a Gaussian of std ``sigma_bins`` around each target bin,
+    cut to the valid bins and renormalised (HL-Gauss, Farebrother et al. 2024)."""
+    bins = torch.arange(n_bins, dtype=torch.float32)
+    logits = -0.5 * ((bins - targets.unsqueeze(-1).float()) / sigma_bins) ** 2
+    return torch.softmax(logits, dim=-1)
+
+
+def bc_loss(policy, batch: PolicyInput, targets: torch.Tensor, valid: torch.Tensor,
+            target_sigma_bins: float = 0.0) -> tuple[torch.Tensor, dict]:
+    """Mean token cross-entropy over valid chunk steps, and the token accuracy (argmax == target).
+
+    ``target_sigma_bins > 0``: cross-entropy against ``gaussian_bin_targets`` instead of the one-hot bin."""
     # An autoregressive policy conditions each token on the ones before it: it needs the targets.
     logits = policy(batch, targets) if getattr(policy, "teacher_forced", False) else policy(batch)  # (B, H, A, K)
-    ce = F.cross_entropy(logits.flatten(0, 2), targets.flatten(), reduction="none").view(targets.shape)
+    if target_sigma_bins > 0:
+        soft = gaussian_bin_targets(targets, logits.shape[-1], target_sigma_bins)
+        ce = -(soft * torch.log_softmax(logits, dim=-1)).sum(-1)
+    else:
+        ce = F.cross_entropy(logits.flatten(0, 2), targets.flatten(), reduction="none").view(targets.shape)
     weight = valid.unsqueeze(-1).expand_as(ce).float()
     # clamped: a batch of short branch segments can be fully masked; its loss is then 0, not NaN
     count = weight.sum().clamp(min=1.0)
@@ -164,7 +186,7 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
         if detours is not None:
             suggested = torch.tensor([s is not None for s in batch.suggestions]).unsqueeze(1)
             valid = valid & ~(detours[0][index] & ~(detours[1][index] & suggested))
-        loss, metrics = bc_loss(policy, batch, data.targets[index], valid)
+        loss, metrics = bc_loss(policy, batch, data.targets[index], valid, target_sigma_bins=config.target_sigma_bins)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip)

@@ -11,7 +11,8 @@ Embedded stand-in throughout: TinyVLA on low-dim observations, not OpenVLA-OFT.
 
 Variants (``VARIANTS``): training steps and learning rate, receding-horizon execution
 (``n_action_steps`` of the 8-step chunk run before the policy is asked again), and DAgger rounds
-(``agentic_vla.policy.dagger``: the expert labels the policy's own states).
+(``agentic_vla.policy.dagger``: the expert labels the policy's own states), and DART noise in
+the demos (``agentic_vla.experts.perturb``: noisy execution, the expert's clean action recorded).
 """
 
 from __future__ import annotations
@@ -27,6 +28,15 @@ VARIANTS: dict[str, dict] = {
     "bc-1500-lr3e-3": {"steps": 1500, "lr": 3e-3},
     "bc-3000-lr2e-3": {"steps": 3000, "lr": 2e-3},
     "bc-1500+dagger2": {"steps": 1500, "dagger": {"rounds": 2, "steps_per_round": 1000}},
+    # DART: demos whose executed translation carries Gaussian noise while the expert's own action is
+    # recorded, so they hold the expert's corrections from states off its path (no detours).
+    "bc-5000+dart0.15": {"steps": 5000, "perturbation": {"detour_rate": 0.0, "start_detour": 0.0,
+                                                         "action_noise": 0.15}},
+    "bc-5000+dart0.3": {"steps": 5000, "perturbation": {"detour_rate": 0.0, "start_detour": 0.0,
+                                                        "action_noise": 0.3}},
+    # HL-Gauss targets: a Gaussian over the bins around the expert's bin (std in bins) instead of one-hot.
+    "bc-5000+gauss2": {"steps": 5000, "target_sigma_bins": 2.0},
+    "bc-5000+gauss6": {"steps": 5000, "target_sigma_bins": 6.0},
 }
 
 
@@ -65,20 +75,26 @@ def main() -> None:
     runs = list(done.values())
     work = Path(args.work_dir)
     for task in args.tasks:
-        report = collect_demos(task, max(args.demo_counts), "data/demos", progress=False)
+        reports = {}
         for n_demos in args.demo_counts:
             for variant in args.variants:
                 for seed in args.seeds:
                     if (task, variant, n_demos, seed) in done:
                         continue
                     spec = VARIANTS[variant]
+                    key = json.dumps(spec.get("perturbation"), sort_keys=True)
+                    if key not in reports:
+                        reports[key] = collect_demos(task, max(args.demo_counts), "data/demos", progress=False,
+                                                     perturbation=spec.get("perturbation"))
+                    report = reports[key]
                     # execution-only variants evaluate the checkpoint of the variant they name
                     trained_as = spec.get("checkpoint_of", variant)
                     checkpoint = work / task.replace("/", "_") / f"{trained_as}-d{n_demos}-s{seed}-e{EXPERT_VERSION}-sampled"
                     if (checkpoint / "training.json").is_file():
                         summary = json.loads((checkpoint / "training.json").read_text())
                     else:
-                        train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed)
+                        train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed,
+                                            target_sigma_bins=spec.get("target_sigma_bins", 0.0))
                         summary = train_base_policy({task: report.path}, n_demos, {}, train, checkpoint,
                                                     progress=False, dagger=spec.get("dagger"), workers=args.workers)
                     policy = load_policy(checkpoint)
@@ -94,19 +110,24 @@ def main() -> None:
                            "sft_wall_time_s": round(summary["wall_time_s"], 1),
                            "final_loss": round(summary["final_loss"], 4),
                            "final_token_accuracy": round(summary["final_token_accuracy"], 4),
-                           "dagger_rounds": summary.get("dagger_rounds", [])}
+                           "dagger_rounds": summary.get("dagger_rounds", []),
+                           "demo_perturbation": spec.get("perturbation")}
                     runs.append(row)
                     print(f"{task} {variant} demos={n_demos} seed={seed}: {row['success']['rate']:.2f} "
                           f"{row['success']['ci95']} (loss {row['final_loss']}, acc {row['final_token_accuracy']})",
                           flush=True)
                     record.results["runs"] = runs
-                    record.write(out, markdown=markdown(runs, args.episodes))
+                    record.write(out, markdown=markdown(runs, args.episodes, EXPERT_VERSION))
 
 
-def markdown(runs: list[dict], episodes: int) -> str:
+def markdown(runs: list[dict], episodes: int, expert_version: int) -> str:
     lines = ["# Behaviour-cloning recipe of the base policy (embedded TinyVLA, low-dim)", "",
              f"Greedy success on {episodes} evaluation episodes per row, from states no demo starts from; "
-             "95% Wilson interval.", "",
+             f"95% Wilson interval. Demos from scripted expert version {expert_version} "
+             "(`agentic_vla.experts.EXPERT_VERSION`). Variants: `bc-N` N SFT steps on one-hot bin targets, "
+             "`+gaussS` Gaussian bin targets of std S bins, `+dartX` demos with DART noise of std X on the "
+             "executed translation, `-exec4` 4 actions of each 8-step chunk run before the next query, "
+             "`+daggerR` R DAgger rounds.", "",
              "| task | variant | demos | seed | success | 95% CI | token acc. | SFT s |",
              "|---|---|---|---|---|---|---|---|"]
     for r in sorted(runs, key=lambda r: (r["task"], r["demos"], r["variant"], r["seed"])):

@@ -164,9 +164,9 @@ def test_training_counts_a_detour_only_for_samples_inside_it_that_carry_its_sugg
     seen = []
     real_loss = training.bc_loss
 
-    def spy(policy, batch, targets, valid):
+    def spy(policy, batch, targets, valid, **kwargs):
         seen.append((batch.proprio[:, 0].round().long().tolist(), list(batch.suggestions), valid.clone()))
-        return real_loss(policy, batch, targets, valid)
+        return real_loss(policy, batch, targets, valid, **kwargs)
 
     monkeypatch.setattr(training, "bc_loss", spy)
     torch.manual_seed(0)

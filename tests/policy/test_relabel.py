@@ -128,9 +128,9 @@ def test_sft_trains_on_relabelled_samples_only_when_asked(monkeypatch):
     seen = []
     real_loss = training.bc_loss
 
-    def spy(policy, batch, targets, valid):
+    def spy(policy, batch, targets, valid, **kwargs):
         seen.append(list(batch.suggestions))
-        return real_loss(policy, batch, targets, valid)
+        return real_loss(policy, batch, targets, valid, **kwargs)
 
     monkeypatch.setattr(training, "bc_loss", spy)
     torch.manual_seed(0)

@@ -75,3 +75,36 @@ def test_config_errors_say_what_to_change_and_a_fully_masked_batch_has_zero_loss
     data = build_chunk_dataset([demo], 4, policy.tokenizer)
     loss, metrics = bc_loss(policy, data.inputs, data.targets, torch.zeros_like(data.valid))
     assert loss.item() == 0.0 and metrics["token_accuracy"] == 0.0  # not NaN
+
+
+def test_gaussian_bin_targets_are_distributions_peaked_on_the_target_and_cut_at_the_edges():
+    from agentic_vla.policy.training import gaussian_bin_targets
+
+    targets = torch.tensor([0, 100, 255])
+    soft = gaussian_bin_targets(targets, 256, 2.0)
+    assert soft.shape == (3, 256) and torch.allclose(soft.sum(-1), torch.ones(3))
+    assert soft.argmax(-1).tolist() == [0, 100, 255]
+    assert torch.allclose(soft[1, 98], soft[1, 102]) and soft[1, 102] < soft[1, 101] < soft[1, 100]
+    # cut to the valid bins: the edge target keeps the mass that would have fallen outside
+    assert soft[0, 0] > soft[1, 100]
+
+
+def test_gaussian_targets_reward_a_near_miss_that_one_hot_targets_score_like_a_far_one():
+    from agentic_vla.policy.training import bc_loss
+
+    class Fixed(torch.nn.Module):
+        def __init__(self, bin_):
+            super().__init__()
+            self.logits = torch.full((1, 1, 1, 256), -20.0)
+            self.logits[..., bin_] = 20.0
+
+        def forward(self, batch):
+            return self.logits
+
+    target, valid = torch.tensor([[[100]]]), torch.ones(1, 1, dtype=torch.bool)
+    hard = [bc_loss(Fixed(b), None, target, valid)[0].item() for b in (102, 180)]
+    soft = [bc_loss(Fixed(b), None, target, valid, target_sigma_bins=4.0)[0].item() for b in (102, 180)]
+    assert abs(hard[0] - hard[1]) < 1e-3  # one-hot: a miss by 2 bins costs what a miss by 80 does
+    assert soft[0] < soft[1] - 2.0
+    with __import__("pytest").raises(Exception, match="target_sigma_bins"):
+        TrainConfig(target_sigma_bins=-1.0)
