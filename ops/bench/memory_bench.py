@@ -211,8 +211,9 @@ def bench_warm_start(root: Path, rng: np.random.Generator, memcpy: float) -> dic
 
     * ``later``: the files passed their check earlier in this process and are unchanged (their stamp,
       ``blobs.RACY_NS``): nothing is hashed, as for every warm start of a store in use but the first;
-    * ``first``: a process's first read of these files (the stamps forgotten before each call): every
-      byte is hashed in the mixing pass, in the calling thread;
+    * ``first``: a process's first read of these files (the stamps and the store's kept maps forgotten
+      before each call): every file opened and mapped, every byte hashed in the mixing pass, in the
+      calling thread;
     * ``first_mixing_thread``: the same with a second thread mixing while this one hashes.
 
     The files are written and then left older than ``RACY_NS``, as the entries of a store in use are."""
@@ -230,18 +231,22 @@ def bench_warm_start(root: Path, rng: np.random.Generator, memcpy: float) -> dic
         time.sleep(blobs.RACY_NS / 1e9 + 0.2)  # older than a stamp's racy window
         store.warm_start(anchor, k=3, fingerprint=wanted)  # page cache warm, stamps taken
         call = lambda: store.warm_start(anchor, k=3, fingerprint=wanted)  # noqa: E731
-        times: dict[str, list[float]] = {"later": [], "first": [], "first_mixing_thread": []}
+        # "later" runs right after a serial call: the call after a threaded one is slower for reasons
+        # of its own (the thread's caches and pages), which a store in use does not see.
+        times: dict[str, list[float]] = {"first_mixing_thread": [], "first": [], "later": []}
         try:
-            for _ in range(5):
+            for _ in range(7):
                 for mode in times:
                     mixing.MIXING_THREAD_FROM = 0 if mode == "first_mixing_thread" else default_from
                     if mode != "later":
                         blobs._INTACT.clear()
+                        store._forget_kept()  # a first read also opens and maps every file
                     times[mode].append(_timed(call))
             mixing.MIXING_THREAD_FROM = None  # serial: the hash updates are disjoint parts of the call
             shares = []
             for _ in range(3):
                 blobs._INTACT.clear()
+                store._forget_kept()
                 shares.append(hashing_share(call))
         finally:
             mixing.MIXING_THREAD_FROM = default_from
@@ -325,7 +330,7 @@ def markdown(r: dict) -> str:
     lines += ["", "A weights file is hashed (XXH3-128) on its first read in a process; later reads of an unchanged "
               "file (same device, inode, size, modification and status-change times, older than "
               f"{blobs.RACY_NS / 1e9:g} s) skip the hash, so a store in use pays it once per file and process "
-              "(docs/memory.md). The first-read columns forget the stamps before each call.",
+              "(docs/memory.md). The first-read columns forget the stamps and the store's kept maps before each call.",
               "", "The XXH3 share is timed inside serial warm starts: each hash update of the call is timed and "
               "their sum divided by the call's wall time (median of 3 calls), so it cannot exceed 100%. "
               "The fresh-output share is the median time to allocate a buffer of the model's "
