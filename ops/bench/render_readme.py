@@ -31,6 +31,8 @@ SECTIONS = [
      "own check."),
     ("results/demo/demo_job_bc_v3", "Main job on the current base recipe (expert v3, Gaussian bin targets)",
      "`agentic-vla demo`, seed 0, after the base-policy recipe changed; the seed records below predate it."),
+    ("results/demo/demo_job_bc_v3_seed1", "Main job on the current base recipe, seed 1",
+     "`agentic-vla demo --seed 1` on the same recipe."),
     ("results/demo/demo_seeds", "Main job over seeds (`agentic-vla demo --seed N`)",
      "Success before and after on the new task's 50 fixed states, one run per seed, with 95% intervals."),
     ("results/recipe/demo_trajectory", "Greedy success along the main job's adapt runs",
