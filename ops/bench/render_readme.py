@@ -33,6 +33,8 @@ SECTIONS = [
      "`agentic-vla demo`, seed 0, after the base-policy recipe changed; the seed records below predate it."),
     ("results/demo/demo_job_bc_v3_seed1", "Main job on the current base recipe, seed 1",
      "`agentic-vla demo --seed 1` on the same recipe."),
+    ("results/demo/demo_job_bc_v3_seed2", "Main job on the current base recipe, seed 2",
+     "`agentic-vla demo --seed 2` on the same recipe."),
     ("results/demo/demo_seeds", "Main job over seeds (`agentic-vla demo --seed N`)",
      "Success before and after on the new task's 50 fixed states, one run per seed, with 95% intervals."),
     ("results/recipe/demo_trajectory", "Greedy success along the main job's adapt runs",
