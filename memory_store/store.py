@@ -810,16 +810,13 @@ class MemoryStore:
         """A reader of a plain entry over its kept map, when the path still holds that very file
         unchanged and it holds the row's architecture (``_map``); else None, and ``_reader`` maps it."""
         w = entry.weights
-        kept = self._kept.get(w.sha256) if w.base_model is None else None
-        if kept is None or kept.base is not None or w.path != kept.relpath \
-                or not kept.same_file(self._blobs.lstat(w.sha256, kept.paths)):
+        kept = self._valid_kept(w.sha256, w.path) if w.base_model is None else None
+        if kept is None or kept.base is not None:
             return None
         reader = WeightsReader(kept, None)
         if reader.fingerprint() != w.fingerprint:
             return None
-        del self._kept[w.sha256]
-        self._kept[w.sha256] = kept  # now the most recently used
-        kept.users += 1
+        self._use_kept(kept)
         return reader
 
     def _reader(self, entry: Entry, verify: bool = True, keep: bool = False) -> WeightsReader:
@@ -859,13 +856,12 @@ class MemoryStore:
         from an earlier call is used again when the path holds that very file, unchanged (its
         sub-folder a folder and it a regular file, links not followed, with the same device, inode,
         size and times): what the map shows is then what opening the path again would show."""
-        if keep and (kept := self._kept.pop(sha, None)) is not None:
-            # kept.relpath is the checked path of ``sha``, so the row's must be that very string.
-            if recorded_path == kept.relpath and kept.same_file(self._blobs.lstat(sha, kept.paths)):
-                self._kept[sha] = kept  # now the most recently used
-                kept.users += 1
+        if keep and sha in self._kept:
+            kept = self._valid_kept(sha, recorded_path)
+            if kept is not None:
+                self._use_kept(kept)
                 return kept
-            self._forget_kept(kept)
+            self._forget_kept(self._kept[sha])
         relpath = self._blobs.checked_relpath(sha, recorded_path, what)
         try:
             fd = self._blobs.open(sha)
@@ -883,6 +879,19 @@ class MemoryStore:
             mapped.kept, mapped.users, mapped.paths = True, 1, self._blobs.stat_paths(sha)
             self._kept[sha] = mapped
         return mapped
+
+    def _valid_kept(self, sha: str, recorded_path: str) -> MappedWeights | None:
+        """The map kept for ``sha`` when the row's path is its checked path (kept.relpath, so that
+        very string) and the path still holds that very file, unchanged; else None."""
+        kept = self._kept.get(sha)
+        if kept is None or recorded_path != kept.relpath or not kept.same_file(self._blobs.lstat(sha, kept.paths)):
+            return None
+        return kept
+
+    def _use_kept(self, kept: MappedWeights) -> None:
+        """One more reader of a kept map, now the most recently used."""
+        self._kept[kept.sha] = self._kept.pop(kept.sha)
+        kept.users += 1
 
     def _recheck_kept(self) -> None:
         """Stop keeping the files that changed or went (the entries changed: a removed file must

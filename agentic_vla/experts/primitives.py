@@ -138,9 +138,12 @@ def orientation_action(current: np.ndarray, target: np.ndarray, gain: float = RO
     component is clipped to the action range.
     """
     a = gain * mat_to_rotvec(target @ current.T)
-    if speed is None:
-        return np.clip(a, -1.0, 1.0)
-    peak = float(np.abs(a).max())
+    return np.clip(a, -1.0, 1.0) if speed is None else _capped(a, speed)
+
+
+def _capped(a: np.ndarray, speed: float) -> np.ndarray:
+    """``a`` scaled down, direction kept, so that its largest component is at most ``speed``."""
+    peak = np.max(np.abs(a))
     return a * (speed / peak) if peak > speed else a
 
 
@@ -150,8 +153,7 @@ def position_action(eef: np.ndarray, target: np.ndarray, gain: float = POS_GAIN,
     a = gain * (np.asarray(target, dtype=np.float64) - eef)
     if bias is not None:
         a = a + bias
-    peak = np.max(np.abs(a))
-    return a * (speed / peak) if peak > speed else a
+    return _capped(a, speed)
 
 
 # ---------------------------------------------------------------------- the context phases share
