@@ -37,6 +37,11 @@ VARIANTS: dict[str, dict] = {
     # HL-Gauss targets: a Gaussian over the bins around the expert's bin (std in bins) instead of one-hot.
     "bc-5000+gauss2": {"steps": 5000, "target_sigma_bins": 2.0},
     "bc-5000+gauss6": {"steps": 5000, "target_sigma_bins": 6.0},
+    # Long demos (LIBERO-Long: ~280 steps each) give 5000 steps only ~23 epochs of 50 demos, Lift ~180.
+    "bc-20000+gauss2": {"steps": 20000, "target_sigma_bins": 2.0},
+    # A wider, deeper trunk (``policy``: TinyVLAConfig overrides).
+    "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
+                               "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
 }
 
 
@@ -95,8 +100,9 @@ def main() -> None:
                     else:
                         train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed,
                                             target_sigma_bins=spec.get("target_sigma_bins", 0.0))
-                        summary = train_base_policy({task: report.path}, n_demos, {}, train, checkpoint,
-                                                    progress=False, dagger=spec.get("dagger"), workers=args.workers)
+                        summary = train_base_policy({task: report.path}, n_demos, spec.get("policy", {}), train,
+                                                    checkpoint, progress=False, dagger=spec.get("dagger"),
+                                                    workers=args.workers)
                     policy = load_policy(checkpoint)
                     if "n_action_steps" in spec:
                         policy.config.n_action_steps = spec["n_action_steps"]
