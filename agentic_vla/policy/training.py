@@ -16,6 +16,7 @@ it (plain demos: nothing changes).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -117,12 +118,18 @@ def augment(batch: PolicyInput, position_noise: float, generator: torch.Generato
     return replace(batch, proprio=proprio, object_poses=poses)
 
 
+@functools.lru_cache(maxsize=8)
+def _gaussian_table(n_bins: int, sigma_bins: float) -> torch.Tensor:
+    bins = torch.arange(n_bins, dtype=torch.float32)
+    return torch.softmax(-0.5 * ((bins - bins.unsqueeze(-1)) / sigma_bins) ** 2, dim=-1)
+
+
 def gaussian_bin_targets(targets: torch.Tensor, n_bins: int, sigma_bins: float) -> torch.Tensor:
     """(..., n_bins) target distributions: a Gaussian of std ``sigma_bins`` around each target bin,
-    cut to the valid bins and renormalised (HL-Gauss, Farebrother et al. 2024)."""
-    bins = torch.arange(n_bins, dtype=torch.float32)
-    logits = -0.5 * ((bins - targets.unsqueeze(-1).float()) / sigma_bins) ** 2
-    return torch.softmax(logits, dim=-1)
+    cut to the valid bins and renormalised (HL-Gauss, Farebrother et al. 2024).
+
+    Row ``t`` of one (n_bins, n_bins) table, built once per (n_bins, sigma)."""
+    return _gaussian_table(n_bins, float(sigma_bins))[targets.long()]
 
 
 def bc_loss(policy, batch: PolicyInput, targets: torch.Tensor, valid: torch.Tensor,

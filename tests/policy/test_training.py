@@ -89,6 +89,16 @@ def test_gaussian_bin_targets_are_distributions_peaked_on_the_target_and_cut_at_
     assert soft[0, 0] > soft[1, 100]
 
 
+def test_gaussian_bin_targets_match_the_gaussian_formula_for_every_shape():
+    from agentic_vla.policy.training import gaussian_bin_targets
+
+    targets = torch.randint(0, 32, (4, 3, 7), generator=torch.Generator().manual_seed(0))
+    soft = gaussian_bin_targets(targets, 32, 1.5)
+    bins = torch.arange(32, dtype=torch.float32)
+    direct = torch.softmax(-0.5 * ((bins - targets.unsqueeze(-1).float()) / 1.5) ** 2, dim=-1)
+    assert soft.shape == (4, 3, 7, 32) and torch.allclose(soft, direct, atol=1e-7)
+
+
 def test_gaussian_targets_reward_a_near_miss_that_one_hot_targets_score_like_a_far_one():
     from agentic_vla.policy.training import bc_loss
 
