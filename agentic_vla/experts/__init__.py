@@ -9,7 +9,8 @@ from agentic_vla.experts.base import ExpertEpisode, ScriptedExpert, expert_for, 
 # Bumped whenever an expert's behaviour changes, so that demo files written by an older one are
 # collected again instead of reused (tasks/collect.py). 2: finger Holds end when the fingers stop.
 # 3: wrist turns capped at ROT_SPEED while holding a heading; near-square boxes gripped along the
-# side that needs the smaller turn.
-EXPERT_VERSION = 3
+# side that needs the smaller turn. 4: a release lasts until squeezing fingers have opened; lowering
+# onto a support, descending to a grasp and reaching a drawer handle stop when the hand is blocked.
+EXPERT_VERSION = 4
 
 __all__ = ["EXPERT_VERSION", "ExpertEpisode", "ScriptedExpert", "expert_for", "has_expert", "run_expert_episode"]

@@ -210,7 +210,8 @@ def open_drawer(region: str) -> list[Phase]:
         _remember_down(key),
         MoveTurn(f"stage/{region}", _near_handle(region, 0.10), _point_into(region, fingers_vertical=True),
                  OPEN, max_steps=80),
-        MoveTo(f"reach/{region}", _near_handle(region, -0.004), OPEN, tol=0.008, max_steps=30),
+        # Stops when the bar blocks the hand too, rather than pushing on it until the phase times out.
+        MoveTo(f"reach/{region}", _near_handle(region, -0.004), OPEN, tol=0.008, max_steps=30, stall_steps=3),
         Hold(f"grip/{region}", 12, CLOSE),
         MoveTo(f"pull/{region}", _slide(region, +1.0), CLOSE, max_steps=80, speed=0.8, until=pulled),
         # Opening while backing off: the fingers still dragging the bar only pull it to its stop.

@@ -403,7 +403,9 @@ def place_object(ctx: Context, name: str, target: str, dxy: np.ndarray) -> list[
     """Carry ``name`` above ``target``, lower it until it touches the support, let go, back off.
 
     Lowering stops on contact rather than at a computed height: meshes' collision geometry and
-    their visual floors differ by centimetres (a basket's bottom, a drawer's).
+    their visual floors differ by centimetres (a basket's bottom, a drawer's). It also stops when
+    the hand is blocked (a finger on a basket's rim): pushing on until the phase times out makes
+    the same still state mean "push" and, once, "let go".
     """
     support, _, floor = support_of(ctx, target)
     top = entity_top(ctx, support)
@@ -427,7 +429,7 @@ def place_object(ctx: Context, name: str, target: str, dxy: np.ndarray) -> list[
         Raise(f"raise/{name}", name, lift_to),
         CarryTo(f"carry/{name}", name, above_target(0.0), tol=0.015, max_steps=120, keep_height=True),
         CarryTo(f"lower/{name}", name, floor_target, tol=0.005, max_steps=60, speed=0.5,
-                until=lambda c: landed(c, name, support)),
+                until=lambda c: landed(c, name, support), stall_steps=3),
         Hold(f"release/{name}", 10, OPEN),
         MoveTo(f"retreat/{name}", relative((0.0, 0.0, 0.10)), OPEN, tol=0.02, max_steps=30),
     ]

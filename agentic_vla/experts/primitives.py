@@ -350,7 +350,10 @@ class MoveTo(Phase):
     """Move the gripper to a target (tracked every step) with the orientation held.
 
     Done when within ``tol`` metres of the target, or when ``until(ctx)`` is true (e.g. a joint
-    reached its goal). ``speed`` caps the largest action component (1.0 ~ 12.5 mm/step).
+    reached its goal), or, with ``stall_steps``, when the gripper has moved less than
+    ``stall_tol`` metres over the last ``stall_steps`` steps (blocked: set down on something
+    the ``until`` check does not see). ``speed`` caps the largest action component (1.0 ~ 12.5
+    mm/step).
 
     An integral term removes the last centimetres of error: OSC_POSE does not compensate a held
     object's weight or friction, and the P-command alone stalled ~2 cm short with a bowl in hand.
@@ -362,23 +365,36 @@ class MoveTo(Phase):
 
     def __init__(self, name: str, target: Target | relative, gripper: float = OPEN, tol: float = 0.01,
                  max_steps: int = 60, speed: float = 1.0, gain: float = POS_GAIN,
-                 until: Callable[[Context], bool] | None = None) -> None:
+                 until: Callable[[Context], bool] | None = None, stall_steps: int = 0,
+                 stall_tol: float = 0.002) -> None:
         super().__init__(name, max_steps)
         self.target, self.gripper, self.tol = target, gripper, tol
         self.speed, self.gain, self.until = speed, gain, until
+        self.stall_steps, self.stall_tol = stall_steps, stall_tol
         self._fixed: np.ndarray | None = None
         self._integral = np.zeros(3)
+        self._trail: list[np.ndarray] = []
 
     def start(self, ctx: Context) -> None:
         super().start(ctx)
         self._integral = np.zeros(3)
+        self._trail = []
         if isinstance(self.target, relative):
             self._fixed = ctx.eef() + np.asarray(self.target.offset, dtype=np.float64)
 
     def goal(self, ctx: Context) -> np.ndarray:
         return self._fixed if self._fixed is not None else resolve(self.target, ctx)
 
+    def _stalled(self, ctx: Context) -> bool:
+        if not self.stall_steps:
+            return False
+        self._trail = [*self._trail[-self.stall_steps:], ctx.eef()]
+        return (self.t > self.stall_steps
+                and float(np.linalg.norm(self._trail[-1] - self._trail[0])) < self.stall_tol)
+
     def finished(self, ctx: Context) -> bool:
+        if self._stalled(ctx):
+            return True
         if self.until is not None:
             return bool(self.until(ctx))
         return float(np.linalg.norm(self.goal(ctx) - ctx.eef())) < self.tol
@@ -404,16 +420,20 @@ class Hold(Phase):
 
     Closing (``gripper=CLOSE``) and releasing (``OPEN``) are Holds; so is waiting for an object to
     settle (``settle=False``: the full ``steps``). A finger Hold ends as soon as the fingers have
-    stopped (gap change under ``settle_tol`` metres over the last step, after ``min_steps``): a
-    fixed timer leaves states where the fingers are already still and the expert sometimes waits,
-    sometimes moves on, which a policy that sees only the state cannot imitate.
+    moved and stopped (gap change under ``settle_tol`` metres over the last step, after
+    ``min_steps``), or have not moved within ``ramp_steps``: a fixed timer leaves states where the
+    fingers are already still and the expert sometimes waits, sometimes moves on, which a policy
+    that sees only the state cannot imitate. Fingers squeezing an object stay put for several steps
+    after the command to open (robosuite ramps the finger command), so "still" alone would end a
+    release before it starts and carry the object away in a hand that is only beginning to open.
     """
 
     def __init__(self, name: str, steps: int, gripper: float, settle: bool = True, min_steps: int = 3,
-                 settle_tol: float = 5e-4) -> None:
+                 settle_tol: float = 5e-4, ramp_steps: int = 8) -> None:
         super().__init__(name, steps)
         self.gripper = gripper
         self.settle, self.min_steps, self.settle_tol = settle, min_steps, settle_tol
+        self.ramp_steps = ramp_steps
         self._pos: np.ndarray | None = None
         self._gaps: list[float] = []
 
@@ -427,8 +447,10 @@ class Hold(Phase):
             return False
         qpos = np.asarray(ctx.priv.gripper_qpos(), dtype=np.float64)
         self._gaps.append(float(qpos[0] - qpos[-1]) if qpos.size > 1 else float(qpos[0]))
-        return (self.t >= self.min_steps and len(self._gaps) > 1
-                and abs(self._gaps[-1] - self._gaps[-2]) < self.settle_tol)
+        if self.t < self.min_steps or len(self._gaps) < 2 or abs(self._gaps[-1] - self._gaps[-2]) >= self.settle_tol:
+            return False
+        moved = abs(self._gaps[-1] - self._gaps[0]) >= 2 * self.settle_tol
+        return moved or self.t >= self.ramp_steps
 
     def action(self, ctx: Context) -> np.ndarray:
         return ctx.action(self._pos, self.gripper)
@@ -585,7 +607,9 @@ def pick(obj: str, grasp: Target, hover: float = 0.10, lift: float = 0.12, close
     hover_target = lambda ctx: resolve(grasp, ctx) + np.array([0.0, 0.0, hover])  # noqa: E731
     return [
         MoveTo(f"hover/{obj}", hover_target, OPEN, tol=0.012, max_steps=80),
-        MoveTo(f"descend/{obj}", grasp, OPEN, tol=descend_tol, max_steps=50),
+        # A hand blocked on the way down (a finger on the object's top) closes there at once, as it
+        # would after timing out, without the still steps in between.
+        MoveTo(f"descend/{obj}", grasp, OPEN, tol=descend_tol, max_steps=50, stall_steps=3),
         Hold(f"close/{obj}", close_steps, CLOSE),
         MoveTo(f"lift/{obj}", relative((0.0, 0.0, lift)), CLOSE, tol=0.02, max_steps=40),
         RetryIf(f"check/{obj}", lambda ctx: not ctx.priv.is_grasped(obj), back_to=f"hover/{obj}",

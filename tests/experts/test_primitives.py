@@ -45,3 +45,50 @@ def test_a_capped_turn_keeps_its_axis_and_an_uncapped_one_clips_per_component_as
     assert np.allclose(direction(capped), direction(3.0 * np.array([0, 0, 0.8])), atol=1e-6)
     small = rot_z(0.05) @ current
     assert np.allclose(orientation_action(current, small, speed=0.3), orientation_action(current, small))
+
+
+class _StubContext:
+    """What Hold and MoveTo read: the gripper position, the finger joints, an action."""
+
+    def __init__(self, eef, gaps):
+        self._eef, self._gaps, self.steps = [np.asarray(p, dtype=float) for p in eef], list(gaps), 0
+        self.priv = self
+
+    def eef(self):
+        return self._eef[min(self.steps, len(self._eef) - 1)]
+
+    def gripper_qpos(self):
+        gap = self._gaps[min(self.steps, len(self._gaps) - 1)]
+        return np.array([gap / 2, -gap / 2])
+
+    def action(self, target, gripper, *args, **kwargs):
+        self.steps += 1
+        return np.zeros(7)
+
+
+def _run(phase, ctx, limit=100):
+    phase.start(ctx)
+    n = 0
+    while phase.step(ctx) is not None and n < limit:
+        n += 1
+    return n
+
+
+def test_a_release_lasts_until_squeezing_fingers_have_opened_not_just_three_still_steps():
+    from agentic_vla.experts.primitives import OPEN, Hold
+
+    # fingers on a can: still for 5 steps after the command (robosuite's ramp), then open and stop
+    gaps = [0.064] * 6 + [0.066, 0.071, 0.077, 0.080, 0.080, 0.080]
+    steps = _run(Hold("release", 20, OPEN), _StubContext([[0, 0, 0.5]], gaps))
+    assert 9 <= steps <= 11
+    # fingers that never move (already open) end at the ramp's length, not the full timer
+    assert _run(Hold("release", 20, OPEN), _StubContext([[0, 0, 0.5]], [0.08])) == 8
+
+
+def test_a_move_with_stall_steps_ends_when_blocked_and_one_without_runs_to_its_timeout():
+    from agentic_vla.experts.primitives import MoveTo
+
+    down = [0.0, 0.0, 0.40]
+    path = [[0, 0, 0.50], [0, 0, 0.494], [0, 0, 0.488], [0, 0, 0.483]] + [[0, 0, 0.482]] * 60  # lands on a rim
+    assert _run(MoveTo("lower", down, max_steps=50, stall_steps=3), _StubContext(path, [0.06])) == 6
+    assert _run(MoveTo("lower", down, max_steps=50), _StubContext(path, [0.06])) == 50
