@@ -63,13 +63,34 @@ def suggestion_words(text: str | None, limit: int) -> list[str]:
     return [w for w in re.findall(r"[a-z]+", text.lower()) if w not in _FILLER_WORDS][:limit]
 
 
+def _rot6_quadratic_form() -> tuple[torch.Tensor, torch.Tensor]:
+    """Constant and (16, 6) quadratic part of the first two rotation-matrix columns of a unit
+    quaternion: col0 = (1 - 2(yy + zz), 2(xy + wz), 2(xz - wy)), col1 = (2(xy - wz), 1 - 2(xx + zz),
+    2(yz + wx))."""
+    x, y, z, w = range(4)
+    terms = {0: [(y, y, -2), (z, z, -2)], 1: [(x, y, 2), (w, z, 2)], 2: [(x, z, 2), (w, y, -2)],
+             3: [(x, y, 2), (w, z, -2)], 4: [(x, x, -2), (z, z, -2)], 5: [(y, z, 2), (w, x, 2)]}
+    form = torch.zeros(4, 4, 6)
+    for column, products in terms.items():
+        for i, j, coefficient in products:
+            form[i, j, column] += coefficient / 2
+            form[j, i, column] += coefficient / 2
+    return torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]), form.reshape(16, 6)
+
+
+_ROT6_CONSTANT, _ROT6_FORM = _rot6_quadratic_form()
+
+
 def quat_to_rot6(quat_xyzw: torch.Tensor) -> torch.Tensor:
-    """(..., 4) xyzw quaternions -> (..., 6) first two columns of the rotation matrix."""
-    q = quat_xyzw / quat_xyzw.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    x, y, z, w = q.unbind(-1)
-    col0 = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
-    col1 = torch.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], -1)
-    return torch.cat([col0, col1], -1)
+    """(..., 4) xyzw quaternions, any norm -> (..., 6) first two columns of the rotation matrix
+    (identity columns for an all-zero padding row).
+
+    One matrix product over the outer product q q^T divided by |q|^2: a few kernels instead of
+    ~30 elementwise ones, which dominated a batch-of-one forward."""
+    q = quat_xyzw
+    squared_norm = (q * q).sum(-1, keepdim=True).clamp_min(1e-16)
+    outer = (q.unsqueeze(-1) * q.unsqueeze(-2)).flatten(-2)
+    return _ROT6_CONSTANT.to(q) + (outer @ _ROT6_FORM.to(q)) / squared_norm
 
 
 class _TextTable:

@@ -43,3 +43,18 @@ def test_collate_rejects_mismatched_names():
         collate([random_observation(rng, 3)], [NAMES[:2]], ["pick up the milk"])
     with pytest.raises(ValueError, match="one of each per observation"):
         collate([random_observation(rng, 2)], [NAMES[:2]], [])
+
+
+def test_quat_to_rot6_is_the_rotation_matrix_for_any_norm_and_sign_and_identity_for_padding():
+    import numpy as np
+    from robosuite.utils import transform_utils as T
+
+    from agentic_vla.policy.modeling_tiny_vla import quat_to_rot6
+
+    quats = torch.randn(32, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    for q in quats:
+        matrix = T.quat2mat((q / q.norm()).numpy())  # robosuite's quaternions are xyzw too
+        expected = np.concatenate([matrix[:, 0], matrix[:, 1]])
+        for scaled in (q, -q, 3.0 * q):
+            assert np.allclose(quat_to_rot6(scaled).numpy(), expected, atol=1e-12)
+    assert quat_to_rot6(torch.zeros(2, 4)).tolist() == [[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]] * 2
