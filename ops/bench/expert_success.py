@@ -69,9 +69,12 @@ def main() -> None:
 
     specs, with_expert, without = select_expert_tasks(args.suites, args.tasks)
 
+    from agentic_vla.experts import EXPERT_VERSION
+
     record = BenchmarkRecord("expert_success", notes="one process, one episode at a time; lowdim observations")
     record.settings = {"episodes_per_task": args.episodes, "init_states": f"0..{args.episodes - 1}",
-                       "tasks": [s.name for s in specs], "max_steps": "the task's own (registry)"}
+                       "tasks": [s.name for s in specs], "max_steps": "the task's own (registry)",
+                       "expert_version": EXPERT_VERSION}
     for spec in with_expert:
         record.results[spec.name] = measure(spec, args.episodes)
         r = record.results[spec.name]
