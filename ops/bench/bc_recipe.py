@@ -39,6 +39,9 @@ VARIANTS: dict[str, dict] = {
     "bc-5000+gauss6": {"steps": 5000, "target_sigma_bins": 6.0},
     # Long demos (LIBERO-Long: ~280 steps each) give 5000 steps only ~23 epochs of 50 demos, Lift ~180.
     "bc-20000+gauss2": {"steps": 20000, "target_sigma_bins": 2.0},
+    # DAgger on the current recipe, with enough steps per round for long demos.
+    "bc-5000+gauss2+dagger2": {"steps": 5000, "target_sigma_bins": 2.0,
+                               "dagger": {"rounds": 2, "steps_per_round": 3000}},
     # A wider, deeper trunk (``policy``: TinyVLAConfig overrides).
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
