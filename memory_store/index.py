@@ -35,6 +35,15 @@ def normalize(vectors: np.ndarray) -> np.ndarray:
     return vectors / np.sqrt(np.add.reduce(vectors * vectors, axis=1, keepdims=True))
 
 
+def search(index: faiss.Index, unit: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``index.search(unit, k)`` of one float32 query row of the index's dimension, through FAISS's
+    own C++ call: the Python wrapper's checks and conversions cost as much as a small index's scan."""
+    unit = np.ascontiguousarray(unit, dtype=np.float32)
+    cosines, ids = np.empty((1, k), dtype=np.float32), np.empty((1, k), dtype=np.int64)
+    index.search_c(1, faiss.swig_ptr(unit), k, faiss.swig_ptr(cosines), faiss.swig_ptr(ids))
+    return cosines, ids
+
+
 def empty_index(dim: int) -> faiss.IndexIDMap2:
     return faiss.IndexIDMap2(faiss.IndexFlatIP(dim))
 

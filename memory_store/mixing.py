@@ -7,12 +7,14 @@ feeding the file's running digest in file order) and then mixed while it is stil
 cache, so the weights files are read from memory once, and a model of many small tensors costs a
 few Python calls per megabyte rather than a few per tensor.
 
-With nothing to hash (every file known intact) over files its caller keeps mapped, the plan of a
-mixture (its runs, the inputs' block views, where each tensor lands) is taken from the caller's
-cache (``plans``), so a later read costs a few Python calls per block and one view per tensor.
+Over files its caller keeps mapped, the plan of a mixture (its runs, the inputs' block views,
+where each tensor lands) is kept in the caller's cache (``plans``) once those files passed their
+checks, so a later read (every file known intact: nothing hashed), the first one after a hashing
+read included, costs a few Python calls per block and one view per tensor.
 
 The output of one call is one buffer allocated by numpy (which asks the kernel for huge pages for
-it), laid out like the nearest entry's file; the returned tensors are views of it. Fresh memory
+it), laid out like the nearest entry's file; the returned tensors are views of it (or the buffer
+itself, where the output is one float32 or float64 tensor). Fresh memory
 must be faulted in and zeroed by the kernel: in 4 KiB pages (torch's allocator, or numpy below
 4 MiB per tensor) that alone cost more than the mixing, in 2 MiB pages a fraction of it.
 
@@ -63,7 +65,9 @@ class _Run:
     sources: list  # per reader: (mapped file, byte offset of the run in it) or a 1-D tensor (a copy)
     file_start: int  # byte offset of the run in the first reader's file (what is hashed)
     numels: list = None  # of the tensors ``names``
-    blocks: list = None  # (first element, end element, the inputs' 1-D views of those elements) per block
+    # (first element, end element, the inputs' views of those elements) per block: 1-D views, or in
+    # the tensor's shape where the output is that one tensor (_Plan.direct)
+    blocks: list = None
 
 
 @dataclass
@@ -72,6 +76,8 @@ class _Plan:
     runs: list
     total: int
     tensors: list  # per name of readers[0], in its order: (name, run index or None when empty, piece index, shape, dtype)
+    direct: tuple = None  # (numpy dtype, shape) of an output that is one float32 or float64 run (see _output)
+    copies: bool = False  # whether some input is a copy (of a misaligned tensor), not a view of its map
 
 
 def neighbour_weights(cosines: Sequence[float], tau: float) -> np.ndarray:
@@ -92,9 +98,9 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray, checks: list
     of ``readers[0]`` (``WeightsReader.same_layout``), because the blocks are visited in the order
     of ``readers[0]``'s file. When a position is returned the mixture must be thrown away.
 
-    ``plans``: a cache of the plans of mixtures with nothing to hash, by the readers' mapped files;
-    the caller keeps those files mapped and unchanged while their plans are in it, and empties it
-    before it closes one (a plan views the maps).
+    ``plans``: a cache of the plans of mixtures by the readers' mapped files, which gets the plan of
+    a call whose files all passed; the caller keeps those files mapped and unchanged while their
+    plans are in it, and empties it before it closes one (a plan views the maps).
     """
     first = readers[0]
     hashed = [j for j, check in enumerate(checks) if check is not None]
@@ -105,28 +111,29 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray, checks: list
     for weight in np.asarray(weights, dtype=np.float64).tolist():  # w_j / W_j, W_j summed in order as a cumsum does
         cumulative += weight
         ratios.append(weight / cumulative)
-    key = tuple((id(reader.own), id(reader.base)) for reader in readers) if plans is not None and not hashed else None
+    key = tuple([(id(reader.own), id(reader.base)) for reader in readers]) if plans is not None else None
     plan = plans.pop(key, None) if key is not None else None
+    if plan is not None and hashed and plan.copies:  # copies are taken afresh for the bytes hashed now
+        plan = None
     if plan is None:
-        if hashed:  # file order, so that each file's digest is fed front to back
-            names = sorted(first.names, key=lambda n: first.own.specs[n].start)
-        else:
-            names = list(first.names)
+        # A plain nearest file's order, in which each file's digest is fed front to back, whether
+        # anything is hashed or not: the plan of a first read then serves the later ones.
+        names = sorted(first.names, key=lambda n: first.own.specs[n].start) if first.base is None else list(first.names)
         with warnings.catch_warnings():  # the mapped buffers are read-only on purpose
             warnings.simplefilter("ignore", UserWarning)
             plan = _plan(readers, names)
-    if key is not None:
-        plans[key] = plan  # the most recently used last
-        while len(plans) > _PLANS:
-            plans.pop(next(iter(plans)))
     runs = plan.runs
-    out = torch.from_numpy(np.empty(plan.total, dtype=np.uint8))
-    steps = (step for run in runs for step in _steps(run, out, ratios))
-    mixed = _tensors(plan, out)  # before the pass, which leaves the caches cold for such small work
+    outs, mixed = _output(plan)  # before the pass, which leaves the caches cold for such small work
+    if not hashed:
+        if key is not None:
+            _keep(plans, key, plan)
+        _run_known(plan, outs, ratios)
+        return mixed, []
+    steps = (step for run, o in zip(runs, outs) for step in _steps(run, o, ratios))
     views = {j: readers[j].own.view for j in hashed}
-    overlap = hashed and MIXING_THREAD_FROM is not None and plan.total >= MIXING_THREAD_FROM and _CPUS >= 2
+    overlap = MIXING_THREAD_FROM is not None and plan.total >= MIXING_THREAD_FROM and _CPUS >= 2
     (_run_overlapped if overlap else _run_serial)(steps, hashers, views)
-    hashed_to = runs[-1].file_start + runs[-1].numel * _itemsize(runs[-1].dtype) if hashed and runs else first.own.data_start
+    hashed_to = runs[-1].file_start + runs[-1].numel * _itemsize(runs[-1].dtype) if runs else first.own.data_start
     for j in hashed:  # bytes after the last run (none in a valid file: parsing refuses gaps)
         hashers[j].update(readers[j].own.view[hashed_to:])
     digests = {j: hashers[j].hexdigest() for j in hashed}
@@ -134,20 +141,43 @@ def mix_verified(readers: list[WeightsReader], weights: np.ndarray, checks: list
     for j in hashed:
         if j not in failed:
             readers[j].own.verified(checks[j])
+    # Kept over files that passed, unless it holds copies (of misaligned tensors): those were taken
+    # before the bytes were hashed, so only this call's check vouches for them.
+    if key is not None and not failed and not plan.copies:
+        _keep(plans, key, plan)
     return mixed, failed
 
 
+def _keep(plans: dict, key: tuple, plan: _Plan) -> None:
+    plans[key] = plan  # the most recently used last
+    while len(plans) > _PLANS:
+        plans.pop(next(iter(plans)))
+
+
 _PLANS = 8  # plans a cache keeps
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}  # those the lerp chain mixes as they are
 
 
-def _tensors(plan: _Plan, out: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The mixed tensors of ``plan``, as views of its output ``out``, in the order of readers[0]."""
-    pieces = [(out.view(run.dtype),) if len(plan.runs) == 1 and len(run.numels) == 1 and run.numel * _itemsize(run.dtype) == plan.total
-              else out[run.out_start : run.out_start + run.numel * _itemsize(run.dtype)].view(run.dtype).split_with_sizes(run.numels)
-              for run in plan.runs]
-    return {name: torch.empty(shape, dtype=dtype) if run is None
-            else (pieces[run][piece] if len(shape) == 1 else pieces[run][piece].view(shape))
-            for name, run, piece, shape, dtype in plan.tensors}
+def _output(plan: _Plan) -> tuple[list[torch.Tensor], dict[str, torch.Tensor]]:
+    """(each run's view of a new output buffer, the mixed tensors of ``plan`` as views of it in the
+    order of readers[0]): the mixture writes through the first, the caller gets the second. The
+    buffer of a single float32 or float64 run is allocated in its dtype, and that of a single tensor
+    in its shape too (``_plan`` views its inputs so): each view not made is a torch call saved."""
+    if plan.direct is not None:
+        out = torch.from_numpy(np.empty(plan.direct[1], dtype=plan.direct[0]))
+        if len(plan.tensors) == 1 and plan.tensors[0][3] == plan.direct[1]:
+            return [out], {plan.tensors[0][0]: out}
+        outs = [out]
+    else:
+        out = torch.from_numpy(np.empty(plan.total, dtype=np.uint8))
+        outs = [out.view(run.dtype) if run.numel * _itemsize(run.dtype) == plan.total
+                else out[run.out_start : run.out_start + run.numel * _itemsize(run.dtype)].view(run.dtype)
+                for run in plan.runs]
+    pieces = [(o,) if len(run.numels) == 1 else o.split_with_sizes(run.numels) for run, o in zip(plan.runs, outs)]
+    return outs, {name: torch.empty(shape, dtype=dtype) if run is None
+                  else (pieces[run][piece] if len(shape) == 1 else pieces[run][piece].view(*shape) if shape
+                        else pieces[run][piece].view(()))  # unpacked: torch parses a tuple argument slower
+                  for name, run, piece, shape, dtype in plan.tensors}
 
 
 def _plan(readers: list[WeightsReader], names: list[str]) -> _Plan:
@@ -180,6 +210,9 @@ def _plan(readers: list[WeightsReader], names: list[str]) -> _Plan:
         placed[name] = (name, len(runs) - 1, len(runs[-1].names) - 1, spec0.shape, dtype)
         position += numel * itemsize
         previous_ends = [(mapped, spec.end) for mapped, spec in located] if aligned else None
+    plan = _Plan(runs, position, [placed[name] for name in readers[0].names],
+                 copies=any(isinstance(source, torch.Tensor) for run in runs for source in run.sources))
+    direct = len(runs) == 1 and runs[0].dtype in _NUMPY_DTYPES
     for run in runs:
         flats = [_source(source, run.dtype, run.numel) for source in run.sources]
         block = max(1, BLOCK_BYTES // _itemsize(run.dtype))
@@ -188,7 +221,13 @@ def _plan(readers: list[WeightsReader], names: list[str]) -> _Plan:
         else:
             run.blocks = [(start, min(run.numel, start + block), [flat[start : start + block] for flat in flats])
                           for start in range(0, run.numel, block)]
-    return _Plan(runs, position, [placed[name] for name in readers[0].names])
+    if direct:
+        shape = (runs[0].numel,)
+        if len(plan.tensors) == 1 and len(runs[0].blocks) == 1:  # the output is this one tensor: mixed in its shape
+            shape = plan.tensors[0][3]
+            runs[0].blocks = [(0, runs[0].numel, [flat.view(shape) for flat in runs[0].blocks[0][2]])]
+        plan.direct = (_NUMPY_DTYPES[runs[0].dtype], shape)
+    return plan
 
 
 def _source(source, dtype: torch.dtype, numel: int) -> torch.Tensor:
@@ -199,18 +238,13 @@ def _source(source, dtype: torch.dtype, numel: int) -> torch.Tensor:
     return torch.frombuffer(mapped._map, dtype=dtype, count=numel, offset=offset)
 
 
-def _steps(run: _Run, out_bytes: torch.Tensor, ratios: list[float]):
-    """Per block of ``run``: (its byte range in the first file, a function mixing it into the output).
+def _mixer(run: _Run, ratios: list[float]):
+    """The function mixing one block of ``run``'s inputs into its part ``o`` of the output.
     ``ratios[j]`` is w_j / W_j of the lerp chain."""
-    dtype, numel = run.dtype, run.numel
-    itemsize = _itemsize(dtype)
-    out = out_bytes[run.out_start : run.out_start + numel * itemsize].view(dtype)
+    dtype = run.dtype
     floating = dtype.is_floating_point
     native = dtype in (torch.float32, torch.float64)
-    inputs = len(run.sources)
-    block = run.blocks[0][1]
-    scratch = torch.empty(block, dtype=torch.float32) if floating and not native and inputs > 1 else None
-    whole = len(run.blocks) == 1
+    scratch = torch.empty(run.blocks[0][1], dtype=torch.float32) if floating and not native and len(run.sources) > 1 else None
 
     def mix(o: torch.Tensor, blocks: list[torch.Tensor]) -> None:
         if not floating or len(blocks) == 1:
@@ -226,10 +260,31 @@ def _steps(run: _Run, out_bytes: torch.Tensor, ratios: list[float]):
                 acc.lerp_(blocks[j].float(), ratios[j])
             o.copy_(acc)
 
+    return mix
+
+
+def _steps(run: _Run, out: torch.Tensor, ratios: list[float]):
+    """Per block of ``run``: its byte range in the first file and a function mixing it into ``out``,
+    the run's view of the output."""
+    itemsize = _itemsize(run.dtype)
+    mix = _mixer(run, ratios)
+    whole = len(run.blocks) == 1
     file_start = run.file_start
     for start, stop, blocks in run.blocks:
         o = out if whole else out[start:stop]
         yield file_start + start * itemsize, file_start + stop * itemsize, partial(mix, o, blocks)
+
+
+def _run_known(plan: _Plan, outs: list[torch.Tensor], ratios: list[float]) -> None:
+    """The mixture with nothing to hash: each block straight into ``outs`` (the runs' views of the
+    output), without the hashing pass's generators and per-block closures."""
+    for run, out in zip(plan.runs, outs):
+        mix = _mixer(run, ratios)
+        if len(run.blocks) == 1:
+            mix(out, run.blocks[0][2])
+        else:
+            for start, stop, blocks in run.blocks:
+                mix(out[start:stop], blocks)
 
 
 def _run_serial(steps, hashers: dict, views: dict) -> None:

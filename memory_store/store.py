@@ -61,7 +61,7 @@ from memory_store.errors import (
 )
 from memory_store.fileio import is_abandoned_tmp
 from memory_store.index import (COARSE_FROM, CoarseIndex, IndexFile, IndexFileError, empty_index, index_ids,
-                                index_vectors, normalize)
+                                index_vectors, normalize, search)
 from memory_store.adapters import lora_pairs, mix_adapters_exact
 from memory_store.mixing import mix_verified, neighbour_weights
 from memory_store.prune import coverage_order
@@ -271,6 +271,7 @@ class MemoryStore:
         self._index_generation: int | None = None
         self._index_encoder: str | None = None
         self._coarse: tuple[int, CoarseIndex] | None = None  # (generation, compressed first pass) of large indexes
+        self._index_size: tuple = (None, None, 0, 0)  # (index, generation, its dimension, its vector count)
         self._rows: dict[int, dict | None] = {}  # fields of the rows found by searches, valid for _rows_generation
         self._rows_generation: int | None = None
         # Weights files warm_start keeps mapped between calls, by sha256, least recently used first:
@@ -661,15 +662,19 @@ class MemoryStore:
                     return [], 0
                 continue
             index, generation = self._index, self._index_generation
-            if unit.shape[1] != index.d:
-                raise InvalidInputError(f"the query has {unit.shape[1]} dimensions but this store holds {index.d}-dimensional embeddings")
+            if self._index_size[0] is not index or self._index_size[1] != generation:
+                # Each FAISS property is a wrapped C++ call: asked once per index and generation
+                # (a catch-up, which changes an index in place, forgets them first).
+                self._index_size = (index, generation, index.d, index.ntotal)
+            _, _, dim, total = self._index_size
+            if unit.shape[1] != dim:
+                raise InvalidInputError(f"the query has {unit.shape[1]} dimensions but this store holds {dim}-dimensional embeddings")
             if encoder is not None and encoder != self._index_encoder:
                 raise InvalidInputError(f"the query comes from encoder {encoder!r} but this store holds {self._index_encoder!r} embeddings")
-            total = index.ntotal
             found: list[tuple[int, float]] = []
             if total:
-                certified = coarse.search(unit, min(k, total)) if (coarse := self._coarse_index(index, generation)) else None
-                cosines, ids = certified if certified is not None else index.search(unit, min(k, total))
+                certified = coarse.search(unit, min(k, total)) if (coarse := self._coarse_index(index, generation, total)) else None
+                cosines, ids = certified if certified is not None else search(index, unit, min(k, total))
                 found = [(i, c) for i, c in zip(ids[0].tolist(), cosines[0].tolist()) if i >= 0]
             if self._rows_generation != generation:
                 self._rows, self._rows_generation = {}, generation
@@ -1022,6 +1027,7 @@ class MemoryStore:
                     on_disk = None
                 elif disk_generation == state.generation:
                     self._index, self._index_generation = on_disk, disk_generation
+                    self._index_size = (None, None, 0, 0)  # not to keep the index it replaces alive
                     return
         start = self._index if self._index is not None else on_disk
         self._catch_up(start if start is not None else empty_index(dim), dim, save)
@@ -1045,12 +1051,12 @@ class MemoryStore:
             self._catch_up(empty_index(dim), dim, save=True, strict=True)
         return self._index.ntotal
 
-    def _coarse_index(self, index, generation: int) -> CoarseIndex | None:
-        """The compressed first pass over ``index`` (built once per generation), or None for an
-        index small enough to scan exactly at the same cost."""
-        if index.ntotal < COARSE_FROM:
+    def _coarse_index(self, index, generation: int, total: int) -> CoarseIndex | None:
+        """The compressed first pass over ``index`` of ``total`` vectors (built once per generation),
+        or None for an index small enough to scan exactly at the same cost."""
+        if total < COARSE_FROM:
             return None
-        if self._coarse is None or self._coarse[0] != generation or self._coarse[1].ntotal != index.ntotal:
+        if self._coarse is None or self._coarse[0] != generation or self._coarse[1].ntotal != total:
             self._coarse = (generation, CoarseIndex(index))
         return self._coarse[1]
 
@@ -1066,6 +1072,7 @@ class MemoryStore:
             return generation, ids
 
         generation, wanted = self._db.read(read)
+        self._index_size = (None, None, 0, 0)  # ``index`` may be the searched one: its size changes below
         present = index_ids(index)
         extra = np.setdiff1d(present, wanted)
         if extra.size:

@@ -80,6 +80,53 @@ def test_later_reads_serve_the_reference_mixture_bit_for_bit_in_fresh_tensors(sq
     assert not store._kept and not store._plans
 
 
+@pytest.mark.parametrize("make", [make_state_dict, many_tensors], ids=["every dtype", "many tensors"])
+def test_the_plan_of_a_hashing_read_serves_the_later_reads(sqlite_location, stamped, monkeypatch, make):
+    store, ids, policies, query = stored(sqlite_location, make)
+    fp = fingerprint(policies[0])
+    built, real = [], mixing._plan
+    monkeypatch.setattr(mixing, "_plan", lambda readers, names: built.append(names) or real(readers, names))
+    for _ in range(3):  # the first read hashes every file, the later ones nothing
+        ws = store.warm_start(query, k=3, fingerprint=fp)
+        assert_reference(ws, policies, ids)
+    assert len(built) == 1 and len(store._plans) == 1
+    store.close()
+
+
+def one_tensor(shape: tuple, dtype: torch.dtype = torch.float32):
+    def make(seed: int) -> dict[str, torch.Tensor]:
+        return {"weight": torch.randn(shape, generator=torch.Generator().manual_seed(seed), dtype=torch.float64).to(dtype)}
+    return make
+
+
+def one_float_run(seed: int) -> dict[str, torch.Tensor]:
+    """float32 tensors only: back to back in the file, one run."""
+    g = torch.Generator().manual_seed(seed)
+    return {**{f"layer{i}.weight": torch.randn(6, 4, generator=g) for i in range(5)}, "layer.bias": torch.randn(6, generator=g)}
+
+
+@pytest.mark.parametrize("block_bytes", [256, mixing.BLOCK_BYTES], ids=["tiny blocks", "default blocks"])
+@pytest.mark.parametrize("make", [one_tensor((20, 30)), one_tensor((600,)), one_tensor(()), one_tensor((5, 7, 3), torch.float64),
+                                  one_float_run], ids=["2-d", "1-d", "0-d", "3-d float64", "one float32 run"])
+def test_an_output_of_one_run_or_one_tensor_is_the_reference_mixture_in_fresh_tensors(sqlite_location, stamped, monkeypatch,
+                                                                                      block_bytes, make):
+    monkeypatch.setattr(mixing, "BLOCK_BYTES", block_bytes)  # tiny: the one tensor spans several blocks
+    store, ids, policies, query = stored(sqlite_location, make)
+    fp = fingerprint(policies[0])
+    served = []
+    for _ in range(3):  # the first read hashes; the later ones reuse the kept maps and their plan
+        ws = store.warm_start(query, k=3, fingerprint=fp)
+        assert [i for i, _ in ws.neighbors] == ids
+        assert_reference(ws, policies, ids)
+        assert all(tensor.is_contiguous() for tensor in ws.state_dict.values())
+        served.append(ws.state_dict)
+    for tensor in served[1].values():  # every call returns tensors of its own
+        tensor.zero_()
+    for name in served[2]:
+        assert torch.equal(served[2][name], served[0][name]), name
+    store.close()
+
+
 def test_fewer_kept_maps_than_neighbours_still_serve_the_reference(sqlite_location, stamped, monkeypatch):
     monkeypatch.setattr(store_module, "KEEP_MAPPED", 2)  # each call drops maps it is still reading
     store, ids, policies, query = stored(sqlite_location, make_state_dict, count=4)
