@@ -318,3 +318,200 @@ def test_joint_address_lookups_are_memoized_per_built_model():
             model.get_joint_qpos_addr("no_such_joint")
     finally:
         env.close()
+
+
+def _random_rotation(rng) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return np.ascontiguousarray(q if np.linalg.det(q) > 0 else -q)
+
+
+def _random_goal_actions(rng, n: int) -> np.ndarray:
+    """Beyond the input limits, at them, inside, tiny, and with all or some rotation zeros."""
+    actions = rng.uniform(-1.6, 1.6, (n, 6)) * rng.choice([1.0, 1e-3, 1e-9], (n, 1))
+    actions[0::5, 3:] = 0.0
+    actions[1::5, 3 + rng.integers(3)] = 0.0
+    actions[2::5] = rng.choice([-1.0, 1.0], (len(actions[2::5]), 6))
+    actions[3::7, 4] = -0.0
+    return actions
+
+
+def _robosuite_goal(controller, action, ee_pos, ee_ori, previous_ori):
+    controller.ee_pos, controller.ee_ori_mat = ee_pos.copy(), ee_ori.copy()
+    controller.goal_ori = previous_ori.copy()
+    controller.new_update = False
+    controller.set_goal(action)
+    return np.array(controller.goal_pos), np.array(controller.goal_ori)
+
+
+def test_compiled_goal_equals_robosuites_set_goal():
+    """For random actions (clipped at the input limits, zero rotations keeping the previous goal)
+    and random poses, with robosuite's default scaling and an asymmetric one, the compiled goal
+    is robosuite's set_goal output to 1e-12."""
+    env = make_env("robosuite/lift", NATIVE)
+    try:
+        env.reset(init_state_index=1)
+        nat, c = env._native, env.raw.robots[0].controller
+        assert nat.goal_fallback is None
+        rng = np.random.default_rng(5)
+        scalings = [None, dict(input_max=np.array([1.0, 0.5, 2.0, 1.0, 0.8, 1.5]),
+                               input_min=np.array([-1.0, -0.7, -1.0, -0.2, -0.8, -1.0]),
+                               output_max=np.array([0.05, 0.02, 0.08, 0.5, 0.3, 0.7]),
+                               output_min=np.array([-0.03, -0.05, -0.02, -0.4, -0.3, -0.2]))]
+        for scaling in scalings:
+            if scaling is not None:
+                for name, value in scaling.items():
+                    setattr(c, name, value)
+                c.action_scale = None  # scale_action recomputes it on its next call, bind() does now
+                nat.bind()
+            for k, action in enumerate(_random_goal_actions(rng, 400)):
+                ee_pos, ee_ori, previous = rng.uniform(-1, 1.5, 3), _random_rotation(rng), _random_rotation(rng)
+                got_pos, got_ori = nat.goal(action, ee_pos, ee_ori, previous)
+                want_pos, want_ori = _robosuite_goal(c, action, ee_pos, ee_ori, previous)
+                np.testing.assert_allclose(got_pos, want_pos, rtol=0, atol=1e-12)
+                np.testing.assert_allclose(got_ori, want_ori, rtol=0, atol=1e-12)
+                clipped = np.clip(action, c.input_min, c.input_max)
+                scaled = (clipped - c.action_input_transform) * c.action_scale + c.action_output_transform
+                if not np.any(scaled[3:] != 0):
+                    assert got_ori.tobytes() == previous.tobytes()
+            # The clip is robosuite's: beyond the limits gives the limit's goal.
+            ee_pos, ee_ori, previous = np.zeros(3), np.eye(3), np.eye(3)
+            over = nat.goal(3 * c.input_max, ee_pos, ee_ori, previous)
+            at = nat.goal(c.input_max, ee_pos, ee_ori, previous)
+            assert all(a.tobytes() == b.tobytes() for a, b in zip(over, at))
+            np.testing.assert_allclose(at[0], c.output_max[:3], rtol=0, atol=1e-15)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task", ["robosuite/lift", "libero_object/0"])
+def test_a_native_step_makes_no_call_into_robosuites_controller(task, monkeypatch):
+    """The compiled goal replaces set_goal: a step calls none of robosuite's controller code, and
+    leaves goal_pos and goal_ori where set_goal would have from the step's starting pose."""
+    from robosuite.controllers import osc
+    from robosuite.controllers.base_controller import Controller
+
+    env = make_env(task, NATIVE)
+    try:
+        env.reset(init_state_index=0)
+        nat, c = env._native, env.raw.robots[0].controller
+        assert nat.goal_fallback is None
+        calls = []
+        for owner, names in ((osc.OperationalSpaceController, ("set_goal", "run_controller", "reset_goal")),
+                             (Controller, ("scale_action", "update")),
+                             (osc, ("set_goal_position", "set_goal_orientation", "orientation_error",
+                                    "opspace_matrices", "nullspace_torques"))):
+            for name in names:
+                original = getattr(owner, name)
+                monkeypatch.setattr(owner, name, lambda *a, _f=original, _n=name, **k: (calls.append(_n), _f(*a, **k))[1])
+        rng = np.random.default_rng(2)
+        site = env.raw.robots[0].eef_site_id
+        for action in np.concatenate([_random_goal_actions(rng, 40).clip(-1, 1), rng.uniform(-1, 1, (40, 1))], axis=1):
+            data = env.raw.sim.data
+            ee_pos, ee_ori = np.array(data.site_xpos[site]), np.array(data.site_xmat[site]).reshape(3, 3)
+            previous = np.array(c.goal_ori)
+            want_pos, want_ori = _robosuite_goal(c, action[:6], ee_pos, ee_ori, previous)
+            c.goal_ori = previous
+            calls.clear()
+            env.step(action)
+            assert calls == []
+            np.testing.assert_allclose(c.goal_pos, want_pos, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(c.goal_ori, want_ori, rtol=0, atol=1e-12)
+            assert c.goal_ori is not nat._goal_ori and c.goal_pos is not nat._goal_pos
+    finally:
+        env.close()
+
+
+def _limited(env, position: bool, orientation: bool) -> None:
+    """Position limits 2 cm around the gripper's start, and/or a yaw sector of +-0.1 rad around it."""
+    c = env.raw.robots[0].controller
+    if position:
+        c.position_limits = np.stack([c.ee_pos - 0.02, c.ee_pos + 0.02])
+    if orientation:
+        import robosuite.utils.transform_utils as T
+
+        euler = T.mat2euler(c.ee_ori_mat.astype(np.float32))  # float64 input raises under numpy 2
+        c.orientation_limits = np.array([[-np.pi, -np.pi, euler[2] - 0.1], [np.pi, np.pi, euler[2] + 0.1]])
+
+
+@pytest.mark.parametrize("position, orientation", [(True, False), (False, True)])
+def test_limits_fall_back_to_robosuites_set_goal(position, orientation):
+    """With position or orientation limits the goal is robosuite's (clipped) set_goal, on both
+    paths alike; limits set after bind() are honoured from the next step on. (robosuite 1.4's
+    orientation clipping calls mat2euler, which raises under numpy 2: then both paths raise.)"""
+    from robosuite.controllers.osc import OperationalSpaceController
+
+    rng = np.random.default_rng(4)
+    actions = np.concatenate([rng.uniform(-1, 1, (60, 6)), np.ones((60, 1))], axis=1)
+    outcomes = {}
+    for name, config in (("reference", REFERENCE), ("native", NATIVE)):
+        env = make_env("robosuite/lift", config)
+        try:
+            env.reset(init_state_index=0)
+            _limited(env, position, orientation)
+            c = env.raw.robots[0].controller
+            calls = []
+            c.set_goal = lambda action, _f=OperationalSpaceController.set_goal.__get__(c): (calls.append(1), _f(action))[1]
+            goals, positions = [], []
+            try:
+                for action in actions:
+                    env.step(action)
+                    goals.append(np.array(c.goal_pos))
+                    positions.append(_positions(env))
+                outcomes[name] = (np.array(positions), np.array(goals))
+            except ValueError as exc:
+                outcomes[name] = str(exc)
+            assert len(calls) == len(positions) + isinstance(outcomes[name], str)  # set_goal ran every step
+            if name == "native":
+                del c.set_goal
+                env._native.bind()
+                assert env._native.goal_fallback == "position or orientation limits"
+        finally:
+            env.close()
+    if isinstance(outcomes["reference"], str):
+        assert outcomes["native"] == outcomes["reference"]
+        return
+    (native_pos, native_goals), (ref_pos, ref_goals) = outcomes["native"], outcomes["reference"]
+    np.testing.assert_allclose(native_pos, ref_pos, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(native_goals, ref_goals, rtol=0, atol=1e-6)
+    if position:  # the limits bind: goals sit on the box's faces
+        limits = c.position_limits
+        assert np.all((native_goals >= limits[0]) & (native_goals <= limits[1]))
+        assert np.mean(np.isclose(native_goals, limits[0], rtol=0, atol=1e-12)
+                       | np.isclose(native_goals, limits[1], rtol=0, atol=1e-12)) > 0.3
+
+
+def test_absolute_inputs_and_overrides_fall_back_to_robosuites_set_goal():
+    """Absolute (non-delta) pose inputs and an overridden set_goal run robosuite's set_goal."""
+    import robosuite.utils.transform_utils as T
+    from robosuite.controllers.osc import OperationalSpaceController
+
+    env = make_env("robosuite/lift", NATIVE)
+    try:
+        env.reset(init_state_index=0)
+        nat, c = env._native, env.raw.robots[0].controller
+        c.use_delta = False
+        nat.bind()
+        assert nat.goal_fallback == "absolute (non-delta) inputs"
+        site = env.raw.robots[0].eef_site_id
+        start = np.array(env.raw.sim.data.site_xpos[site])
+        for k in range(10):
+            action = np.concatenate([start + [0.01 * k, 0, -0.005 * k], [0.1, -0.2, 0.05], [1.0]])
+            env.step(action)
+            action = np.clip(action, -1, 1)  # as SimEnv.step clips it
+            assert c.goal_pos.tobytes() == action[:3].tobytes()
+            np.testing.assert_array_equal(c.goal_ori, T.quat2mat(T.axisangle2quat(action[3:6])))
+        assert np.linalg.norm(env.raw.sim.data.site_xpos[site] - start) > 0.02  # it moves toward the goal
+
+        c.use_delta = True
+        calls = []
+        c.set_goal = lambda action, _f=OperationalSpaceController.set_goal.__get__(c): (calls.append(1), _f(action))[1]
+        nat.bind()
+        assert nat.goal_fallback == "an overridden set_goal, scale_action or update"
+        env.step(np.array([0.1, 0, 0, 0, 0, 0.1, -1.0]))
+        assert calls == [1]
+        del c.set_goal
+        nat.bind()
+        assert nat.goal_fallback is None
+    finally:
+        env.close()

@@ -5,12 +5,14 @@
  * mj_forward calls per substep; here each substep is mj_step1 (position and velocity stages, the
  * state robosuite's controller reads after its forward), the controller, then mj_step2 (actuation,
  * constraints, Euler integration). The equations follow robosuite 1.4.0's osc.py, control_utils.py
- * (opspace_matrices, nullspace_torques, orientation_error) and the Panda gripper's speed ramp.
+ * (opspace_matrices, nullspace_torques, orientation_error) and the Panda gripper's speed ramp; the
+ * goal, once per control step, follows its set_goal (scale_action, set_goal_position/orientation).
  *
  * No global state: everything a call needs comes in through its arguments, so distinct
  * (model, data) pairs may be stepped from distinct threads; one mjData must never be stepped by
  * two threads at once.
  */
+#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -18,7 +20,7 @@
 
 #define AVLA_MAX_ARM 7
 #define AVLA_MAX_GRIP 2
-#define AVLA_ABI 2
+#define AVLA_ABI 3
 
 typedef struct {
   int n_arm;                          /* arm joints driven by torque actuators */
@@ -35,6 +37,9 @@ typedef struct {
   double grip_bias[AVLA_MAX_GRIP], grip_weight[AVLA_MAX_GRIP];
   double grip_speed;                  /* ramp per substep (Panda: 0.01) */
   double grip_direction[AVLA_MAX_GRIP];  /* Panda: (-1, +1) */
+  /* robosuite's scale_action: clip to [input_min, input_max], then
+   * (a - input_transform) * action_scale + output_transform */
+  double input_min[6], input_max[6], action_scale[6], input_transform[6], output_transform[6];
 } avla_osc_params;
 
 int avla_abi_version(void) { return AVLA_ABI; }
@@ -244,6 +249,69 @@ static int osc_control(const mjModel* m, mjData* d, const avla_osc_params* p, co
   return 1;
 }
 
+/* robosuite's set_goal_orientation without limits: quat2mat(axisangle2quat(delta)) @ current
+ * (row-major 3x3). robosuite runs quat2mat numba-compiled on a float32 copy of the quaternion;
+ * the float32 steps below are its, bit for bit (the squared norm summed in double, as BLAS sdot
+ * does), and NativeOSC checks them against robosuite's own before it uses them. */
+void avla_goal_orientation(const double* delta, const double* current, double* goal) {
+  double angle = sqrt(delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2]);
+  double qd[4] = {1.0, 0.0, 0.0, 0.0};  /* (w, x, y, z), quat2mat's order */
+  if (angle != 0.0) {                   /* math.isclose(angle, 0.0) is angle == 0 */
+    double s = sin(angle / 2.0);
+    qd[0] = cos(angle / 2.0);
+    for (int i = 0; i < 3; i++) qd[1 + i] = delta[i] / angle * s;
+  }
+  float q[4];
+  double norm2 = 0.0;
+  for (int i = 0; i < 4; i++) {
+    q[i] = (float)qd[i];
+    float sq = q[i] * q[i];
+    norm2 += (double)sq;
+  }
+  float n = (float)norm2;
+  double r[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  if (!((double)n < 4.0 * DBL_EPSILON)) {  /* quat2mat: identity where n < EPS (not for NaN) */
+    double scale = sqrt(2.0 / (double)n);
+    for (int i = 0; i < 4; i++) q[i] = (float)((double)q[i] * scale);
+    float q2[4][4];
+    for (int i = 0; i < 4; i++)
+      for (int j = 0; j < 4; j++) q2[i][j] = q[i] * q[j];
+    /* float64 1.0 minus float32 terms is float64; float32 sums stay float32 */
+    float e[6] = {q2[1][2] - q2[3][0], q2[1][3] + q2[2][0], q2[1][2] + q2[3][0],
+                  q2[2][3] - q2[1][0], q2[1][3] - q2[2][0], q2[2][3] + q2[1][0]};
+    r[0] = 1.0 - (double)q2[2][2] - (double)q2[3][3];
+    r[1] = e[0];
+    r[2] = e[1];
+    r[3] = e[2];
+    r[4] = 1.0 - (double)q2[1][1] - (double)q2[3][3];
+    r[5] = e[3];
+    r[6] = e[4];
+    r[7] = e[5];
+    r[8] = 1.0 - (double)q2[1][1] - (double)q2[2][2];
+  }
+  for (int i = 0; i < 3; i++)
+    for (int j = 0; j < 3; j++)
+      goal[i * 3 + j] = r[i * 3] * current[j] + r[i * 3 + 1] * current[3 + j] + r[i * 3 + 2] * current[6 + j];
+}
+
+/* robosuite's OSC set_goal for fixed-impedance delta pose control without position or
+ * orientation limits: goal_pos = ee_pos + scaled delta; goal_ori is rewritten (and 1 returned)
+ * unless the scaled rotation is all zeros, where robosuite keeps the previous goal. */
+int avla_osc_goal(const avla_osc_params* p, const double* action, const double* ee_pos, const double* ee_mat,
+                  double* goal_pos, double* goal_ori) {
+  double delta[6];
+  for (int i = 0; i < 6; i++) {
+    double a = action[i];  /* np.clip: NaN stays NaN */
+    if (a < p->input_min[i]) a = p->input_min[i];
+    if (a > p->input_max[i]) a = p->input_max[i];
+    delta[i] = (a - p->input_transform[i]) * p->action_scale[i] + p->output_transform[i];
+  }
+  for (int i = 0; i < 3; i++) goal_pos[i] = ee_pos[i] + delta[i];
+  if (delta[3] == 0.0 && delta[4] == 0.0 && delta[5] == 0.0) return 0;  /* math.isclose(x, 0.0) */
+  avla_goal_orientation(delta + 3, ee_mat, goal_ori);
+  return 1;
+}
+
 /* The controller alone on a forwarded mjData (tests compare it with robosuite's torques). */
 int avla_osc_control(const mjModel* m, mjData* d, const avla_osc_params* p, const double* goal_pos,
                      const double* goal_ori, double grip_command, double* grip_state) {
@@ -312,10 +380,17 @@ static void step1_reusing_position(const mjModel* m, mjData* d) {
  * instead of computing it again (same values: the same functions on the same inputs), and
  * reuse[1] counts it. The caller clears reuse[0] whenever it may have changed the model or the
  * state behind this call.
+ * With action (7 values) the goal is first computed from it at the current (forwarded) pose, as
+ * avla_osc_goal, into goal_pos and goal_ori (which holds the previous goal orientation) and the
+ * gripper command is action[6]; without (NULL), goal_pos, goal_ori and grip_command are used as given.
  * Returns the number of substeps whose controller failed (a singular matrix; 0 when all is well). */
-int avla_osc_step(const mjModel* m, mjData* d, const avla_osc_params* p, const double* goal_pos,
-                  const double* goal_ori, double grip_command, double* grip_state, int nstep,
+int avla_osc_step(const mjModel* m, mjData* d, const avla_osc_params* p, const double* action,
+                  double* goal_pos, double* goal_ori, double grip_command, double* grip_state, int nstep,
                   double* snapshot, int* reuse) {
+  if (action) {
+    avla_osc_goal(p, action, d->site_xpos + 3 * p->site, d->site_xmat + 9 * p->site, goal_pos, goal_ori);
+    grip_command = action[6];
+  }
   double grip_sign = (grip_command > 0) - (grip_command < 0);
   int failed = 0;
   int fresh = reuse[0] && reuse_supported(m, d) && matches_snapshot(m, d, snapshot);
