@@ -12,7 +12,8 @@ Embedded stand-in throughout: TinyVLA on low-dim observations, not OpenVLA-OFT.
 Variants (``VARIANTS``): training steps and learning rate, receding-horizon execution
 (``n_action_steps`` of the 8-step chunk run before the policy is asked again), and DAgger rounds
 (``agentic_vla.policy.dagger``: the expert labels the policy's own states), and DART noise in
-the demos (``agentic_vla.experts.perturb``: noisy execution, the expert's clean action recorded).
+the demos (``agentic_vla.experts.perturb``: noisy execution, the expert's clean action recorded),
+Gaussian bin targets, and TinyVLA config overrides (``policy``: a wider or deeper trunk).
 """
 
 from __future__ import annotations
