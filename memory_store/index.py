@@ -35,12 +35,13 @@ def normalize(vectors: np.ndarray) -> np.ndarray:
     return vectors / np.sqrt(np.add.reduce(vectors * vectors, axis=1, keepdims=True))
 
 
-def search(index: faiss.Index, unit: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """``index.search(unit, k)`` of one float32 query row of the index's dimension, through FAISS's
-    own C++ call: the Python wrapper's checks and conversions cost as much as a small index's scan."""
-    unit = np.ascontiguousarray(unit, dtype=np.float32)
-    cosines, ids = np.empty((1, k), dtype=np.float32), np.empty((1, k), dtype=np.int64)
-    index.search_c(1, faiss.swig_ptr(unit), k, faiss.swig_ptr(cosines), faiss.swig_ptr(ids))
+def search(index: faiss.Index, units: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``index.search(units, k)`` of query rows of the index's dimension, through FAISS's own C++
+    call: the Python wrapper's checks and conversions cost as much as a small index's scan."""
+    units = np.ascontiguousarray(units, dtype=np.float32)
+    n = units.shape[0]
+    cosines, ids = np.empty((n, k), dtype=np.float32), np.empty((n, k), dtype=np.int64)
+    index.search_c(n, faiss.swig_ptr(units), k, faiss.swig_ptr(cosines), faiss.swig_ptr(ids))
     return cosines, ids
 
 

@@ -86,7 +86,7 @@ def neighbour_weights(cosines: Sequence[float], tau: float) -> np.ndarray:
     logits = [float(c) / float(tau) for c in cosines]  # the float64 operations numpy would do, without its calls
     top = max(logits)
     weights = np.exp(np.array([logit - top for logit in logits], dtype=np.float64))
-    return weights / weights.sum()
+    return weights / np.add.reduce(weights)  # what weights.sum() computes, without its Python wrapper
 
 
 def mix_verified(readers: list[WeightsReader], weights: np.ndarray, checks: list[str | None],

@@ -133,9 +133,11 @@ def _query_unit(embedding: object) -> np.ndarray:
     caches a search leaves); anything else takes them."""
     if type(embedding) is np.ndarray and embedding.dtype == np.float32 and embedding.ndim == 1 and embedding.size:
         row = embedding[None]
-        square = np.add.reduce(row * row, axis=1, keepdims=True)  # normalize's own steps, checked on the way
-        if 1e-30 < float(square[0, 0]) < 1e30:
-            return row / np.sqrt(square)
+        square = float(np.add.reduce(row * row, axis=1)[0])  # normalize's own steps, checked on the way
+        if 1e-30 < square < 1e30:
+            # float32's correctly rounded root is float64's rounded to float32 (53 >= 2 * 24 + 2 bits):
+            # numpy's sqrt on the 1-element array, without its call.
+            return row / np.float32(math.sqrt(square))
     query = _validate_embedding(embedding, check_norm=False)
     with np.errstate(all="ignore"):
         unit = normalize(query[None])

@@ -18,7 +18,7 @@ import xxhash
 from memory_store import InvalidInputError, MemoryStore, fingerprint
 from memory_store import blobs, mixing
 from memory_store.blobs import _parse
-from memory_store.index import normalize
+from memory_store.index import empty_index, normalize, search
 from memory_store.store import _query_unit, _validate_embedding
 from memstore_helpers import DIM, lerp_chain, make_embedding, make_metadata, make_state_dict
 
@@ -199,6 +199,26 @@ def test_a_float32_query_takes_the_shortcut_to_the_same_unit_vector(scale):
     general = normalize(_validate_embedding(query, check_norm=False)[None])
     assert _query_unit(query).tobytes() == general.tobytes()
     assert _query_unit(query.astype(np.float64)).tobytes() == general.tobytes()  # the general path
+
+
+def test_the_direct_search_is_faiss_search_bit_for_bit():
+    rng = np.random.default_rng(13)
+    index = empty_index(DIM)
+    index.add_with_ids(normalize(rng.normal(size=(40, DIM))), np.arange(500, 540, dtype=np.int64))
+    queries = normalize(rng.normal(size=(5, DIM)))
+    for k in (1, 3, 40, 45):  # more than the index holds: -1 ids, as FAISS pads them
+        for got, want in zip(search(index, queries, k), index.search(queries, k)):
+            assert got.dtype == want.dtype and got.tobytes() == want.tobytes(), k
+        for got, want in zip(search(index, queries[2:3], k), index.search(queries[2:3], k)):
+            assert got.tobytes() == want.tobytes(), k
+
+
+def test_the_shortcut_is_normalize_bit_for_bit_over_many_queries():
+    rng = np.random.default_rng(12)
+    for _ in range(3000):
+        dim = int(rng.choice([1, 2, 3, DIM, 384, 385]))
+        query = (rng.normal(size=dim) * 10.0 ** rng.uniform(-14, 14)).astype(np.float32)
+        assert _query_unit(query).tobytes() == normalize(query[None]).tobytes()
 
 
 @pytest.mark.parametrize("values, message", [
