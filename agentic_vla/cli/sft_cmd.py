@@ -42,6 +42,12 @@ def register(subparsers) -> None:
         p.add_argument("--suggestion-fraction", type=float, default=SUGGESTION_FRACTION,
                        help="with --suggestions: share of samples given their hindsight suggestion "
                             "(default: %(default)s)")
+        p.add_argument("--dagger-rounds", type=int, default=0,
+                       help="after cloning the demos, this many DAgger rounds: the expert labels the policy's own "
+                            "episodes from the demos' start states, then training goes on over demos and labels "
+                            "(SFTRunConfig.dagger; docs/recipe.md). Supervision beyond the demos: off by default")
+        p.add_argument("--dagger-steps", type=int, default=None,
+                       help="with --dagger-rounds: training steps after each round (default: DAggerConfig's)")
         add_server_options(p)
 
     p = add_command(subparsers, "sft", build, help="pre-train the base policy on expert demos (flow `sft`)",
@@ -54,6 +60,7 @@ def config_from_args(args):
     """The ``SFTRunConfig`` the command line asks for (validated)."""
     from agentic_vla.cli._options import given
     from agentic_vla.config import from_dict, nest
+    from agentic_vla.errors import ConfigError
 
     cls, opts = options()
     values = given(args, opts)
@@ -62,6 +69,11 @@ def config_from_args(args):
     if args.suggestions:
         values["perturbation"] = {"branches": args.branches}
         values["train.suggestion_fraction"] = args.suggestion_fraction
+    if args.dagger_steps is not None and not args.dagger_rounds:
+        raise ConfigError("--dagger-steps sets the training steps after each DAgger round: give --dagger-rounds too")
+    if args.dagger_rounds:
+        values["dagger"] = {"rounds": args.dagger_rounds,
+                            **({} if args.dagger_steps is None else {"steps_per_round": args.dagger_steps})}
     return from_dict(cls, nest(values))
 
 

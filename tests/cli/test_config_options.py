@@ -176,3 +176,19 @@ def test_sft_policy_option_takes_a_json_object_or_a_file(tmp_path, capsys):
     assert config.policy["d_model"] == 64
     assert main(["sft", "--task", TASK, "--policy", "[1, 2]"]) == 2
     assert capsys.readouterr().err.strip().count("\n") == 0  # one line
+
+
+def test_sft_dagger_flags_fill_the_dagger_config_and_steps_alone_is_refused():
+    from agentic_vla.cli.sft_cmd import config_from_args
+    from agentic_vla.errors import ConfigError
+    from agentic_vla.policy.dagger import DAggerConfig
+
+    def parse(*extra):
+        return config_from_args(build_parser().parse_args(["sft", "--task", "robosuite/lift", *extra]))
+
+    assert parse().dagger is None  # off unless asked for: the demo count stays the regime knob
+    config = parse("--dagger-rounds", "2", "--dagger-steps", "3000")
+    assert config.dagger == {**DAggerConfig().to_dict(), "rounds": 2, "steps_per_round": 3000}
+    assert parse("--dagger-rounds", "1").dagger["steps_per_round"] == DAggerConfig().steps_per_round
+    with pytest.raises(ConfigError, match="--dagger-rounds"):
+        parse("--dagger-steps", "3000")
