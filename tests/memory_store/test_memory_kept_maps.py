@@ -57,19 +57,26 @@ def assert_reference(ws, policies, ids) -> None:
         assert torch.equal(tensor, want), name
 
 
+def read_repeatedly(store, query, ids, policies, times):
+    """``times`` warm starts, each checked against the reference mixture; their state dicts.
+    The first read hashes; the later ones reuse the kept maps and their plan."""
+    fp = fingerprint(policies[0])
+    served = []
+    for _ in range(times):
+        ws = store.warm_start(query, k=3, fingerprint=fp)
+        assert [i for i, _ in ws.neighbors] == ids
+        assert_reference(ws, policies, ids)
+        served.append(ws.state_dict)
+    return served
+
+
 @pytest.mark.parametrize("block_bytes", [256, mixing.BLOCK_BYTES], ids=["tiny blocks", "default blocks"])
 @pytest.mark.parametrize("make", [make_state_dict, many_tensors], ids=["every dtype", "many tensors"])
 def test_later_reads_serve_the_reference_mixture_bit_for_bit_in_fresh_tensors(sqlite_location, stamped, monkeypatch,
                                                                                block_bytes, make):
     monkeypatch.setattr(mixing, "BLOCK_BYTES", block_bytes)
     store, ids, policies, query = stored(sqlite_location, make)
-    fp = fingerprint(policies[0])
-    served = []
-    for _ in range(4):  # the first read hashes; the later ones reuse the kept maps and their plan
-        ws = store.warm_start(query, k=3, fingerprint=fp)
-        assert [i for i, _ in ws.neighbors] == ids
-        assert_reference(ws, policies, ids)
-        served.append(ws.state_dict)
+    served = read_repeatedly(store, query, ids, policies, 4)
     assert len(store._plans) == 1
     for name, tensor in served[1].items():  # every call returns tensors of its own
         if tensor.numel():
@@ -112,14 +119,8 @@ def test_an_output_of_one_run_or_one_tensor_is_the_reference_mixture_in_fresh_te
                                                                                       block_bytes, make):
     monkeypatch.setattr(mixing, "BLOCK_BYTES", block_bytes)  # tiny: the one tensor spans several blocks
     store, ids, policies, query = stored(sqlite_location, make)
-    fp = fingerprint(policies[0])
-    served = []
-    for _ in range(3):  # the first read hashes; the later ones reuse the kept maps and their plan
-        ws = store.warm_start(query, k=3, fingerprint=fp)
-        assert [i for i, _ in ws.neighbors] == ids
-        assert_reference(ws, policies, ids)
-        assert all(tensor.is_contiguous() for tensor in ws.state_dict.values())
-        served.append(ws.state_dict)
+    served = read_repeatedly(store, query, ids, policies, 3)
+    assert all(tensor.is_contiguous() for state in served for tensor in state.values())
     for tensor in served[1].values():  # every call returns tensors of its own
         tensor.zero_()
     for name in served[2]:
