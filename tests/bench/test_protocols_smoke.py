@@ -83,12 +83,12 @@ def test_quick_profile_is_sized_for_a_few_hours_on_two_cores():
 
 def test_quick_cap_never_cuts_a_task_below_its_experts_length():
     """A cap the scripted expert cannot finish within makes every arm fail: quick's 240-step cap
-    stretches to 1.5x the expert's mean successful length (libero_10/0 needs ~311 steps)."""
+    stretches to 1.5x the expert's mean successful length (libero_10/0 needs ~265 steps)."""
     from agentic_vla.envs import get_task
     from ops.bench.protocols.base import measured_expert_steps
 
     quick, expert = get_profile("quick", protocol="main"), measured_expert_steps()
-    assert quick.step_cap("libero_10/0") == 467 and expert["libero_10/0"] > 240
+    assert quick.step_cap("libero_10/0") == 397 and expert["libero_10/0"] > 240  # ceil(1.5 x 264.6)
     assert quick.step_cap("libero_10/5") == 240  # a 134-step expert: the plain cap
     assert quick.step_cap("libero_spatial/0") is None  # the task's own limit (220) is below the cap
     for task, steps in expert.items():

@@ -102,7 +102,7 @@ class Profile:
     max_steps: int | None = None  # cap on the episode length; None: each task's own
     # The cap never cuts a task below this multiple of its scripted expert's mean successful episode
     # length (results/experts): a cap the expert itself cannot finish within makes every arm fail
-    # (quick once capped libero_10/0, whose expert needs ~311 steps, at 300). None: the cap as given.
+    # (quick once capped libero_10/0, whose expert then needed ~311 steps, at 300). None: the cap as given.
     expert_step_margin: float | None = None
     eval_episodes: int = 50
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -326,7 +326,7 @@ def describe_cuts(profile: Profile, paper: Profile = _PAPER) -> list[str]:
     if profile.max_steps != paper.max_steps:
         floor = ("" if profile.expert_step_margin is None else
                  f", but never below {profile.expert_step_margin:g}x the task's scripted expert's mean successful "
-                 "episode length (results/experts; e.g. libero_10/0: 467)")
+                 f"episode length (results/experts; e.g. libero_10/0: {profile.step_cap('libero_10/0')})")
         cuts.append(f"Episodes are capped at {profile.max_steps} steps where a task allows more{floor} "
                     "(paper: each task's own limit, e.g. 520 on LIBERO-Long).")
     if profile.suite_arms != paper.suite_arms:
