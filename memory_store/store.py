@@ -125,6 +125,9 @@ def _validate_embedding(embedding: object, check_norm: bool = True) -> np.ndarra
     return vector
 
 
+_NO_INDEX_SIZE = (None, None, 0, 0)  # MemoryStore._index_size before an index's size is asked
+
+
 def _query_unit(embedding: object) -> np.ndarray:
     """The query as one (1, d) float32 unit row, exactly as ``normalize`` makes it, or InvalidInputError.
 
@@ -273,7 +276,7 @@ class MemoryStore:
         self._index_generation: int | None = None
         self._index_encoder: str | None = None
         self._coarse: tuple[int, CoarseIndex] | None = None  # (generation, compressed first pass) of large indexes
-        self._index_size: tuple = (None, None, 0, 0)  # (index, generation, its dimension, its vector count)
+        self._index_size: tuple = _NO_INDEX_SIZE  # (index, generation, its dimension, its vector count)
         self._rows: dict[int, dict | None] = {}  # fields of the rows found by searches, valid for _rows_generation
         self._rows_generation: int | None = None
         # Weights files warm_start keeps mapped between calls, by sha256, least recently used first:
@@ -1029,7 +1032,7 @@ class MemoryStore:
                     on_disk = None
                 elif disk_generation == state.generation:
                     self._index, self._index_generation = on_disk, disk_generation
-                    self._index_size = (None, None, 0, 0)  # not to keep the index it replaces alive
+                    self._index_size = _NO_INDEX_SIZE  # not to keep the index it replaces alive
                     return
         start = self._index if self._index is not None else on_disk
         self._catch_up(start if start is not None else empty_index(dim), dim, save)
@@ -1074,7 +1077,7 @@ class MemoryStore:
             return generation, ids
 
         generation, wanted = self._db.read(read)
-        self._index_size = (None, None, 0, 0)  # ``index`` may be the searched one: its size changes below
+        self._index_size = _NO_INDEX_SIZE  # ``index`` may be the searched one: its size changes below
         present = index_ids(index)
         extra = np.setdiff1d(present, wanted)
         if extra.size:

@@ -38,7 +38,7 @@ VARIANTS: dict[str, dict] = {
     # HL-Gauss targets: a Gaussian over the bins around the expert's bin (std in bins) instead of one-hot.
     "bc-5000+gauss2": {"steps": 5000, "target_sigma_bins": 2.0},
     "bc-5000+gauss6": {"steps": 5000, "target_sigma_bins": 6.0},
-    # Long demos (LIBERO-Long: ~280 steps each) give 5000 steps only ~23 epochs of 50 demos, Lift ~180.
+    # Long demos (LIBERO-Long: 265-280 steps each) give 5000 steps only ~23-24 epochs of 50 demos, Lift ~180.
     "bc-20000+gauss2": {"steps": 20000, "target_sigma_bins": 2.0},
     # DAgger on the current recipe, with enough steps per round for long demos.
     "bc-5000+gauss2+dagger2": {"steps": 5000, "target_sigma_bins": 2.0,

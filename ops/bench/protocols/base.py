@@ -301,6 +301,14 @@ def get_profile(name: str, seeds: int | None = None, protocol: str | None = None
     return dataclasses.replace(profile, cuts=describe_cuts(profile, paper))
 
 
+def _cap_or_own(profile: Profile, task: str) -> int:
+    """The episode length ``profile`` runs ``task`` at: its cap, or the task's own limit where the
+    cap does not shorten it."""
+    from agentic_vla.envs import get_task
+
+    return profile.step_cap(task) or get_task(task).max_steps
+
+
 def describe_cuts(profile: Profile, paper: Profile = _PAPER) -> list[str]:
     """Sentences saying what ``profile`` runs differently from ``paper`` (empty for paper itself)."""
     cuts = []
@@ -326,7 +334,7 @@ def describe_cuts(profile: Profile, paper: Profile = _PAPER) -> list[str]:
     if profile.max_steps != paper.max_steps:
         floor = ("" if profile.expert_step_margin is None else
                  f", but never below {profile.expert_step_margin:g}x the task's scripted expert's mean successful "
-                 f"episode length (results/experts; e.g. libero_10/0: {profile.step_cap('libero_10/0')})")
+                 f"episode length (results/experts; e.g. libero_10/0: {_cap_or_own(profile, 'libero_10/0')})")
         cuts.append(f"Episodes are capped at {profile.max_steps} steps where a task allows more{floor} "
                     "(paper: each task's own limit, e.g. 520 on LIBERO-Long).")
     if profile.suite_arms != paper.suite_arms:
