@@ -43,6 +43,8 @@ VARIANTS: dict[str, dict] = {
     # DAgger on the current recipe, with enough steps per round for long demos.
     "bc-5000+gauss2+dagger2": {"steps": 5000, "target_sigma_bins": 2.0,
                                "dagger": {"rounds": 2, "steps_per_round": 3000}},
+    "bc-5000+gauss2+dagger3": {"steps": 5000, "target_sigma_bins": 2.0,
+                               "dagger": {"rounds": 3, "steps_per_round": 3000}},
     # A wider, deeper trunk (``policy``: TinyVLAConfig overrides).
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
