@@ -47,6 +47,7 @@ from ops.bench.common import BenchmarkRecord
 DIM = 384
 RETRIEVAL_SIZES = (100, 10_000, 100_000)
 MODEL_MB = (1, 8, 64, 256)
+WARM_START_SAMPLES = 15  # per mode and size: the median of 7 moved by ~20% between runs at 1 MB
 
 
 def percentiles_us(samples: list[float]) -> dict:
@@ -206,7 +207,7 @@ def fresh_output_seconds(nbytes: int) -> float:
     return float(np.median([_timed(touch) for _ in range(5)]))
 
 
-def bench_warm_start(root: Path, rng: np.random.Generator, memcpy: float) -> dict:
+def bench_warm_start(root: Path, rng: np.random.Generator) -> dict:
     """Each size three ways, alternating call by call so that all see the same load:
 
     * ``later``: the files passed their check earlier in this process and are unchanged (their stamp,
@@ -216,7 +217,9 @@ def bench_warm_start(root: Path, rng: np.random.Generator, memcpy: float) -> dic
       calling thread;
     * ``first_mixing_thread``: the same with a second thread mixing while this one hashes.
 
-    The files are written and then left older than ``RACY_NS``, as the entries of a store in use are."""
+    The files are written and then left older than ``RACY_NS``, as the entries of a store in use are.
+    Each size is compared with the machine's memory copy measured just before its calls (the machine
+    is shared, and a reference taken minutes earlier drifts with the load)."""
     results = {}
     default_from = mixing.MIXING_THREAD_FROM
     for mb in MODEL_MB:
@@ -234,8 +237,9 @@ def bench_warm_start(root: Path, rng: np.random.Generator, memcpy: float) -> dic
         # "later" runs right after a serial call: the call after a threaded one is slower for reasons
         # of its own (the thread's caches and pages), which a store in use does not see.
         times: dict[str, list[float]] = {"first_mixing_thread": [], "first": [], "later": []}
+        memcpy = memcpy_gb_s()
         try:
-            for _ in range(7):
+            for _ in range(WARM_START_SAMPLES):
                 for mode in times:
                     mixing.MIXING_THREAD_FROM = 0 if mode == "first_mixing_thread" else default_from
                     if mode != "later":
@@ -250,7 +254,7 @@ def bench_warm_start(root: Path, rng: np.random.Generator, memcpy: float) -> dic
                 shares.append(hashing_share(call))
         finally:
             mixing.MIXING_THREAD_FROM = default_from
-        row = {"model_mb": round(size_mb, 2)}
+        row = {"model_mb": round(size_mb, 2), "memcpy_gb_s": round(memcpy, 2), "samples": WARM_START_SAMPLES}
         for mode, samples in times.items():
             seconds = float(np.median(samples))
             rate = 3 * size_mb / seconds
@@ -321,7 +325,8 @@ def markdown(r: dict) -> str:
               "size on later reads, " + ", ".join(f"{x['first']['of_memcpy']:.0%}" for x in r["warm_start"].values())
               + " on a process's first read (target ≥ 50%)."]
     lines += ["", f"Machine memory copy: {r['memcpy_gb_s']:.1f} GB/s at the start, "
-              f"{r['memcpy_gb_s_before_warm_start']:.1f} GB/s just before the warm starts (their reference); "
+              + ", ".join(f"{x['memcpy_gb_s']:.1f}" for x in r["warm_start"].values())
+              + " GB/s just before each model size's warm starts (their reference); "
               f"XXH3-128: {r['xxh3_gb_s']:.1f} GB/s; "
               f"sha256: {r['sha256_gb_s']:.2f} GB/s (same run; "
               f"load average {load['start']} → {load['end']} on {os.cpu_count()} shared cores).", "",
@@ -379,9 +384,7 @@ def main() -> None:
         record.results["retrieval"], big_store = bench_retrieval(root, args.queries, rng)
         record.results["inserts"] = bench_inserts(root, big_store, rng)
         big_store.close()
-        # Memory copy again just before the warm starts, which are compared with it: the machine is shared.
-        record.results["memcpy_gb_s_before_warm_start"] = round(memcpy_gb_s(), 2)
-        record.results["warm_start"] = bench_warm_start(root, rng, record.results["memcpy_gb_s_before_warm_start"])
+        record.results["warm_start"] = bench_warm_start(root, rng)
         record.results["prune"] = bench_prune(root, rng)
     record.results["load_average_1min"]["end"] = round(os.getloadavg()[0], 2)
     out = Path(args.out)
