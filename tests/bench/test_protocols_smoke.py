@@ -13,8 +13,8 @@ import time
 import pytest
 
 from agentic_vla.errors import ConfigError
-from ops.bench.protocols.base import (PROFILES, README_FIELDS, get_profile, missing_readme_fields, plan_hours,
-                                      rerender_markdown, resumed_note, summarise)
+from ops.bench.protocols.base import (PROFILES, README_FIELDS, describe_cuts, get_profile, missing_readme_fields,
+                                      plan_hours, rerender_markdown, resumed_note, summarise)
 
 MINE = ("main", "oneshot", "cross_task", "efficiency", "ablation", "controls", "suggestions")
 
@@ -69,6 +69,31 @@ def test_the_suite_table_says_when_the_flow_turned_lge_off():
     assert lge_ran({"lge": "on"}) and not lge_ran({"lge": off}) and not lge_ran({"lge": True})
     payload = _one_suite_payload(full_lge={"libero_object": {"on": 0, "runs": 1}}, full_lge_off_reasons=[off])
     assert f"explored with LGE: LIBERO-Object 0/1 (the others: LGE {off})." in main.suite_markdown(payload, "t")
+
+
+def test_per_suite_demo_counts_reach_each_suites_base():
+    """``demos_by_suite`` sets a suite's SFT demos (main's bases, the LIBERO-Long protocols,
+    cross-task's sources); one-shot stays at 1 demo on every suite; the cuts name the counts."""
+    import dataclasses
+
+    from ops.bench.protocols import cross_task, main
+
+    quick = dataclasses.replace(get_profile("quick", protocol="main"), demos_by_suite={"libero_object": 1, "libero_10": 50})
+    assert quick.demos_for("libero_object") == 1 and quick.demos_for("libero_10") == 50
+    assert quick.demos_for("libero_goal") == quick.demos_per_task
+    assert cross_task.source_demos(quick, ["libero_10/0", "libero_10/1"]) == 50
+    assert main.plan(quick) != main.plan(dataclasses.replace(quick, demos_by_suite={}))
+    assert "SFT demos per task where a suite differs: libero_object 1, libero_10 50" in " ".join(describe_cuts(quick))
+    assert get_profile("quick", protocol="oneshot").demos_by_suite == {}
+    with pytest.raises(ConfigError, match=r"demos_by_suite\['libero_10'\] must be a positive integer"):
+        PROFILES["quick"].__class__(name="quick", demos_by_suite={"libero_10": 0})
+    with pytest.raises(ConfigError, match="unknown suite"):
+        PROFILES["quick"].__class__(name="quick", demos_by_suite={"libero_100": 5})
+    payload = _one_suite_payload(suites=["libero_object", "libero_10"], demos_by_suite={"libero_object": 1, "libero_10": 50})
+    payload["tasks"]["libero_10"] = ["libero_10/0"]
+    payload["rows"] += [{**r, "suite": "libero_10"} for r in payload["rows"]]
+    payload["delta_vs_sft"]["libero_10"] = {"full": 0.0}
+    assert "demos per task for SFT: LIBERO-Object 1, LIBERO-Long 50" in main.suite_markdown(payload, "t")
 
 
 def test_quick_profile_is_sized_for_a_few_hours_on_two_cores():

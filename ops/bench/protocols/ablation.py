@@ -55,7 +55,7 @@ def plan(profile) -> int:
     tasks = profile.tasks(profile.long_suite)
     per_task = profile.eval_episodes + len(unique_arms()) * (profile.iterations * profile.batch_size
                                                              + profile.eval_episodes)
-    return sum((per_task * len(profile.seeds) + profile.demos_per_task) * profile.episode_steps(t) for t in tasks)
+    return sum((per_task * len(profile.seeds) + profile.demos_for(profile.long_suite)) * profile.episode_steps(t) for t in tasks)
 
 
 def measure(ctx: BenchContext) -> dict:
@@ -64,7 +64,7 @@ def measure(ctx: BenchContext) -> dict:
     success: dict[str, dict[int, dict[str, float]]] = {}  # arm -> seed -> task -> success
     adapted: dict[str, list[dict]] = {}  # arm -> its adapt results (the EM rows count warm starts from them)
     for seed in ctx.seeds:
-        base = sft_base(ctx, tasks, profile.demos_per_task, seed)
+        base = sft_base(ctx, tasks, profile.demos_for(profile.long_suite), seed)
         success.setdefault("sft", {})[seed] = evaluate_arm(ctx, "sft", base, tasks, seed)["tasks"]
         for task in tasks:  # curriculum order: the EM arms' memories grow task by task
             for arm, (reward, lge, em) in unique_arms().items():

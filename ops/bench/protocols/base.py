@@ -95,6 +95,9 @@ class Profile:
     # Not stated by the paper; 30 because demos come from the scripted experts' successful episodes
     # on LIBERO's 50 initial states, and 50 would need a flawless expert on every task.
     demos_per_task: int = 30
+    # Per-suite exceptions to demos_per_task: where a suite's base must start in the band adaptation
+    # can show (docs/benchmarks.md), e.g. {"libero_object": 1}.
+    demos_by_suite: dict[str, int] = field(default_factory=dict)
     sft_steps: int = 2000
     iterations: int = 50
     batch_size: int = 32
@@ -114,9 +117,11 @@ class Profile:
     def __post_init__(self) -> None:
         if self.name not in ("smoke", "quick", "paper"):
             raise ConfigError(f"Profile.name must be smoke, quick or paper, got {self.name!r}")
-        for suite in (*self.suites, self.long_suite, *self.task_lists):
+        for suite in (*self.suites, self.long_suite, *self.task_lists, *self.demos_by_suite):
             if suite not in SUITES:
                 raise ConfigError(f"Profile {self.name}: unknown suite {suite!r}; suites are {', '.join(SUITES)}")
+        for suite, n in self.demos_by_suite.items():
+            positive_int(n, f"Profile {self.name}: demos_by_suite[{suite!r}]", unit="demos per task")
         positive_ints(self, "demos_per_task", "sft_steps", "iterations", "batch_size", "group_size", "eval_episodes",
                       where=f"Profile {self.name}")
         if self.group_size < 2 or self.batch_size % self.group_size:
@@ -139,12 +144,16 @@ class Profile:
             non_negative_int(self.workers, f"Profile {self.name}: workers", zero="runs in-process, None one per core")
 
     # -- tasks
+    def demos_for(self, suite: str) -> int:
+        """SFT demos per task of ``suite``'s base (``demos_by_suite``, else ``demos_per_task``)."""
+        return self.demos_by_suite.get(suite, self.demos_per_task)
+
     def tasks(self, suite: str) -> list[str]:
         """The tasks this profile runs on ``suite``: the explicit list, else the first
         ``tasks_per_suite`` tasks that have a scripted expert (a task without one has no demos)."""
         if suite in self.task_lists:
             return list(self.task_lists[suite])
-        with_expert, _ = tasks_with_expert(suite, self.demos_per_task)
+        with_expert, _ = tasks_with_expert(suite, self.demos_for(suite))
         return with_expert if self.tasks_per_suite is None else with_expert[: self.tasks_per_suite]
 
     def tasks_left_out(self) -> dict[str, str]:
@@ -152,7 +161,7 @@ class Profile:
         working scripted expert (see ``tasks_with_expert``)."""
         out: dict[str, str] = {}
         for suite in SUITES:
-            out.update(tasks_with_expert(suite, self.demos_per_task)[1])
+            out.update(tasks_with_expert(suite, self.demos_for(suite))[1])
         return out
 
     def step_cap(self, task: str) -> int | None:
@@ -269,7 +278,7 @@ QUICK_OVERRIDES: dict[str, dict] = {
     "main": {},
     # The paper's Table 2 is on the four LIBERO suites, where its one-shot claim is averaged; the claim
     # is full method vs SFT base, and binary GRPO on top would double a run that is already ~2 h.
-    "oneshot": {"demos_per_task": 1, "suites": SUITES[:4], "suite_arms": ("full",)},
+    "oneshot": {"demos_per_task": 1, "demos_by_suite": {}, "suites": SUITES[:4], "suite_arms": ("full",)},
     "cross_task": {},
     # Iterations to reach a target are the measurement: 3 seeds and the full 20 iterations (~3 h bound).
     "efficiency": {"seeds": (0, 1, 2)},
@@ -331,6 +340,9 @@ def describe_cuts(profile: Profile, paper: Profile = _PAPER) -> list[str]:
                        ("group_size", "rollouts per GRPO group"), ("eval_episodes", "evaluation episodes per task")):
         if getattr(profile, name) != getattr(paper, name):
             cuts.append(f"{what[0].upper() + what[1:]}: {getattr(profile, name)} (paper: {getattr(paper, name)}).")
+        if name == "demos_per_task" and profile.demos_by_suite != paper.demos_by_suite:
+            by = ", ".join(f"{s} {n}" for s, n in profile.demos_by_suite.items()) or "none"
+            cuts.append(f"SFT demos per task where a suite differs: {by} (paper: {paper.demos_per_task} on every suite).")
     if profile.max_steps != paper.max_steps:
         floor = ("" if profile.expert_step_margin is None else
                  f", but never below {profile.expert_step_margin:g}x the task's scripted expert's mean successful "

@@ -60,7 +60,7 @@ def split_tasks(profile) -> tuple[list[str], list[str]]:
     """(target tasks, neighbour tasks that seed the retrieval memory), both of the protocol's suite
     and disjoint: the neighbours are the suite's next tasks after the targets; where the targets
     are the whole suite (paper), its last ``SEED_TASKS`` tasks become the neighbours instead."""
-    have, _ = tasks_with_expert(profile.long_suite, profile.demos_per_task)
+    have, _ = tasks_with_expert(profile.long_suite, profile.demos_for(profile.long_suite))
     targets, n = profile.tasks(profile.long_suite), SEED_TASKS[profile.name]
     rest = [t for t in have if t not in targets]
     if not rest:
@@ -80,7 +80,7 @@ def plan(profile) -> int:
     per_arm = profile.iterations * profile.batch_size + profile.eval_episodes
     steps = sum(runs * per_arm * profile.episode_steps(t) for t in targets)
     steps += sum(per_arm * profile.episode_steps(t) for t in neighbours)
-    return steps * len(profile.seeds) + profile.demos_per_task * sum(
+    return steps * len(profile.seeds) + profile.demos_for(profile.long_suite) * sum(
         profile.episode_steps(t) for t in targets + neighbours)
 
 
@@ -117,7 +117,7 @@ def measure(ctx: BenchContext) -> dict:
     results: dict[str, dict[int, dict[str, dict]]] = {}  # arm key -> seed -> task -> result
     seeding = {}
     for seed in ctx.seeds:
-        base = sft_base(ctx, targets + neighbours, profile.demos_per_task, seed)
+        base = sft_base(ctx, targets + neighbours, profile.demos_for(profile.long_suite), seed)
         seeding[seed] = seed_memory(ctx, neighbours, base, seed)
         for task in targets:
             for group, arms in GROUPS.items():

@@ -46,7 +46,12 @@ def plan(profile) -> int:
     sources, targets = source_and_targets(profile)
     per_target = 3 * profile.eval_episodes + 2 * (profile.iterations * profile.batch_size + profile.eval_episodes)
     steps = sum(per_target * profile.episode_steps(t) for t in targets) * len(profile.seeds)
-    return steps + profile.demos_per_task * sum(profile.episode_steps(t) for t in sources)
+    return steps + source_demos(profile, sources) * sum(profile.episode_steps(t) for t in sources)
+
+
+def source_demos(profile, sources: list[str]) -> int:
+    """Demos per source task: the profile's count for the sources' suite (the largest, if they mix)."""
+    return max(profile.demos_for(task.split("/")[0]) for task in sources)
 
 
 def evaluate_with_progress(checkpoint: str, task_name: str, episodes: int, max_steps: int | None, workers: int,
@@ -111,7 +116,7 @@ def measure(ctx: BenchContext) -> dict:
     evals: dict[str, dict[int, list[dict]]] = {arm: {} for arm in CROSS_ARMS}
     warm, lge, lge_off = 0, [0, 0], set()
     for seed in ctx.seeds:
-        base = sft_base(ctx, sources, profile.demos_per_task, seed)
+        base = sft_base(ctx, sources, source_demos(profile, sources), seed)
         for target in targets:  # curriculum order for the full arm's memory
             evals["direct"].setdefault(seed, []).append(_evaluate_cached(ctx, "direct", base, target, seed))
             for arm in ("progress", "full"):

@@ -123,7 +123,7 @@ def downstream(ctx: BenchContext, kinds: list[str], llm: dict | None = None) -> 
     used = {kind: {} for kind in kinds}  # kind -> task -> sub-goal count the adapt run used
     sft = {}
     for seed in ctx.seeds:
-        base = sft_base(ctx, tasks, ctx.profile.demos_per_task, seed)
+        base = sft_base(ctx, tasks, ctx.profile.demos_for(ctx.profile.long_suite), seed)
         sft[seed] = evaluate_arm(ctx, "sft", base, tasks, seed)["tasks"]
         for kind in kinds:
             success[kind][seed] = {}

@@ -56,7 +56,7 @@ def plan(profile) -> int:
     for task in tasks:
         evals = 1 + len(EFFICIENCY_ARMS) * len(eval_iterations(profile.iterations))  # the base, then each arm
         per_seed = len(EFFICIENCY_ARMS) * profile.iterations * profile.batch_size + evals * profile.eval_episodes
-        steps += (per_seed * len(profile.seeds) + profile.demos_per_task) * profile.episode_steps(task)
+        steps += (per_seed * len(profile.seeds) + profile.demos_for(profile.long_suite)) * profile.episode_steps(task)
     return steps
 
 
@@ -98,7 +98,7 @@ def measure(ctx: BenchContext) -> dict:
     tasks = profile.tasks(profile.long_suite)
     runs = {arm: [] for arm in EFFICIENCY_ARMS}  # one entry per (seed, task)
     for seed in ctx.seeds:
-        base = sft_base(ctx, tasks, profile.demos_per_task, seed)
+        base = sft_base(ctx, tasks, profile.demos_for(profile.long_suite), seed)
         base_success = evaluate_arm(ctx, "sft", base, tasks, seed)["tasks"]
         for task in tasks:
             target = target_for(base_success[task])

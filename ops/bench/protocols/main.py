@@ -40,12 +40,13 @@ def plan(profile) -> int:
         for task in profile.tasks(suite):
             per_seed = profile.eval_episodes + len(profile.suite_arms) * (profile.iterations * profile.batch_size
                                                                           + profile.eval_episodes)
-            steps += (per_seed * len(profile.seeds) + profile.demos_per_task) * profile.episode_steps(task)
+            steps += (per_seed * len(profile.seeds) + profile.demos_for(suite)) * profile.episode_steps(task)
     return steps
 
 
-def suite_table(ctx: BenchContext, demos_per_task: int) -> dict:
-    """The per-suite comparison shared by ``main`` and ``oneshot``."""
+def suite_table(ctx: BenchContext, demos_per_task: int | None = None) -> dict:
+    """The per-suite comparison shared by ``main`` and ``oneshot``; ``demos_per_task`` None: each
+    suite's count in the profile (``Profile.demos_for``)."""
     profile = ctx.profile
     runs: dict = {}  # suite -> arm -> seed -> {task: success}
     warm: dict = {}  # suite -> [warm-started full runs, full runs]
@@ -55,7 +56,7 @@ def suite_table(ctx: BenchContext, demos_per_task: int) -> dict:
     for seed in ctx.seeds:
         for suite in profile.suites:
             tasks = profile.tasks(suite)
-            base = sft_base(ctx, tasks, demos_per_task, seed)
+            base = sft_base(ctx, tasks, demos_per_task or profile.demos_for(suite), seed)
             per_arm = runs.setdefault(suite, {a: {} for a in arms})
             per_arm["sft"][seed] = evaluate_arm(ctx, f"sft-{suite}", base, tasks, seed)["tasks"]
             for arm in arms[1:]:
@@ -80,7 +81,9 @@ def suite_table(ctx: BenchContext, demos_per_task: int) -> dict:
                          "tasks": {t: summarise(per_seed[s][t] for s in ctx.seeds) for t in tasks}})
         by_arm = {r["arm"]: r["success"]["mean"] for r in rows if r["suite"] == suite}
         delta[suite] = {arm: round(100.0 * (by_arm[arm] - by_arm["sft"]), 2) for arm in arms[1:]}
-    return {"rows": rows, "arms": arms, "delta_vs_sft": delta, "curriculum": CURRICULUM, "demos_per_task": demos_per_task,
+    demos = {suite: demos_per_task or profile.demos_for(suite) for suite in profile.suites}
+    return {"rows": rows, "arms": arms, "delta_vs_sft": delta, "curriculum": CURRICULUM,
+            "demos_per_task": demos_per_task or profile.demos_per_task, "demos_by_suite": demos,
             "suites": list(profile.suites), "tasks": {s: profile.tasks(s) for s in profile.suites},
             "full_warm_starts": {s: {"warm": w, "runs": n} for s, (w, n) in warm.items()},
             "full_lge": {s: {"on": o, "runs": n} for s, (o, n) in lge.items()}, "full_lge_off_reasons": sorted(reasons),
@@ -98,8 +101,11 @@ def suite_markdown(payload: dict, title: str) -> str:
         lines.append(f"| {SUITE_LABELS.get(suite, suite)} | " + " | ".join(cells[a] for a in arms)
                      + f" | {payload['delta_vs_sft'][suite]['full']:+.1f} |")
     warm = "; ".join(f"{SUITE_LABELS.get(s, s)} {v['warm']}/{v['runs']}" for s, v in payload["full_warm_starts"].items())
+    by_suite = payload.get("demos_by_suite") or {}
+    demos = (f"{payload['demos_per_task']} demo(s) per task for SFT" if len(set(by_suite.values())) <= 1 else
+             "demos per task for SFT: " + ", ".join(f"{SUITE_LABELS.get(s, s)} {n}" for s, n in by_suite.items()))
     lines += ["", "Success rate in percent, mean ± std over seeds of the mean over each suite's tasks "
-              f"({payload['demos_per_task']} demo(s) per task for SFT). Tasks: "
+              f"({demos}). Tasks: "
               + "; ".join(f"{SUITE_LABELS.get(s, s)}: {', '.join(t)}" for s, t in payload["tasks"].items()) + ".",
               f"EM curriculum: {payload['curriculum']}. Full-method runs that warm-started from the memory: {warm}."]
     if "full_lge" in payload:  # the full arm asks for LGE; the flow refuses it for a base not trained to follow suggestions
@@ -126,7 +132,7 @@ def markdown(payload: dict) -> str:
 
 @flow(name="bench-main", log_prints=True, validate_parameters=False)
 def main_flow(ctx: BenchContext) -> dict:
-    payload = suite_table(ctx, ctx.profile.demos_per_task)
+    payload = suite_table(ctx)
     figure = plot(payload, ctx.work_dir / "main_success.png")
     write_results(ctx, payload, markdown(payload), {"success": figure})
     return payload

@@ -48,7 +48,7 @@ ROLLOUT_STEPS = (8, 24)
 def plan(profile) -> int:
     tasks = profile.tasks(profile.long_suite)
     probe = profile.eval_episodes * max(ROLLOUT_STEPS) * len(tasks)  # instruction-only probe rollouts
-    demos = profile.demos_per_task * sum(profile.episode_steps(t) for t in tasks)
+    demos = profile.demos_for(profile.long_suite) * sum(profile.episode_steps(t) for t in tasks)
     # the recipe's perturbed demos: the expert's episode plus RECIPE_BRANCHES counterfactual branches each
     return probe * len(VARIANTS) * len(profile.seeds) + demos * (2 + RECIPE_BRANCHES)
 
@@ -78,7 +78,7 @@ def measure(ctx: BenchContext) -> dict:
     overall: dict[str, list[dict]] = {v: [] for v in VARIANTS}
     for seed in ctx.seeds:
         for variant, spec in VARIANTS.items():
-            base = sft_base(ctx, tasks, profile.demos_per_task, seed,
+            base = sft_base(ctx, tasks, profile.demos_for(profile.long_suite), seed,
                             train={"suggestion_fraction": spec.suggestion_fraction} if spec.suggestion_fraction else None,
                             perturbation=spec.perturbation)
             path = ctx.work_dir / "following" / variant / f"seed{seed}.json"
