@@ -43,7 +43,7 @@ _DAGGER_CACHE: dict = {}
 
 
 def _dagger_episode(task_name: str, checkpoint: str, init_state_index: int, beta: float, seed: int,
-                    max_steps: int | None):
+                    max_steps: int | None, stop_off_plan: bool = True):
     """Runs in a worker process: one labelled episode; env and policy are cached per worker."""
     from agentic_vla.envs import EnvConfig, make_env
     from agentic_vla.experts import expert_for
@@ -57,7 +57,7 @@ def _dagger_episode(task_name: str, checkpoint: str, init_state_index: int, beta
     if _DAGGER_CACHE.get("checkpoint") != checkpoint:
         _DAGGER_CACHE["checkpoint"], _DAGGER_CACHE["policy"] = checkpoint, load_policy(checkpoint)
     return labelled_episode(_DAGGER_CACHE[key], expert_for(task_name), _DAGGER_CACHE["policy"],
-                            init_state_index, beta, seed)
+                            init_state_index, beta, seed, stop_off_plan)
 
 
 def dagger_round(checkpoint: str, demos: list, config: DAggerConfig, round_index: int, seed: int,
@@ -72,13 +72,14 @@ def dagger_round(checkpoint: str, demos: list, config: DAggerConfig, round_index
     beta = config.beta_at(round_index)
     with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=get_context("spawn")) as pool:
         futures = [pool.submit(_dagger_episode, task_name, checkpoint, state, beta,
-                               seed * 1_000_003 + round_index * 10_007 + j, config.max_steps)
+                               seed * 1_000_003 + round_index * 10_007 + j, config.max_steps, config.stop_off_plan)
                    for j, (task_name, state) in enumerate(jobs)]
         results = [f.result() for f in futures]
     success: dict[str, list[bool]] = {}
     for (task_name, _), (_, ok) in zip(jobs, results):
         success.setdefault(task_name, []).append(ok)
-    return [demo for demo, _ in results], {t: float(np.mean(v)) for t, v in success.items()}
+    # None: the expert went off its plan on the first step, so the episode has no usable label
+    return [demo for demo, _ in results if demo is not None], {t: float(np.mean(v)) for t, v in success.items()}
 
 
 def plot_training_curve(history: list[dict], path: Path, title: str) -> Path:
@@ -131,6 +132,7 @@ def train_base_policy(demo_files: dict[str, str], demos_per_task: int, policy_co
             history += [{**h, "step": h["step"] + offset} for h in more]
             rounds.append({"round": r, "beta": dagger.beta_at(r), "episodes": len(labelled),
                            "labelled_steps": int(sum(len(d) for d in labelled)),
+                           "executed_steps": int(sum(d.attrs["executed_steps"] for d in labelled)),
                            "executed_success": success})
     wall = time.perf_counter() - start
     policy.save(checkpoint_dir)

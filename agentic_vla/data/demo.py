@@ -46,3 +46,11 @@ class Demo:
 
     def __len__(self) -> int:
         return len(self.actions)
+
+    def head(self, n: int) -> Demo:
+        """The first ``n`` steps (1 <= n <= len), attributes copied."""
+        if not 1 <= n <= len(self):
+            raise ValueError(f"Demo.head({n}) of a {len(self)}-step demo: n must be in 1..{len(self)}")
+        cut = lambda a: None if a is None else a[:n]  # noqa: E731
+        return Demo(self.task_name, self.instruction, self.actions[:n], {k: v[:n] for k, v in self.obs.items()},
+                    list(self.object_names), cut(self.rewards), cut(self.dones), cut(self.states), dict(self.attrs))

@@ -42,10 +42,14 @@ class ScriptedExpert:
 
     ``reset(env, obs)`` is called once after ``env.reset`` (the expert may read ``env.privileged``
     to plan); ``act(env, obs)`` returns the next action. ``phase`` names what the expert is doing
-    now (e.g. "descend"), for logs and for debugging a failed episode.
+    now (e.g. "descend"), for logs and for debugging a failed episode. ``off_plan`` turns true
+    once the expert's plan stopped matching the scene (a phase ran out of steps without reaching
+    its condition, e.g. a descent the hand never finished): its later actions presume what did not
+    happen, so they are no labels for the states that follow (``policy.dagger``).
     """
 
     phase: str = "idle"
+    off_plan: bool = False
 
     def reset(self, env, obs: dict) -> None:
         raise NotImplementedError

@@ -325,13 +325,19 @@ class Phase:
     episode; ``RetryIf`` is the place to react to such failures.
     """
 
+    # A phase whose length is its timer (a Hold) ends on time by design; any other phase that runs
+    # out of steps ended without its condition, and the plan after it no longer matches the scene.
+    ends_on_time = False
+
     def __init__(self, name: str, max_steps: int) -> None:
         self.name = name
         self.max_steps = max_steps
         self.t = 0
+        self.timed_out = False
 
     def start(self, ctx: Context) -> None:
         self.t = 0
+        self.timed_out = False
 
     def finished(self, ctx: Context) -> bool:
         return False
@@ -340,7 +346,10 @@ class Phase:
         raise NotImplementedError
 
     def step(self, ctx: Context) -> np.ndarray | None:
-        if self.t >= self.max_steps or self.finished(ctx):
+        if self.t >= self.max_steps:
+            self.timed_out = self.max_steps > 0 and not self.ends_on_time
+            return None
+        if self.finished(ctx):
             return None
         self.t += 1
         return self.action(ctx)
@@ -427,6 +436,8 @@ class Hold(Phase):
     after the command to open (robosuite ramps the finger command), so "still" alone would end a
     release before it starts and carry the object away in a hand that is only beginning to open.
     """
+
+    ends_on_time = True
 
     def __init__(self, name: str, steps: int, gripper: float, settle: bool = True, min_steps: int = 3,
                  settle_tol: float = 5e-4, ramp_steps: int = 8) -> None:
@@ -664,6 +675,7 @@ class WaypointExpert(ScriptedExpert):
         self._index = 0
         self._last_gripper = OPEN
         self._started = False
+        self.off_plan = False
         self.phase = self.phases[0].name if self.phases else "done"
 
     def act(self, env, obs: dict) -> np.ndarray:
@@ -679,6 +691,7 @@ class WaypointExpert(ScriptedExpert):
                 continue
             action = phase.step(ctx)
             if action is None:
+                self.off_plan = self.off_plan or phase.timed_out
                 self._goto(self._index + 1)
                 continue
             self.phase = phase.name

@@ -12,7 +12,11 @@ state the policy reaches. One DAgger round:
 
 The expert runs alongside on the executed trajectory, so its phases advance as the policy's
 motion meets their conditions; a labelled episode is kept whether or not it succeeded (the labels
-are the expert's, the states the policy's). ``PolicyDrivenExpert`` plugs into
+are the expert's, the states the policy's), up to the step where the expert went off its plan
+(``ScriptedExpert.off_plan``: a phase ran out of steps, e.g. a descent the policy never finished).
+From there the scripted plan moves on as if that phase had succeeded (close on nothing, carry
+what was never grasped, go for the next object), which labels the policy's states with the plan's
+later steps instead of a correction. ``PolicyDrivenExpert`` plugs into
 ``run_expert_episode`` through the ``label`` attribute, as the perturbed expert does.
 """
 
@@ -38,9 +42,14 @@ class DAggerConfig:
     beta_decay: float = 0.5  # ... times this each later round
     steps_per_round: int = 1000  # training steps on the aggregate after each round
     max_steps: int | None = None  # episode cap (None: the task's own)
+    # Keep a labelled episode only up to where the expert went off its plan (see the module doc);
+    # False keeps every step, as before (results/bc_recipe rows without this field).
+    stop_off_plan: bool = True
 
     def __post_init__(self) -> None:
         positive_ints(self, "rounds", "episodes_per_state", "steps_per_round")
+        if not isinstance(self.stop_off_plan, bool):
+            raise ConfigError(f"DAggerConfig.stop_off_plan must be true or false, got {self.stop_off_plan!r}")
         if not 0.0 <= self.beta <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:
             raise ConfigError(f"DAggerConfig.beta and beta_decay are probabilities in [0, 1], got "
                               f"{self.beta}, {self.beta_decay}")
@@ -74,9 +83,13 @@ class PolicyDrivenExpert(ScriptedExpert):
         self.expert.reset(env, obs)
         self._names, self._instruction = list(env.object_names), env.task.instruction
         self._queue, self.label, self.expert_steps = [], None, 0
+        self.steps, self.labelled_steps = 0, None
 
     def act(self, env, obs: dict) -> np.ndarray:
         self.label = np.clip(np.asarray(self.expert.act(env, obs), dtype=np.float32), -1.0, 1.0)
+        if self.labelled_steps is None and getattr(self.expert, "off_plan", False):
+            self.labelled_steps = self.steps  # this step's label is already the plan's next phase
+        self.steps += 1
         if not self._queue:
             batch = collate([obs], [self._names], [self._instruction])
             chunk = self.policy.act(batch, greedy=True).actions[0].numpy()
@@ -90,13 +103,17 @@ class PolicyDrivenExpert(ScriptedExpert):
         return np.asarray(policy_action, dtype=np.float32)
 
 
-def labelled_episode(env, expert: ScriptedExpert, policy, init_state_index: int, beta: float, seed: int) -> tuple[Demo, bool]:
+def labelled_episode(env, expert: ScriptedExpert, policy, init_state_index: int, beta: float, seed: int,
+                     stop_off_plan: bool = True) -> tuple[Demo | None, bool]:
     """One policy-driven episode from ``init_state_index``: (its states with the expert's labels,
-    whether the executed trajectory succeeded)."""
+    whether the executed trajectory succeeded). With ``stop_off_plan`` the states from the step the
+    expert went off its plan are left out (None if that was the first step)."""
     torch.manual_seed(seed)
     driver = PolicyDrivenExpert(expert, policy, beta, seed)
     episode = run_expert_episode(env, driver, init_state_index=init_state_index, record=True)
-    demo = episode.to_demo(require_success=False)
-    demo.attrs.update({"source": "dagger", "beta": float(beta), "success": bool(episode.success),
-                       "expert_steps": int(driver.expert_steps)})
+    kept = episode.steps if driver.labelled_steps is None or not stop_off_plan else driver.labelled_steps
+    demo = episode.to_demo(require_success=False).head(kept) if kept else None
+    if demo is not None:
+        demo.attrs.update({"source": "dagger", "beta": float(beta), "success": bool(episode.success),
+                           "expert_steps": int(driver.expert_steps), "executed_steps": int(episode.steps)})
     return demo, bool(episode.success)

@@ -45,6 +45,9 @@ VARIANTS: dict[str, dict] = {
                                "dagger": {"rounds": 2, "steps_per_round": 3000}},
     "bc-5000+gauss2+dagger3": {"steps": 5000, "target_sigma_bins": 2.0,
                                "dagger": {"rounds": 3, "steps_per_round": 3000}},
+    # Labels to the end of every episode, as DAgger ran before ``DAggerConfig.stop_off_plan``.
+    "bc-5000+gauss2+dagger3-allsteps": {"steps": 5000, "target_sigma_bins": 2.0,
+                                        "dagger": {"rounds": 3, "steps_per_round": 3000, "stop_off_plan": False}},
     # A wider, deeper trunk (``policy``: TinyVLAConfig overrides).
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},

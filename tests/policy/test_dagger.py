@@ -58,3 +58,49 @@ def test_sft_run_config_checks_its_dagger_fields():
     assert SFTRunConfig(tasks=["robosuite/lift"], dagger={"rounds": 1}).dagger["rounds"] == 1
     with pytest.raises(ConfigError, match="unknown DAggerConfig"):
         SFTRunConfig(tasks=["robosuite/lift"], dagger={"round": 1})
+
+
+def test_a_phase_that_runs_out_of_steps_puts_the_plan_off_and_a_timed_hold_does_not():
+    from agentic_vla.experts.primitives import Phase
+
+    class Wait(Phase):
+        def action(self, ctx):
+            return np.zeros(7)
+
+    class Timed(Wait):
+        ends_on_time = True
+
+    for phase, off in ((Wait("w", 2), True), (Timed("t", 2), False)):
+        phase.start(None)
+        assert phase.step(None) is not None and phase.step(None) is not None
+        assert phase.step(None) is None and phase.timed_out is off
+    zero = Wait("heading", 0)  # a zero-step phase (SetHeading, RetryIf) ends at once by design
+    zero.start(None)
+    assert zero.step(None) is None and not zero.timed_out
+
+
+def test_labels_stop_where_the_expert_went_off_its_plan(policy):
+    """The untrained policy never reaches Lift's hover point, so the hover phase runs out of steps
+    and the plan moves on as if it had arrived: the labels from there are not kept."""
+    env = make_env("robosuite/lift", EnvConfig(max_steps=120))
+    try:
+        alone = expert_for("robosuite/lift")
+        reference = run_expert_episode(env, alone, init_state_index=3)
+        assert reference.success and not alone.off_plan  # the expert alone follows its plan
+        demo, success = labelled_episode(env, expert_for("robosuite/lift"), policy, 4, beta=0.0, seed=1)
+    finally:
+        env.close()
+    assert not success and demo.attrs["executed_steps"] == 120
+    assert len(demo) <= 81  # the hover phase's 80 steps, then the first step of the next phase is cut
+    assert len(demo.states) == len(demo.actions) == len(demo.obs["proprio"])
+
+
+def test_stop_off_plan_false_keeps_every_step(policy):
+    env = make_env("robosuite/lift", EnvConfig(max_steps=120))
+    try:
+        demo, _ = labelled_episode(env, expert_for("robosuite/lift"), policy, 4, beta=0.0, seed=1, stop_off_plan=False)
+    finally:
+        env.close()
+    assert len(demo) == 120
+    with pytest.raises(ConfigError, match="stop_off_plan"):
+        DAggerConfig(stop_off_plan="yes")
