@@ -45,6 +45,7 @@ class CollectReport:
 # was cloned from. "fixed": LIBERO's 50 fixed states (robosuite seeds 0, 1, ...), the states that
 # evaluation also uses.
 INIT_STATES = ("sampled", "fixed")
+ATTEMPTS_PER_DEMO = 3  # placements tried per requested demo, so that a weak expert still yields its demos
 
 
 def demo_path(data_dir: str | os.PathLike, task_name: str, obs_mode: str, init_states: str = "sampled") -> Path:
@@ -87,17 +88,17 @@ def _expert_episode(task_name: str, env_config: EnvConfig, init_state_index: int
 
 
 def candidate_init_states(task_name: str, n: int, offset: int = 0, init_states: str = "sampled") -> list[int]:
-    """Initial states to try, in order: 3x the request (so that a weak expert still yields its
-    demos) from ``SAMPLED_STATE_OFFSET + offset``; with ``init_states="fixed"``, LIBERO's 50 fixed
-    states from ``offset`` (robosuite seeds from ``offset``, 3x the request)."""
+    """Initial states to try, in order: ``ATTEMPTS_PER_DEMO`` x the request from
+    ``SAMPLED_STATE_OFFSET + offset``; with ``init_states="fixed"``, LIBERO's 50 fixed states from
+    ``offset`` (robosuite seeds from ``offset``, ``ATTEMPTS_PER_DEMO`` x the request)."""
     from agentic_vla.envs.libero_tasks import SAMPLED_STATE_OFFSET
 
     if init_states not in INIT_STATES:
         raise AgenticVLAError(f"init_states must be one of {', '.join(INIT_STATES)}, got {init_states!r}")
     if init_states == "sampled":
-        return list(range(SAMPLED_STATE_OFFSET + offset, SAMPLED_STATE_OFFSET + offset + 3 * n))
+        return list(range(SAMPLED_STATE_OFFSET + offset, SAMPLED_STATE_OFFSET + offset + ATTEMPTS_PER_DEMO * n))
     spec = get_task(task_name)
-    limit = spec.n_init_states if spec.n_init_states is not None else offset + 3 * n
+    limit = spec.n_init_states if spec.n_init_states is not None else offset + ATTEMPTS_PER_DEMO * n
     return list(range(offset, limit))
 
 

@@ -6,6 +6,7 @@ All smoke runs share one SFT cache and demo folder (``bench_root``), so the tiny
 (1 demo, 50 steps) is trained once per task set for the whole session.
 """
 
+import dataclasses
 import importlib
 import json
 import time
@@ -287,6 +288,7 @@ def test_rerun_skips_finished_arms(prefect_harness, make_ctx):
 def test_tasks_whose_expert_cannot_supply_the_demos_are_left_out_and_named():
     from agentic_vla.envs import get_task
     from ops.bench.protocols.base import EXPERT_MARGIN, SUITES, measured_expert_success
+    from tasks.collect import ATTEMPTS_PER_DEMO
 
     rates = measured_expert_success()
     assert rates, "results/experts/*.json should hold the measured expert success rates"
@@ -296,9 +298,13 @@ def test_tasks_whose_expert_cannot_supply_the_demos_are_left_out_and_named():
         for task in paper.tasks(suite):
             assert task not in left_out
             spec = get_task(task)
-            if spec.n_init_states is not None and task in rates:
-                assert rates[task] * spec.n_init_states >= EXPERT_MARGIN * paper.demos_per_task, task
+            if task in rates:
+                assert rates[task] * ATTEMPTS_PER_DEMO >= EXPERT_MARGIN, task
+    # Demos come from sampled placements, so asking for more demos than LIBERO has fixed states
+    # leaves no task out that fewer demos keep.
+    many = dataclasses.replace(paper, demos_per_task=50, demos_by_suite={"libero_10": 60})
+    assert many.tasks_left_out() == left_out
+    assert many.tasks("libero_10") == paper.tasks("libero_10")
     for task, why in left_out.items():
         assert why and task not in paper.tasks(get_task(task).suite)
-    for why in get_profile("smoke").tasks_left_out().values():  # 1 demo: only a useless expert leaves a task out
-        assert "no scripted expert" in why or "never succeeded" in why
+    assert get_profile("smoke").tasks_left_out() == left_out  # 1 demo or 30: the same attempts per demo

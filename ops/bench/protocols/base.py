@@ -92,8 +92,8 @@ class Profile:
     long_suite: str = "libero_10"  # where the LIBERO-Long protocols run (efficiency, ablation, controls)
     # cross_task: (SFT source tasks, adaptation target tasks); None: LIBERO-Long -> LIBERO-Object tasks
     cross_tasks: tuple[tuple[str, ...], tuple[str, ...]] | None = None
-    # Not stated by the paper; 30 because demos come from the scripted experts' successful episodes
-    # on LIBERO's 50 initial states, and 50 would need a flawless expert on every task.
+    # Not stated by the paper; this project's choice (demos come from sampled placements, so any
+    # number can be collected from a working expert).
     demos_per_task: int = 30
     # Per-suite exceptions to demos_per_task: where a suite's base must start in the band adaptation
     # can show (docs/benchmarks.md), e.g. {"libero_object": 1}.
@@ -153,7 +153,7 @@ class Profile:
         ``tasks_per_suite`` tasks that have a scripted expert (a task without one has no demos)."""
         if suite in self.task_lists:
             return list(self.task_lists[suite])
-        with_expert, _ = tasks_with_expert(suite, self.demos_for(suite))
+        with_expert, _ = tasks_with_expert(suite)
         return with_expert if self.tasks_per_suite is None else with_expert[: self.tasks_per_suite]
 
     def tasks_left_out(self) -> dict[str, str]:
@@ -161,7 +161,7 @@ class Profile:
         working scripted expert (see ``tasks_with_expert``)."""
         out: dict[str, str] = {}
         for suite in SUITES:
-            out.update(tasks_with_expert(suite, self.demos_for(suite))[1])
+            out.update(tasks_with_expert(suite)[1])
         return out
 
     def step_cap(self, task: str) -> int | None:
@@ -198,8 +198,9 @@ class Profile:
 
 
 # Measured scripted-expert success (ops.bench.expert_success), read to leave out tasks whose
-# expert cannot supply a profile's demos: LIBERO has 50 fixed initial states and only successful
-# expert episodes become demos, so a task needs success x 50 >= demos per task (with a margin).
+# expert cannot supply a profile's demos. Demos start from sampled placements, ATTEMPTS_PER_DEMO per
+# demo asked for, and only successful episodes become demos: a task needs success x attempts >= 1
+# demo with a margin, whatever the number of demos (LIBERO's 50 fixed states bound nothing here).
 EXPERT_RESULTS = ("results/experts/expert_success.json", "results/experts/expert_success_long_goal.json")
 EXPERT_MARGIN = 1.1
 
@@ -227,12 +228,13 @@ def measured_expert_steps() -> dict[str, float]:
     return dict(_measured_expert("mean_steps_successful"))
 
 
-def tasks_with_expert(suite: str, demos_per_task: int = 1) -> tuple[list[str], dict[str, str]]:
-    """(tasks of ``suite`` whose scripted expert can supply ``demos_per_task`` demos, {task left
-    out: why}), in registry order. Robosuite placements are unbounded, so only a missing expert
-    or a measured success of 0 leaves a robosuite task out."""
+def tasks_with_expert(suite: str) -> tuple[list[str], dict[str, str]]:
+    """(tasks of ``suite`` whose scripted expert can supply demos, {task left out: why}), in
+    registry order: a task needs an expert whose measured success (results/experts) times the
+    collector's ``ATTEMPTS_PER_DEMO`` is at least ``EXPERT_MARGIN``; an unmeasured expert counts."""
     from agentic_vla.envs import list_tasks
     from agentic_vla.experts import has_expert
+    from tasks.collect import ATTEMPTS_PER_DEMO
 
     rates = measured_expert_success()
     have, lack = [], {}
@@ -242,11 +244,9 @@ def tasks_with_expert(suite: str, demos_per_task: int = 1) -> tuple[list[str], d
             lack[spec.name] = "no scripted expert"
         elif rate is not None and rate == 0.0:
             lack[spec.name] = "its scripted expert never succeeded (results/experts)"
-        elif (rate is not None and spec.n_init_states is not None
-              and rate * spec.n_init_states < EXPERT_MARGIN * demos_per_task):
-            lack[spec.name] = (f"its scripted expert succeeded on {rate:.0%} of the measured initial states: about "
-                               f"{rate * spec.n_init_states:.0f} of LIBERO's {spec.n_init_states}, fewer than "
-                               f"{demos_per_task} demos per task with a margin")
+        elif rate is not None and rate * ATTEMPTS_PER_DEMO < EXPERT_MARGIN:
+            lack[spec.name] = (f"its scripted expert succeeded on {rate:.0%} of the measured initial states, too few "
+                               f"for a demo per {ATTEMPTS_PER_DEMO} placements tried with a margin")
         else:
             have.append(spec.name)
     return have, lack

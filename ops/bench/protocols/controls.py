@@ -60,7 +60,7 @@ def split_tasks(profile) -> tuple[list[str], list[str]]:
     """(target tasks, neighbour tasks that seed the retrieval memory), both of the protocol's suite
     and disjoint: the neighbours are the suite's next tasks after the targets; where the targets
     are the whole suite (paper), its last ``SEED_TASKS`` tasks become the neighbours instead."""
-    have, _ = tasks_with_expert(profile.long_suite, profile.demos_for(profile.long_suite))
+    have, _ = tasks_with_expert(profile.long_suite)
     targets, n = profile.tasks(profile.long_suite), SEED_TASKS[profile.name]
     rest = [t for t in have if t not in targets]
     if not rest:
