@@ -10,6 +10,7 @@ import dataclasses
 import importlib
 import json
 import time
+from pathlib import Path
 
 import pytest
 
@@ -95,6 +96,30 @@ def test_per_suite_demo_counts_reach_each_suites_base():
     payload["rows"] += [{**r, "suite": "libero_10"} for r in payload["rows"]]
     payload["delta_vs_sft"]["libero_10"] = {"full": 0.0}
     assert "demos per task for SFT: LIBERO-Object 1, LIBERO-Long 50" in main.suite_markdown(payload, "t")
+
+
+def test_quick_demo_counts_follow_the_measured_bc_curves():
+    """Each suite's quick base gets the fewest demos whose measured base (results/bc_recipe, the
+    SFT recipe quick runs) reached the band's floor: fewer would start below the band."""
+    from ops.bench.bc_recipe import VARIANTS
+    from ops.bench.protocols.base import BASE_BAND
+
+    root = Path(__file__).resolve().parents[2]
+
+    quick = get_profile("quick", protocol="main")
+    variant = "bc-5000+gauss2"
+    assert quick.sft_steps == VARIANTS[variant]["steps"], "the curves were measured at another number of SFT steps"
+    measured: dict[tuple[str, int], float] = {}
+    for path in sorted((root / "results" / "bc_recipe").glob("bc_v4*.json")):
+        for run in json.loads(path.read_text())["results"].get("runs", []):
+            if run["variant"] == variant and run["seed"] == 0 and run.get("demo_states") == "sampled":
+                measured[(run["task"], run["demos"])] = run["success"]["rate"]
+    for suite in quick.suites:
+        task, n = quick.tasks(suite)[0], quick.demos_for(suite)
+        counts = sorted(c for t, c in measured if t == task)
+        assert (task, n) in measured, f"{task}: no measured base with {n} demos (measured: {counts})"
+        reaching = [c for c in counts if measured[(task, c)] >= BASE_BAND[0]]
+        assert reaching and n == reaching[0], f"{task}: {n} demos, but the fewest reaching {BASE_BAND[0]} is {reaching[:1]}"
 
 
 def test_quick_profile_is_sized_for_a_few_hours_on_two_cores():

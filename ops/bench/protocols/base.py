@@ -98,7 +98,7 @@ class Profile:
     # Per-suite exceptions to demos_per_task: where a suite's base must start in the band adaptation
     # can show (docs/benchmarks.md), e.g. {"libero_object": 1}.
     demos_by_suite: dict[str, int] = field(default_factory=dict)
-    sft_steps: int = 2000
+    sft_steps: int = 5000  # TrainConfig's default, the recipe every base in results/bc_recipe was measured with
     iterations: int = 50
     batch_size: int = 32
     group_size: int = 8
@@ -254,11 +254,21 @@ def tasks_with_expert(suite: str) -> tuple[list[str], dict[str, str]]:
 
 _PAPER = Profile(name="paper")
 
+# Greedy success of a base (50 held-out episodes) where adaptation can show: from 0.25 a group of 8
+# rollouts holds both a success and a failure about 9 times in 10, so GRPO has contrasts to learn
+# from; up to 0.70 there are 30 points or more to gain, which 50 evaluation episodes can resolve.
+BASE_BAND = (0.25, 0.70)
+
 # The recipe's operating point (the demo's: docs/recipe.md): 20 iterations of 4 groups of 8, a 240-step
 # cap; one task per suite and one seed where a protocol compares many arms, to stay within ~3 h each.
+# Each suite's demos: the fewest whose base reached BASE_BAND's floor on the measured BC curves
+# (results/bc_recipe/bc_v4_curve_*.json, docs/benchmarks.md); Object and Spatial are above the band
+# even with one demo.
 _QUICK = Profile(
-    name="quick", tasks_per_suite=1, demos_per_task=10, sft_steps=3000, iterations=20, batch_size=32,
-    group_size=8, max_steps=240, expert_step_margin=1.5, eval_episodes=50, seeds=(0,), workers=2,
+    name="quick", tasks_per_suite=1, demos_per_task=10,
+    demos_by_suite={"libero_spatial": 1, "libero_object": 1, "libero_goal": 2, "libero_10": 10, "robosuite": 10},
+    iterations=20, batch_size=32, group_size=8, max_steps=240, expert_step_margin=1.5, eval_episodes=50,
+    seeds=(0,), workers=2,
 )
 
 # One task, one seed, one iteration, tiny episodes: checks that every protocol runs end to end and
