@@ -100,7 +100,8 @@ def test_per_suite_demo_counts_reach_each_suites_base():
 
 def test_quick_demo_counts_follow_the_measured_bc_curves():
     """Each suite's quick base gets the fewest demos whose measured base (results/bc_recipe, the
-    SFT recipe quick runs) reached the band's floor: fewer would start below the band."""
+    SFT recipe quick runs; the mean over its seeds) reached the band's floor: fewer would start
+    below the band."""
     from ops.bench.bc_recipe import VARIANTS
     from ops.bench.protocols.base import BASE_BAND
 
@@ -109,11 +110,12 @@ def test_quick_demo_counts_follow_the_measured_bc_curves():
     quick = get_profile("quick", protocol="main")
     variant = "bc-5000+gauss2"
     assert quick.sft_steps == VARIANTS[variant]["steps"], "the curves were measured at another number of SFT steps"
-    measured: dict[tuple[str, int], float] = {}
+    rates: dict[tuple[str, int], list[float]] = {}
     for path in sorted((root / "results" / "bc_recipe").glob("bc_v4*.json")):
         for run in json.loads(path.read_text())["results"].get("runs", []):
-            if run["variant"] == variant and run["seed"] == 0 and run.get("demo_states") == "sampled":
-                measured[(run["task"], run["demos"])] = run["success"]["rate"]
+            if run["variant"] == variant and run.get("demo_states") == "sampled":
+                rates.setdefault((run["task"], run["demos"]), []).append(run["success"]["rate"])
+    measured = {key: sum(r) / len(r) for key, r in rates.items()}  # the mean over the seeds measured
     for suite in quick.suites:
         task, n = quick.tasks(suite)[0], quick.demos_for(suite)
         counts = sorted(c for t, c in measured if t == task)
