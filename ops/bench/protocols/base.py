@@ -261,7 +261,7 @@ BASE_BAND = (0.25, 0.70)
 
 # The recipe's operating point (the demo's: docs/recipe.md): 20 iterations of 4 groups of 8, a 240-step
 # cap; one task per suite and one seed where a protocol compares many arms, to stay within ~3 h each.
-# Each suite's demos: the fewest whose base reached BASE_BAND's floor on the measured BC curves
+# Each suite's demos: the fewest whose base reached BASE_BAND's floor (mean over seeds) on the BC curves
 # (results/bc_recipe/bc_v4_curve_*.json, docs/benchmarks.md); Object and Spatial are above the band
 # even with one demo.
 _QUICK = Profile(
