@@ -76,8 +76,6 @@ def test_the_suite_table_says_when_the_flow_turned_lge_off():
 def test_per_suite_demo_counts_reach_each_suites_base():
     """``demos_by_suite`` sets a suite's SFT demos (main's bases, the LIBERO-Long protocols,
     cross-task's sources); one-shot stays at 1 demo on every suite; the cuts name the counts."""
-    import dataclasses
-
     from ops.bench.protocols import cross_task, main
 
     quick = dataclasses.replace(get_profile("quick", protocol="main"), demos_by_suite={"libero_object": 1, "libero_10": 50})

@@ -51,7 +51,9 @@ def plan(profile) -> int:
 
 def source_demos(profile, sources: list[str]) -> int:
     """Demos per source task: the profile's count for the sources' suite (the largest, if they mix)."""
-    return max(profile.demos_for(task.split("/")[0]) for task in sources)
+    from agentic_vla.envs import get_task
+
+    return max(profile.demos_for(get_task(task).suite) for task in sources)
 
 
 def evaluate_with_progress(checkpoint: str, task_name: str, episodes: int, max_steps: int | None, workers: int,

@@ -53,10 +53,11 @@ def suite_table(ctx: BenchContext, demos_per_task: int | None = None) -> dict:
     lge: dict = {}  # suite -> [full runs that explored with LGE, full runs]
     reasons: set[str] = set()
     arms = [a for a in TABLE_ARMS if a == "sft" or a in profile.suite_arms]
+    demos = {suite: demos_per_task or profile.demos_for(suite) for suite in profile.suites}
     for seed in ctx.seeds:
         for suite in profile.suites:
             tasks = profile.tasks(suite)
-            base = sft_base(ctx, tasks, demos_per_task or profile.demos_for(suite), seed)
+            base = sft_base(ctx, tasks, demos[suite], seed)
             per_arm = runs.setdefault(suite, {a: {} for a in arms})
             per_arm["sft"][seed] = evaluate_arm(ctx, f"sft-{suite}", base, tasks, seed)["tasks"]
             for arm in arms[1:]:
@@ -81,7 +82,6 @@ def suite_table(ctx: BenchContext, demos_per_task: int | None = None) -> dict:
                          "tasks": {t: summarise(per_seed[s][t] for s in ctx.seeds) for t in tasks}})
         by_arm = {r["arm"]: r["success"]["mean"] for r in rows if r["suite"] == suite}
         delta[suite] = {arm: round(100.0 * (by_arm[arm] - by_arm["sft"]), 2) for arm in arms[1:]}
-    demos = {suite: demos_per_task or profile.demos_for(suite) for suite in profile.suites}
     return {"rows": rows, "arms": arms, "delta_vs_sft": delta, "curriculum": CURRICULUM,
             "demos_per_task": demos_per_task or profile.demos_per_task, "demos_by_suite": demos,
             "suites": list(profile.suites), "tasks": {s: profile.tasks(s) for s in profile.suites},
@@ -102,7 +102,8 @@ def suite_markdown(payload: dict, title: str) -> str:
                      + f" | {payload['delta_vs_sft'][suite]['full']:+.1f} |")
     warm = "; ".join(f"{SUITE_LABELS.get(s, s)} {v['warm']}/{v['runs']}" for s, v in payload["full_warm_starts"].items())
     by_suite = payload.get("demos_by_suite") or {}
-    demos = (f"{payload['demos_per_task']} demo(s) per task for SFT" if len(set(by_suite.values())) <= 1 else
+    same = set(by_suite.values()) or {payload["demos_per_task"]}  # files before demos_by_suite have only the one count
+    demos = (f"{same.pop()} demo(s) per task for SFT" if len(same) == 1 else
              "demos per task for SFT: " + ", ".join(f"{SUITE_LABELS.get(s, s)} {n}" for s, n in by_suite.items()))
     lines += ["", "Success rate in percent, mean ± std over seeds of the mean over each suite's tasks "
               f"({demos}). Tasks: "
