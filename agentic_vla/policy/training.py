@@ -45,6 +45,11 @@ class TrainConfig:
     # relative positions. With 1-50 demos the policy otherwise memorises exact states and fails
     # as soon as a rollout drifts off them; a few millimetres stays below the tasks' tolerances.
     position_noise: float = 0.003
+    # Half-width (metres) of a uniform horizontal shift of the whole scene per sample: the gripper and
+    # every object move together, so relative positions and the expert's delta actions stay what they
+    # were; what changes is only where on the table it happens, which new placements also change.
+    # 0 (the default) leaves absolute positions as recorded.
+    scene_shift: float = 0.0
     seed: int = 0
     log_every: int = 50
     # Share of samples given a hindsight suggestion; 0 trains on instructions alone (as before).
@@ -63,9 +68,9 @@ class TrainConfig:
         if self.target_sigma_bins < 0:
             raise ConfigError(f"TrainConfig: target_sigma_bins is a std in bins, >= 0 (0: one-hot targets); "
                               f"got {self.target_sigma_bins}")
-        if self.lr <= 0 or self.position_noise < 0:
-            raise ConfigError(f"TrainConfig: lr must be positive and position_noise non-negative; got lr={self.lr}, "
-                              f"position_noise={self.position_noise}")
+        if self.lr <= 0 or self.position_noise < 0 or self.scene_shift < 0:
+            raise ConfigError(f"TrainConfig: lr must be positive, position_noise and scene_shift non-negative; got "
+                              f"lr={self.lr}, position_noise={self.position_noise}, scene_shift={self.scene_shift}")
 
 
 @dataclass
@@ -103,13 +108,21 @@ def build_chunk_dataset(demos: list[Demo], chunk_size: int, tokenizer: ActionTok
     )
 
 
-def augment(batch: PolicyInput, position_noise: float, generator: torch.Generator) -> PolicyInput:
-    """Jitter the gripper and object positions, keeping object-minus-gripper positions consistent."""
-    if position_noise == 0:
+def augment(batch: PolicyInput, position_noise: float, generator: torch.Generator,
+            scene_shift: float = 0.0) -> PolicyInput:
+    """Jitter the gripper and object positions, keeping object-minus-gripper positions consistent;
+    with ``scene_shift``, also move each sample's whole scene by one horizontal offset drawn
+    uniformly from [-scene_shift, scene_shift]^2 (relative positions unchanged)."""
+    if position_noise == 0 and scene_shift == 0:
         return batch
     B, N = batch.object_mask.shape
     eef_shift = torch.randn(B, 3, generator=generator) * position_noise
     object_shift = torch.randn(B, N, 3, generator=generator) * position_noise
+    if scene_shift > 0:
+        scene = torch.zeros(B, 3)
+        scene[:, 0:2] = (torch.rand(B, 2, generator=generator) * 2 - 1) * scene_shift
+        eef_shift = eef_shift + scene
+        object_shift = object_shift + scene.unsqueeze(1)
     proprio = batch.proprio.clone()
     proprio[:, 0:3] += eef_shift
     poses = batch.object_poses.clone()
@@ -185,7 +198,7 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
     bar = progress_bar(range(config.steps), desc="sft", disable=not progress, unit="step")
     for step in bar:
         index = torch.randint(len(data), (config.batch_size,), generator=generator)
-        batch = augment(data.inputs.select(index), config.position_noise, generator)
+        batch = augment(data.inputs.select(index), config.position_noise, generator, config.scene_shift)
         if hindsight is not None:
             batch = attach_suggestions(batch, [hindsight[i] for i in index.tolist()], config.suggestion_fraction,
                                        generator)

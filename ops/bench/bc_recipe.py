@@ -45,6 +45,9 @@ VARIANTS: dict[str, dict] = {
                                "dagger": {"rounds": 2, "steps_per_round": 3000}},
     "bc-5000+gauss2+dagger3": {"steps": 5000, "target_sigma_bins": 2.0,
                                "dagger": {"rounds": 3, "steps_per_round": 3000}},
+    # The whole scene shifted per sample by up to 5 cm horizontally (``TrainConfig.scene_shift``):
+    # traced failures of pick-and-place bases close the gripper 3-4 cm off the object at new placements.
+    "bc-5000+gauss2+shift5": {"steps": 5000, "target_sigma_bins": 2.0, "scene_shift": 0.05},
     # Labels to the end of every episode, as DAgger ran before ``DAggerConfig.stop_off_plan``.
     "bc-5000+gauss2+dagger3-allsteps": {"steps": 5000, "target_sigma_bins": 2.0,
                                         "dagger": {"rounds": 3, "steps_per_round": 3000, "stop_off_plan": False}},
@@ -108,7 +111,8 @@ def main() -> None:
                         summary = json.loads((checkpoint / "training.json").read_text())
                     else:
                         train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed,
-                                            target_sigma_bins=spec.get("target_sigma_bins", 0.0))
+                                            target_sigma_bins=spec.get("target_sigma_bins", 0.0),
+                                            scene_shift=spec.get("scene_shift", 0.0))
                         summary = train_base_policy({task: report.path}, n_demos, spec.get("policy", {}), train,
                                                     checkpoint, progress=False, dagger=spec.get("dagger"),
                                                     workers=args.workers)

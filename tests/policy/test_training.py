@@ -29,6 +29,18 @@ def test_augmentation_keeps_relative_positions_consistent():
     assert not torch.allclose(noisy.proprio, batch.proprio)
 
 
+def test_scene_shift_moves_the_whole_scene_by_one_horizontal_offset():
+    demo = reach_demo(np.random.default_rng(0), T=5)
+    policy = TinyVLAPolicy(TinyVLAConfig())
+    batch = build_chunk_dataset([demo], 8, policy.tokenizer).inputs
+    shifted = augment(batch, 0.0, torch.Generator().manual_seed(0), scene_shift=0.05)
+    moved = shifted.proprio[:, 0:3] - batch.proprio[:, 0:3]
+    assert torch.equal(shifted.object_poses[..., 7:10], batch.object_poses[..., 7:10])  # relative: untouched
+    assert torch.allclose(shifted.object_poses[..., 0:3] - batch.object_poses[..., 0:3], moved[:, None], atol=1e-6)
+    assert torch.all(moved[:, 2] == 0) and torch.all(moved[:, 0:2].abs() <= 0.05)
+    assert moved[:, 0:2].abs().max() > 0.01 and len(set(moved[:, 0].tolist())) == len(moved)  # one draw per sample
+
+
 def test_sft_loss_falls():
     rng = np.random.default_rng(0)
     demos = [reach_demo(rng) for _ in range(6)]
