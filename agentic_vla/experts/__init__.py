@@ -11,6 +11,7 @@ from agentic_vla.experts.base import ExpertEpisode, ScriptedExpert, expert_for, 
 # 3: wrist turns capped at ROT_SPEED while holding a heading; near-square boxes gripped along the
 # side that needs the smaller turn. 4: a release lasts until squeezing fingers have opened; lowering
 # onto a support, descending to a grasp and reaching a drawer handle stop when the hand is blocked.
-EXPERT_VERSION = 4
+# 5: robosuite's pick-and-place goal keeps half the object's room in its compartment from the walls.
+EXPERT_VERSION = 5
 
 __all__ = ["EXPERT_VERSION", "ExpertEpisode", "ScriptedExpert", "expert_for", "has_expert", "run_expert_episode"]

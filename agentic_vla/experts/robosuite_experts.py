@@ -73,10 +73,13 @@ def _stack_goal(ctx: Context) -> np.ndarray:
 
 
 def _bin_goal(obj: str) -> Callable[[Context], np.ndarray]:
-    """The point of the object's compartment nearest the robot, with the object's width as margin.
+    """The compartment's centre pulled toward the robot by half the room the object has there.
 
     The far compartments' centres lie at the Panda's reach limit (the arm stalled ~5 cm short of
-    the can's), while success only asks for the object anywhere inside its compartment.
+    the can's), so the goal moves toward the robot; but only halfway to the nearest point that
+    keeps the object inside (with 1.5 cm to spare), so that a policy copying the demos lands
+    centimetres from a wall, not on it (version 4 went all the way: BC bases left the bread on the
+    bin's wall).
     """
 
     def goal(ctx: Context) -> np.ndarray:
@@ -85,7 +88,7 @@ def _bin_goal(obj: str) -> Callable[[Context], np.ndarray]:
         box = object_box(ctx, obj)
         room = raw.bin_size[:2] / 4 - (box.horizontal_axes()[3] + 0.015)
         toward_robot = np.asarray(raw.robots[0].base_pos)[:2] - centre[:2]
-        xy = centre[:2] + np.clip(toward_robot, -room, room)
+        xy = centre[:2] + 0.5 * np.clip(toward_robot, -room, room)
         z = centre[2] + (ctx.priv.object_pos(obj)[2] - box.bottom)
         return np.array([xy[0], xy[1], z])
 
