@@ -12,6 +12,7 @@ from agentic_vla.experts.base import ExpertEpisode, ScriptedExpert, expert_for, 
 # side that needs the smaller turn. 4: a release lasts until squeezing fingers have opened; lowering
 # onto a support, descending to a grasp and reaching a drawer handle stop when the hand is blocked.
 # 5: robosuite's pick-and-place goal keeps half the object's room in its compartment from the walls.
-EXPERT_VERSION = 5
+# 6: and its release is 5 cm above the compartment floor (was 3).
+EXPERT_VERSION = 6
 
 __all__ = ["EXPERT_VERSION", "ExpertEpisode", "ScriptedExpert", "expert_for", "has_expert", "run_expert_episode"]

@@ -169,8 +169,10 @@ def _joint_frame(raw, joint: str) -> tuple[np.ndarray, np.ndarray]:
 _PLANS: dict[str, Callable[[Context], list[Phase]]] = {
     "lift": _pick_and_place("cube", None, lift=0.10),
     "stack": _pick_and_place("red cube", _stack_goal, lift=0.08),
-    # Let go 3 cm above the compartment floor: dropping clears the bin walls' friction.
-    **{f"pick_place_{key}": _pick_and_place(label, _bin_goal(label), release_above=0.03, lift=0.15)
+    # Let go 5 cm above the compartment floor: dropping clears the bin walls' friction, and a policy
+    # that lowers a little further than its demos still opens before the fingertips reach the floor
+    # (at 3 cm, BC bases pressed the bread to the floor, gripping, until the episode ended).
+    **{f"pick_place_{key}": _pick_and_place(label, _bin_goal(label), release_above=0.05, lift=0.15)
        for key, label in (("milk", "milk carton"), ("bread", "bread"), ("cereal", "cereal box"), ("can", "soda can"))},
     # Hover 20 cm above the goal: the nut must clear the peg top (13 cm above the table) despite sag.
     **{f"nut_assembly_{label}": _pick_and_place(f"{label} nut", _peg_goal(label), lift=0.2, hover=0.2,

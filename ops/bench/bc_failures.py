@@ -81,6 +81,50 @@ def trace_episode(env, expert, policy, init_state_index: int, obj: str) -> dict:
             "off_plan_step": off, "phase_at_off_plan": episode.phases[off] if off is not None and off < len(episode.phases) else None}
 
 
+CLASSES = ("success", "never_lifted", "dropped", "held_at_end")
+
+
+def summarise(episodes: list[dict]) -> dict:
+    """Per outcome class: its episodes, where the expert's phase stood, and median distances (mm)."""
+    by_class = {}
+    for name in CLASSES:
+        members = [e for e in episodes if e["outcome"] == name]
+        by_class[name] = {
+            "episodes": len(members),
+            "phase_at_end": dict(collections.Counter(e["phase_at_end"] for e in members).most_common()),
+            "phase_at_off_plan": dict(collections.Counter(e["phase_at_off_plan"] for e in members).most_common()),
+            "close_offset_xy_mm_median": _median_mm([e["close_offset_m"][:2] for e in members if e["close_offset_m"]]),
+            "close_offset_z_mm_median": _median_mm([e["close_offset_m"][2:] for e in members if e["close_offset_m"]]),
+            "never_closed": sum(e["close_offset_m"] is None for e in members),
+            "end_eef_distance_mm_median": _median_mm([[e["end_eef_distance_m"]] for e in members]),
+            "end_xy_to_target_mm_median": _median_mm([[e["end_xy_to_target_m"]] for e in members
+                                                      if e["end_xy_to_target_m"] is not None]),
+            "gripper_closed_at_end": sum((e["last_gripper_command"] or 0) > 0 for e in members),
+            "mean_steps": round(sum(e["steps"] for e in members) / len(members), 1) if members else None,
+        }
+    return by_class
+
+
+def markdown(results: dict) -> str:
+    s = results["success"]
+    lines = [f"# Where the BC base fails: {results['task']} (embedded TinyVLA, low-dim)", "",
+             f"Greedy, {s['episodes']} evaluation episodes; success {s['successes']}/{s['episodes']} "
+             f"[{s['ci95'][0]:.2f}, {s['ci95'][1]:.2f}] (the environment's check). Checkpoint `{results['checkpoint']}`; "
+             f"tracked object: {results['object']}; lifted = {1e3 * results['lifted_threshold_m']:.0f} mm above its start.", "",
+             "| outcome | episodes | gripper-object xy at first close (median mm) | hand-object at end (mm) | "
+             "object xy to the target object at end (mm) | gripper closed at end | expert phase at end (top) |",
+             "|---|---|---|---|---|---|---|"]
+    for name, c in results["by_class"].items():
+        top = next(iter(c["phase_at_end"]), "-")
+        lines.append(f"| {name} | {c['episodes']} | {c['close_offset_xy_mm_median']} | {c['end_eef_distance_mm_median']} | "
+                     f"{c['end_xy_to_target_mm_median']} | {c['gripper_closed_at_end']} | {top} |")
+    lines += ["", "Classes: `never_lifted` the object never rose 2 cm; `dropped` it rose and ended within 2 cm of its "
+              "start height; `held_at_end` it ended higher (still in the hand, or resting on something). The target "
+              "object is the task's second named one (a compartment's centre, a cube, a peg). The expert rides along "
+              "without acting (`PolicyDrivenExpert`, beta 0), so its phase is where it would be in that scene."]
+    return "\n".join(lines) + "\n"
+
+
 def _median_mm(vectors: list[list[float]]) -> float | None:
     """Median Euclidean norm in millimetres (None for no vectors)."""
     import numpy as np
@@ -109,6 +153,9 @@ def main() -> None:
     record = BenchmarkRecord("bc_failures", notes="embedded stand-in: TinyVLA, low-dim; greedy; outcome classes from the "
                              "simulator's object height, success from the environment's own check")
     record.settings.update(vars(args))
+    from agentic_vla.experts import EXPERT_VERSION
+
+    record.settings["shadow_expert_version"] = EXPERT_VERSION
     policy = load_policy(args.checkpoint)
     policy.eval()
     env = make_env(args.task, EnvConfig())
@@ -122,18 +169,7 @@ def main() -> None:
             print(json.dumps(episodes[-1]), flush=True)
     env.close()
     outcomes = collections.Counter(e["outcome"] for e in episodes)
-    by_class = {}
-    for name in ("success", "never_lifted", "dropped", "held_at_end"):
-        members = [e for e in episodes if e["outcome"] == name]
-        by_class[name] = {
-            "episodes": len(members),
-            "phase_at_end": dict(collections.Counter(e["phase_at_end"] for e in members).most_common()),
-            "phase_at_off_plan": dict(collections.Counter(e["phase_at_off_plan"] for e in members).most_common()),
-            "close_offset_xy_mm_median": _median_mm([e["close_offset_m"][:2] for e in members if e["close_offset_m"]]),
-            "close_offset_z_mm_median": _median_mm([e["close_offset_m"][2:] for e in members if e["close_offset_m"]]),
-            "never_closed": sum(e["close_offset_m"] is None for e in members),
-            "mean_steps": round(sum(e["steps"] for e in members) / len(members), 1) if members else None,
-        }
+    by_class = summarise(episodes)
     record.results.update({
         "task": args.task, "checkpoint": args.checkpoint, "object": obj, "lifted_threshold_m": LIFTED_M,
         "success": rate_summary(outcomes["success"], len(episodes)),
@@ -142,10 +178,8 @@ def main() -> None:
         "stand_in": "TinyVLA (embedded, low-dim observations), not OpenVLA-OFT",
     })
     out = Path(args.out or f"results/bc_recipe/failures_{env.task.slug}.json")
-    record.write(out)
-    print(json.dumps({k: record.results[k] for k in ("task", "success", "outcomes")}, indent=1))
-    for name, summary in by_class.items():
-        print(name, summary)
+    record.write(out, markdown=markdown(record.results))
+    print(markdown(record.results))
 
 
 if __name__ == "__main__":
