@@ -35,6 +35,9 @@ class TinyVLAConfig:
     max_objects: int = 16  # LIBERO scenes hold up to ~12 objects
     # Metres to O(1) features: tabletop distances are 0.01-0.3 m, fingers 0.001-0.04 m.
     position_scale: float = 10.0
+    # Scale of the object-minus-gripper positions alone (None: position_scale). Larger makes the
+    # centimetres that decide a grasp O(1) features instead of O(0.1).
+    relative_position_scale: float | None = None
     gripper_scale: float = 25.0
 
     # --- language
@@ -106,6 +109,9 @@ class TinyVLAConfig:
             raise ConfigError(f"TinyVLAConfig.dropout must lie in [0, 1), got {self.dropout}")
         if self.position_scale <= 0 or self.gripper_scale <= 0:
             raise ConfigError("TinyVLAConfig.position_scale and gripper_scale must be positive")
+        if self.relative_position_scale is not None and not self.relative_position_scale > 0:
+            raise ConfigError(f"TinyVLAConfig.relative_position_scale must be positive or None (position_scale), "
+                              f"got {self.relative_position_scale!r}")
         if self.use_images:
             if not self.image_keys:
                 raise ConfigError("TinyVLAConfig.use_images=True needs at least one camera in image_keys")

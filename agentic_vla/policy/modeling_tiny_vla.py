@@ -201,8 +201,9 @@ class TinyVLAPolicy(nn.Module):
 
     def _object_features(self, poses: torch.Tensor, sim_instruction, sim_suggestion) -> torch.Tensor:
         s = self.config.position_scale
+        r = s if self.config.relative_position_scale is None else self.config.relative_position_scale
         return torch.cat(
-            [poses[..., 0:3] * s, quat_to_rot6(poses[..., 3:7]), poses[..., 7:10] * s, quat_to_rot6(poses[..., 10:14]),
+            [poses[..., 0:3] * s, quat_to_rot6(poses[..., 3:7]), poses[..., 7:10] * r, quat_to_rot6(poses[..., 10:14]),
              sim_instruction.unsqueeze(-1), sim_suggestion.unsqueeze(-1)],
             dim=-1,
         )

@@ -48,6 +48,9 @@ VARIANTS: dict[str, dict] = {
     # The whole scene shifted per sample by up to 5 cm horizontally (``TrainConfig.scene_shift``):
     # traced failures of pick-and-place bases close the gripper 3-4 cm off the object at new placements.
     "bc-5000+gauss2+shift5": {"steps": 5000, "target_sigma_bins": 2.0, "scene_shift": 0.05},
+    # Object-minus-gripper positions at 5x the other positions' scale (1 cm -> 0.5): a 4 cm object
+    # shift moved the version-4 milk base's chunk-mean y action by 0.08 at the hover.
+    "bc-5000+gauss2+rel50": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"relative_position_scale": 50.0}},
     # Labels to the end of every episode, as DAgger ran before ``DAggerConfig.stop_off_plan``.
     "bc-5000+gauss2+dagger3-allsteps": {"steps": 5000, "target_sigma_bins": 2.0,
                                         "dagger": {"rounds": 3, "steps_per_round": 3000, "stop_off_plan": False}},

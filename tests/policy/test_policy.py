@@ -132,6 +132,20 @@ def test_config_round_trip_and_clear_errors():
         make_policy({"type": "openvla_oft"})
 
 
+def test_relative_position_scale_scales_only_the_relative_positions():
+    policy = TinyVLAPolicy(TinyVLAConfig(relative_position_scale=50.0))
+    poses = torch.rand(1, 2, 14)
+    zeros = torch.zeros(1, 2)
+    features = policy._object_features(poses, zeros, zeros)
+    assert torch.allclose(features[..., 0:3], poses[..., 0:3] * 10.0)  # absolute: position_scale
+    assert torch.allclose(features[..., 9:12], poses[..., 7:10] * 50.0)  # after pos (3) and rot6 (6)
+    default = TinyVLAPolicy(TinyVLAConfig())._object_features(poses, zeros, zeros)
+    assert torch.allclose(default[..., 9:12], poses[..., 7:10] * 10.0)
+    assert TinyVLAConfig.from_dict({"relative_position_scale": 50.0}).relative_position_scale == 50.0
+    with pytest.raises(ConfigError, match="relative_position_scale must be positive"):
+        TinyVLAConfig(relative_position_scale=0.0)
+
+
 def test_too_many_objects_is_a_clear_error(batch):
     policy = TinyVLAPolicy(TinyVLAConfig(max_objects=4))
     with pytest.raises(ConfigError, match="raise max_objects"):
