@@ -70,7 +70,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--work-dir", default="runs/bench-bc")
     parser.add_argument("--out", default="results/bc_recipe/bc_recipe.json")
+    parser.add_argument("--obs-mode", choices=("lowdim", "camera"), default="lowdim",
+                        help="camera: demos, policy (use_images) and evaluation with camera images too")
     args = parser.parse_args()
+    camera = args.obs_mode == "camera"
     import torch
 
     from agentic_vla.envs import EnvConfig
@@ -84,14 +87,15 @@ def main() -> None:
     from tasks.sft import train_base_policy
 
     torch.set_num_threads(1)
-    record = BenchmarkRecord("bc_recipe", notes="embedded stand-in: TinyVLA + scripted-expert demos, low-dim, "
+    record = BenchmarkRecord("bc_recipe", notes=f"embedded stand-in: TinyVLA + scripted-expert demos, {args.obs_mode}, "
                                                 "not OpenVLA-OFT; success from the environment's check, greedy")
     record.settings = vars(args) | {"variants_defined": {v: VARIANTS[v] for v in args.variants},
                                     "expert_version": EXPERT_VERSION, "decoding": "greedy"}
     out = Path(args.out)
     previous = json.loads(out.read_text())["results"].get("runs", []) if out.is_file() else []
     done = {(r["task"], r["variant"], r["demos"], r["seed"]): r for r in previous
-            if r.get("expert_version") == EXPERT_VERSION and r.get("demo_states") == "sampled"}
+            if r.get("expert_version") == EXPERT_VERSION and r.get("demo_states") == "sampled"
+            and r.get("obs_mode", "lowdim") == args.obs_mode}
     runs = list(done.values())
     work = Path(args.work_dir)
     for task in args.tasks:
@@ -105,28 +109,31 @@ def main() -> None:
                     key = json.dumps(spec.get("perturbation"), sort_keys=True)
                     if key not in reports:
                         reports[key] = collect_demos(task, max(args.demo_counts), "data/demos", progress=False,
-                                                     perturbation=spec.get("perturbation"))
+                                                     perturbation=spec.get("perturbation"), obs_mode=args.obs_mode)
                     report = reports[key]
                     # execution-only variants evaluate the checkpoint of the variant they name
                     trained_as = spec.get("checkpoint_of", variant)
-                    checkpoint = work / task.replace("/", "_") / f"{trained_as}-d{n_demos}-s{seed}-e{EXPERT_VERSION}-sampled"
+                    checkpoint = work / task.replace("/", "_") / f"{trained_as}-d{n_demos}-s{seed}-e{EXPERT_VERSION}-sampled{'-camera' if camera else ''}"
                     if (checkpoint / "training.json").is_file():
                         summary = json.loads((checkpoint / "training.json").read_text())
                     else:
                         train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed,
                                             target_sigma_bins=spec.get("target_sigma_bins", 0.0),
                                             scene_shift=spec.get("scene_shift", 0.0))
-                        summary = train_base_policy({task: report.path}, n_demos, spec.get("policy", {}), train,
+                        policy_config = {"use_images": True, **spec.get("policy", {})} if camera else spec.get("policy", {})
+                        summary = train_base_policy({task: report.path}, n_demos, policy_config, train,
                                                     checkpoint, progress=False, dagger=spec.get("dagger"),
                                                     workers=args.workers)
                     policy = load_policy(checkpoint)
                     if "n_action_steps" in spec:
                         policy.config.n_action_steps = spec["n_action_steps"]
-                    evaluation = evaluate_policy(policy, [task], args.episodes, EnvConfig(), workers=args.workers,
+                    evaluation = evaluate_policy(policy, [task], args.episodes, EnvConfig(obs_mode=args.obs_mode),
+                                                 workers=args.workers,
                                                  seed=seed, progress=False)
                     t = evaluation.tasks[0]
                     row = {"task": task, "variant": variant, "demos": n_demos, "seed": seed,
                            "expert_version": EXPERT_VERSION, "demo_states": report.init_states,
+                           "obs_mode": args.obs_mode,
                            "success": rate_summary(int(sum(t.successes)), len(t.successes)),
                            "mean_length": float(sum(t.lengths) / len(t.lengths)),
                            "sft_wall_time_s": round(summary["wall_time_s"], 1),
