@@ -51,6 +51,8 @@ VARIANTS: dict[str, dict] = {
     # Object-minus-gripper positions at 5x the other positions' scale (1 cm -> 0.5): a 4 cm object
     # shift moved the version-4 milk base's chunk-mean y action by 0.08 at the hover.
     "bc-5000+gauss2+rel50": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"relative_position_scale": 50.0}},
+    "bc-5000+gauss2+shift5+rel50": {"steps": 5000, "target_sigma_bins": 2.0, "scene_shift": 0.05,
+                                    "policy": {"relative_position_scale": 50.0}},
     # Labels to the end of every episode, as DAgger ran before ``DAggerConfig.stop_off_plan``.
     "bc-5000+gauss2+dagger3-allsteps": {"steps": 5000, "target_sigma_bins": 2.0,
                                         "dagger": {"rounds": 3, "steps_per_round": 3000, "stop_off_plan": False}},
