@@ -2,6 +2,7 @@
 
     python -m ops.bench.bc_recipe [--tasks robosuite/lift libero_object/0] [--variants bc-1500 bc-5000 ...]
                                   [--demo-counts 50] [--episodes 50] [--seeds 0] [--workers 2]
+                                  [--obs-mode lowdim|camera]
 
 Each (task, variant, demo count, seed) trains one TinyVLA on that task's scripted-expert demos
 (collected from sampled placements, ``tasks.collect.INIT_STATES``) and evaluates it greedily on
@@ -13,7 +14,9 @@ Variants (``VARIANTS``): training steps and learning rate, receding-horizon exec
 (``n_action_steps`` of the 8-step chunk run before the policy is asked again), and DAgger rounds
 (``agentic_vla.policy.dagger``: the expert labels the policy's own states), and DART noise in
 the demos (``agentic_vla.experts.perturb``: noisy execution, the expert's clean action recorded),
-Gaussian bin targets, and TinyVLA config overrides (``policy``: a wider or deeper trunk).
+Gaussian bin targets, a scene shift (``TrainConfig.scene_shift``), and TinyVLA config overrides
+(``policy``: a wider or deeper trunk, the relative positions' scale). ``--obs-mode camera`` runs
+demos, training (``use_images``) and evaluation with camera images as well.
 """
 
 from __future__ import annotations
@@ -152,13 +155,15 @@ def main() -> None:
 
 
 def markdown(runs: list[dict], episodes: int, expert_version: int) -> str:
-    lines = ["# Behaviour-cloning recipe of the base policy (embedded TinyVLA, low-dim)", "",
+    modes = sorted({r.get("obs_mode", "lowdim") for r in runs}) or ["lowdim"]
+    lines = [f"# Behaviour-cloning recipe of the base policy (embedded TinyVLA, {', '.join(modes)})", "",
              f"Greedy success on {episodes} evaluation episodes per row, from states no demo starts from; "
              f"95% Wilson interval. Demos from scripted expert version {expert_version} "
              "(`agentic_vla.experts.EXPERT_VERSION`). Variants: `bc-N` N SFT steps on one-hot bin targets, "
              "`+gaussS` Gaussian bin targets of std S bins, `+dartX` demos with DART noise of std X on the "
              "executed translation, `-exec4` 4 actions of each 8-step chunk run before the next query, "
-             "`+daggerR` R DAgger rounds.", "",
+             "`+daggerR` R DAgger rounds, `+shift5` the scene shifted up to 5 cm per sample, `+rel50` "
+             "object-minus-gripper positions at scale 50.", "",
              "| task | variant | demos | seed | success | 95% CI | token acc. | SFT s |",
              "|---|---|---|---|---|---|---|---|"]
     for r in sorted(runs, key=lambda r: (r["task"], r["demos"], r["variant"], r["seed"])):
