@@ -1,7 +1,7 @@
 """Where a behaviour-cloned policy's evaluation episodes fail, read from the simulator (issue #20).
 
     python -m ops.bench.bc_failures --checkpoint runs/bench-bc/robosuite_pick_place_can/<run> \
-        --task robosuite/pick_place_can [--episodes 50] [--out results/bc_recipe/failures_can.json]
+        --task robosuite/pick_place_can [--episodes 50] [--out results/bc_recipe/failures/<name>.json]
 
 Each episode runs the policy greedily from the same evaluation states as ``tasks.evaluate``, with
 the task's scripted expert riding along (``PolicyDrivenExpert`` at beta 0: it only labels, never
@@ -55,18 +55,19 @@ def trace_episode(env, expert, policy, init_state_index: int, obj: str) -> dict:
 
     def act_and_record(env_, obs):
         priv = PrivilegedState(env_)
-        heights.append(float(priv.object_pos(obj)[2]))
+        pos = priv.object_pos(obj)
+        heights.append(float(pos[2]))
         action = act(env_, obs)
         last[:] = [float(action[-1])]
         if not closed_at and action[-1] > 0:
-            closed_at.append(priv.eef_pos() - priv.object_pos(obj))
+            closed_at.append(priv.eef_pos() - pos)
         return action
 
     driver.act = act_and_record  # type: ignore[method-assign]
     episode = run_expert_episode(env, driver, init_state_index=init_state_index, record=True)
     priv = PrivilegedState(env)
-    heights.append(float(priv.object_pos(obj)[2]))
     end_pos = priv.object_pos(obj)
+    heights.append(float(end_pos[2]))
     # the second named object is the place target of a two-object task (a compartment, a cube, a peg)
     target = next((n for n in env.object_names if n != obj), None)
     rise = np.asarray(heights) - heights[0]
@@ -143,7 +144,7 @@ def main() -> None:
     import torch
 
     from agentic_vla.envs import EnvConfig, make_env
-    from agentic_vla.experts import expert_for
+    from agentic_vla.experts import EXPERT_VERSION, expert_for
     from agentic_vla.policy import load_policy
     from agentic_vla.stats import rate_summary
     from ops.bench.common import BenchmarkRecord
@@ -152,10 +153,7 @@ def main() -> None:
     torch.set_num_threads(1)
     record = BenchmarkRecord("bc_failures", notes="embedded stand-in: TinyVLA, low-dim; greedy; outcome classes from the "
                              "simulator's object height, success from the environment's own check")
-    record.settings.update(vars(args))
-    from agentic_vla.experts import EXPERT_VERSION
-
-    record.settings["shadow_expert_version"] = EXPERT_VERSION
+    record.settings.update(vars(args), shadow_expert_version=EXPERT_VERSION)
     policy = load_policy(args.checkpoint)
     policy.eval()
     env = make_env(args.task, EnvConfig())
