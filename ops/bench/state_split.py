@@ -83,6 +83,7 @@ def main() -> None:
     from agentic_vla.policy import load_policy
     from agentic_vla.rollout import EpisodeRequest, RolloutEngine
     from ops.bench.common import BenchmarkRecord
+    from tasks.evaluate import evaluation_init_states
 
     spec = get_task(args.task)
     if spec.n_init_states is None:
@@ -90,9 +91,9 @@ def main() -> None:
     pairs = [c.split("=", 1) for c in args.checkpoint]
     if any(len(p) != 2 or not p[0] for p in pairs):
         raise SystemExit("state_split: write each --checkpoint as NAME=DIR")
-    states = {"fixed": list(range(min(args.episodes, spec.n_init_states))), "sampled": held_out_placements(args.episodes)}
-    episodes = len(states["fixed"])
-    states["sampled"] = states["sampled"][:episodes]
+    episodes = min(args.episodes, spec.n_init_states)  # greedy on a repeated fixed state repeats its episode
+    states = {"fixed": evaluation_init_states(args.task, episodes), "sampled": held_out_placements(episodes)}
+    requests = [EpisodeRequest(args.task, i, tag=split) for split, indices in states.items() for i in indices]
     record = BenchmarkRecord("state_split", notes="embedded stand-in: TinyVLA, low-dim; greedy")
     record.settings.update(vars(args))
     counts: dict[str, dict[str, int]] = {}
@@ -102,13 +103,11 @@ def main() -> None:
         except (OSError, ConfigError) as exc:
             raise SystemExit(f"state_split: cannot load {name} from {directory}: {exc}") from None
         policy.eval()
-        counts[name] = {}
-        for split, indices in states.items():
-            started = time.perf_counter()
-            with RolloutEngine(policy, EnvConfig(), workers=args.workers, greedy=True, seed=0, evaluation=True) as engine:
-                runs = engine.run([EpisodeRequest(args.task, i, tag=split) for i in indices])
-            counts[name][split] = sum(bool(e.success) for e in runs)
-            print(f"{name} {split}: {counts[name][split]}/{episodes} ({time.perf_counter() - started:.0f} s)", flush=True)
+        started = time.perf_counter()
+        with RolloutEngine(policy, EnvConfig(), workers=args.workers, greedy=True, seed=0, evaluation=True) as engine:
+            runs = engine.run(requests)
+        counts[name] = {split: sum(bool(e.success) for e in runs if e.request.tag == split) for split in states}
+        print(f"{name}: {counts[name]} of {episodes} each ({time.perf_counter() - started:.0f} s)", flush=True)
     record.results.update({"task": args.task, "episodes": episodes, "checkpoints": dict(pairs),
                            "sampled_seeds": [states["sampled"][0], states["sampled"][-1]],
                            "by_split": compare(counts, episodes),
