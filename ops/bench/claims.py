@@ -23,7 +23,9 @@ to be one:
   controls: each component above its generic alternatives) is judged per comparison as a gain, and
   is "reproduced" only when every comparison is. A comparison through the Experience Memory is
   "undetermined" when no run of the EM arm warm-started: it then ran the same computation as its
-  EM-off twin, and the difference is run-to-run variation.
+  EM-off twin, and the difference is run-to-run variation; one through LGE likewise when no run of
+  the full method explored with it (the flow turns LGE off for a base not trained to follow
+  suggestions).
 
 Measurements here run on embedded stand-ins at reduced profiles, so only the direction of an
 effect can carry over to the paper's setting; the magnitude is shown, not judged.
@@ -192,8 +194,11 @@ def _ablation(results: dict, episodes: int | None) -> Measured:
     warm = (full or {}).get("warm_starts")
     no_em = (f"undetermined: no full-method run warm-started ({warm['warm']}/{warm['runs']})"
              if warm and warm["warm"] == 0 else None)
+    lge = (full or {}).get("lge_runs")  # absent in files written before it was recorded
+    no_lge = (f"undetermined: no full-method run explored with LGE ({lge['on']}/{lge['runs']})"
+              if lge and lge["on"] == 0 else None)
     return _ordering([("vs full - ARS", full, row(False, True, True), None),
-                      ("vs full - LGE", full, row(True, False, True), None),
+                      ("vs full - LGE", full, row(True, False, True), no_lge),
                       ("vs full - EM", full, row(True, True, False), no_em)], episodes)
 
 

@@ -112,6 +112,20 @@ def test_ablation_ordering_needs_every_removal_to_hurt_and_em_to_have_acted(tmp_
     assert write([0.5, 0.4], warm=2, minus_lge=(0.4, 0.5)).verdict == "mixed"
 
 
+def test_ablation_lge_comparison_is_undetermined_when_lge_never_ran(tmp_path):
+    rows = [{"arm": "full", "ars": True, "lge": True, "em": True, "success": summarise([0.5, 0.4]),
+             "warm_starts": {"warm": 2, "runs": 2}, "lge_runs": {"on": 0, "runs": 2, "off_reasons": ["off: x"]}},
+            {"arm": "full - ARS (binary reward)", "ars": False, "lge": True, "em": True, "success": summarise([0.1, 0.1])},
+            {"arm": "full - LGE", "ars": True, "lge": False, "em": True, "success": summarise([0.1, 0.1])},
+            {"arm": "full - EM", "ars": True, "lge": True, "em": False, "success": summarise([0.1, 0.1])}]
+    _write(tmp_path, "ablation", {"rows": rows})
+    result = measured(_claim("ablation"), tmp_path)[0]
+    assert result.verdict == "mixed" and "undetermined: no full-method run explored with LGE (0/2)" in result.text
+    rows[0]["lge_runs"]["on"] = 2
+    _write(tmp_path, "ablation", {"rows": rows})
+    assert measured(_claim("ablation"), tmp_path)[0].verdict == "reproduced"
+
+
 def test_controls_compare_each_reference_with_its_group(tmp_path):
     def row(group, arm, values, reference=False, warm=None):
         return {"group": group, "arm": arm, "reference": reference, "success": summarise(values), "warm_starts": warm}

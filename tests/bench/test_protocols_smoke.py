@@ -191,6 +191,31 @@ def test_ablation_counts_warm_starts_and_says_when_em_never_acted():
     assert "No run of" not in markdown(payload)
 
 
+def test_ablation_runs_a_single_tasks_em_arms_once_as_their_twins_and_counts_lge():
+    """With one task an EM arm's memory is empty when its only run starts and nothing reads it
+    after: its row must be its EM-off twin's run (3 runs instead of 5), and the table must say so
+    and count the runs that explored with LGE."""
+    from ops.bench.protocols.ablation import markdown, run_of, runs_needed, unique_arms
+
+    assert list(runs_needed(True)) == ["ars", "ars+lge", "binary+lge"]
+    assert runs_needed(True)["binary+lge"] == ("binary", True, False)
+    assert runs_needed(False) == unique_arms()  # a curriculum: every EM arm runs, its memory grows
+    assert run_of("ars+lge+em", True) == "ars+lge" and run_of("ars+lge+em", False) == "ars+lge+em"
+    assert run_of("ars", True) == "ars"
+
+    cell = summarise([0.3])
+    rows = [{"arm": "full", "config": "ars+lge+em", "ars": True, "lge": True, "em": True, "same_run_as_above": False,
+             "run_of": "ars+lge", "success": cell, "delta_vs_full_points": 0.0, "warm_starts": {"warm": 0, "runs": 1},
+             "lge_runs": {"on": 0, "runs": 1, "off_reasons": ["off: base not trained to follow suggestions"]}},
+            {"arm": "full - LGE", "config": "ars+em", "ars": True, "lge": False, "em": True, "same_run_as_above": False,
+             "run_of": "ars", "success": cell, "delta_vs_full_points": 0.0, "warm_starts": {"warm": 0, "runs": 1},
+             "lge_runs": None}]
+    text = markdown({"suite": "libero_10", "tasks": ["libero_10/0"], "curriculum": "c", "rows": rows, "base": "b"})
+    assert "full = the run of ars+lge; full - LGE = the run of ars." in text
+    assert "Runs of the LGE rows that explored with LGE: full 0/1 (the others: LGE off: base not trained" in text
+    assert "Base: b." in text
+
+
 def test_controls_says_when_a_single_entry_memory_cannot_separate_the_retrievals():
     from ops.bench.protocols.controls import markdown
 

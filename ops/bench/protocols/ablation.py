@@ -19,7 +19,15 @@ Rows, all from the same SFT base per seed and the same rollout budget:
 growing as it goes (task i warm-starts from tasks < i that passed the memory's insertion
 threshold; the first starts cold), as in ``main``. Each EM row counts its warm starts: an EM run
 that started cold ran the same computation as its EM-off counterpart (the memory only adds its
-entry at the end), so where none warm-started the EM rows measure run-to-run variation, not EM.
+entry at the end), so where none warm-started the EM rows measure run-to-run variation, not EM. With a single task
+(``quick``) every EM arm's memory is empty when its one run starts and nothing reads it after, so
+its row is its EM-off twin's run, reused rather than repeated (``run_of`` names it): 3 adaptation
+runs per seed instead of 5.
+
+LGE rows need a base that follows suggestions (the adapt flow turns LGE off otherwise), so every
+row, the SFT row included, starts from the suggestion recipe's base (``agentic-vla sft
+--suggestions``: perturbed demos with counterfactual branches, half the samples relabelled with
+their hindsight suggestion; docs/lge.md). Each LGE row counts the runs that explored with it.
 """
 
 from __future__ import annotations
@@ -28,8 +36,16 @@ from pathlib import Path
 
 from prefect import flow
 
-from ops.bench.protocols.base import (SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt, sft_base,
-                                      summarise, warm_started, write_results)
+from flows.config import SUGGESTION_BRANCHES, SUGGESTION_FRACTION
+from ops.bench.protocols.base import (SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt, lge_ran,
+                                      lge_sentence, sft_base, summarise, warm_started, write_results)
+
+# The suggestion recipe's SFT settings (the `sft --suggestions` defaults), as ``sft_base`` takes them.
+BASE_TRAIN = {"suggestion_fraction": SUGGESTION_FRACTION}
+BASE_PERTURBATION = {"branches": SUGGESTION_BRANCHES}
+BASE_NOTE = (f"every row starts from the suggestion recipe's SFT base (perturbed demos with {SUGGESTION_BRANCHES} "
+             f"counterfactual branch points each, {SUGGESTION_FRACTION} of the samples relabelled with their hindsight "
+             "suggestion; docs/lge.md), so that LGE rows can explore")
 
 # row -> (reward kind, LGE, EM); None: the SFT base itself
 ROWS: dict[str, tuple[str, bool, bool] | None] = {
@@ -51,10 +67,26 @@ def unique_arms() -> dict[str, tuple[str, bool, bool]]:
     return {arm_name(*spec): spec for spec in ROWS.values() if spec is not None}
 
 
+def run_of(arm: str, single_task: bool) -> str:
+    """The arm whose adaptation run ``arm``'s row reads: itself, or with a single task (an EM
+    memory that is empty when its one run starts and read by no later task) its EM-off twin."""
+    reward, lge, em = unique_arms()[arm]
+    return arm_name(reward, lge, False) if em and single_task else arm
+
+
+def runs_needed(single_task: bool) -> dict[str, tuple[str, bool, bool]]:
+    """The configurations that are actually run, in ROWS order (EM arms folded into their twins)."""
+    needed = {}
+    for arm in unique_arms():
+        source = run_of(arm, single_task)
+        needed.setdefault(source, unique_arms().get(source) or (*unique_arms()[arm][:2], False))
+    return needed
+
+
 def plan(profile) -> int:
     tasks = profile.tasks(profile.long_suite)
-    per_task = profile.eval_episodes + len(unique_arms()) * (profile.iterations * profile.batch_size
-                                                             + profile.eval_episodes)
+    per_task = profile.eval_episodes + len(runs_needed(len(tasks) == 1)) * (profile.iterations * profile.batch_size
+                                                                            + profile.eval_episodes)
     return sum((per_task * len(profile.seeds) + profile.demos_for(profile.long_suite)) * profile.episode_steps(t) for t in tasks)
 
 
@@ -63,32 +95,42 @@ def measure(ctx: BenchContext) -> dict:
     tasks = profile.tasks(profile.long_suite)
     success: dict[str, dict[int, dict[str, float]]] = {}  # arm -> seed -> task -> success
     adapted: dict[str, list[dict]] = {}  # arm -> its adapt results (the EM rows count warm starts from them)
+    single = len(tasks) == 1
     for seed in ctx.seeds:
-        base = sft_base(ctx, tasks, profile.demos_for(profile.long_suite), seed)
+        base = sft_base(ctx, tasks, profile.demos_for(profile.long_suite), seed, train=BASE_TRAIN,
+                        perturbation=BASE_PERTURBATION)
         success.setdefault("sft", {})[seed] = evaluate_arm(ctx, "sft", base, tasks, seed)["tasks"]
         for task in tasks:  # curriculum order: the EM arms' memories grow task by task
-            for arm, (reward, lge, em) in unique_arms().items():
+            ran = {}
+            for arm, (reward, lge, em) in runs_needed(single).items():
                 overrides = {"reward": reward, "use_memory": em, "memory": str(ctx.memory_dir(arm, seed))}
                 if not lge:
                     overrides["explorer"] = None
-                result = adapt_arm(ctx, arm, task, base, seed, **overrides)
+                ran[arm] = adapt_arm(ctx, arm, task, base, seed, **overrides)
+            for arm in unique_arms():
+                result = ran[run_of(arm, single)]
                 success.setdefault(arm, {}).setdefault(seed, {})[task] = result["success_after"]
                 adapted.setdefault(arm, []).append(result)
     rows, seen = [], set()
     for label, spec in ROWS.items():
         arm = "sft" if spec is None else arm_name(*spec)
         per_seed = success[arm]
+        source = None if spec is None else run_of(arm, single)
         rows.append({"arm": label, "config": arm, "ars": bool(spec and spec[0] == "ars"), "lge": bool(spec and spec[1]),
                      "em": bool(spec and spec[2]), "same_run_as_above": arm in seen,
+                     "run_of": source if source not in (None, arm) else None,
                      "warm_starts": ({"warm": sum(map(warm_started, adapted[arm])), "runs": len(adapted[arm])}
                                      if spec and spec[2] else None),
+                     "lge_runs": ({"on": sum(map(lge_ran, adapted[arm])), "runs": len(adapted[arm]),
+                                   "off_reasons": sorted({str(r.get("lge")) for r in adapted[arm] if not lge_ran(r)})}
+                                  if spec and spec[1] else None),
                      "success": summarise(sum(per_seed[s].values()) / len(tasks) for s in ctx.seeds),
                      "tasks": {t: summarise(per_seed[s][t] for s in ctx.seeds) for t in tasks}})
         seen.add(arm)
     full = next(r for r in rows if r["arm"] == "full")["success"]["mean"]
     for r in rows:
         r["delta_vs_full_points"] = round(100.0 * (r["success"]["mean"] - full), 2)
-    return {"rows": rows, "tasks": tasks, "suite": profile.long_suite,
+    return {"rows": rows, "tasks": tasks, "suite": profile.long_suite, "base": BASE_NOTE,
             "curriculum": "EM arms: the tasks in registry order, one memory per (arm, seed) growing as it goes"}
 
 
@@ -107,6 +149,18 @@ def markdown(payload: dict) -> str:
               f"({', '.join(payload['tasks'])}); the ARS column off with a reward means the binary reward. "
               f"EM curriculum: {payload['curriculum']}; warm starts: EM runs that started from memory "
               "entries rather than the SFT base."]
+    if payload.get("base"):  # absent in files written before the suggestion base
+        lines.append(f"Base: {payload['base']}.")
+    lge_rows = [r for r in payload["rows"] if r.get("lge_runs") and not r["same_run_as_above"]]
+    if lge_rows:
+        reasons = sorted({why for r in lge_rows for why in r["lge_runs"]["off_reasons"]})
+        lines.append(lge_sentence("; ".join(f"{r['arm']} {r['lge_runs']['on']}/{r['lge_runs']['runs']}" for r in lge_rows),
+                                  reasons).replace("Full-method runs", "Runs of the LGE rows"))
+    reused = [r for r in payload["rows"] if r.get("run_of")]
+    if reused:
+        lines.append("With one task, an EM arm's memory is empty when its only run starts and no later task reads it, "
+                     "so these rows are their EM-off twin's run, reused rather than repeated: "
+                     + "; ".join(f"{r['arm']} = the run of {r['run_of']}" for r in reused) + ".")
     cold = [r for r in payload["rows"] if r.get("warm_starts") and r["warm_starts"]["warm"] == 0]
     if cold:
         # The EM-off twin of a cold EM row: the first row with the same reward and LGE and no EM.
