@@ -222,6 +222,8 @@ def _controls(results: dict, episodes: int | None) -> Measured:
             continue
         # warm_starts is a count only in the retrieval group (None elsewhere)
         cold = f"undetermined: no {reference['arm']} run warm-started" if reference.get("warm_starts") == 0 else None
+        if group == "exploration" and reference.get("lge_runs") == 0:  # absent in files before it was recorded
+            cold = f"undetermined: no {reference['arm']} run explored with LGE (0/{reference['runs']})"
         if group == "retrieval" and cold is None and (size := single_entry_seeded_memory(results)) is not None:
             cold = (f"undetermined: the seeded memory held {size} entry per seed, so both retrievals started "
                     "from the same weights")

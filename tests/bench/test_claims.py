@@ -150,3 +150,16 @@ def test_controls_compare_each_reference_with_its_group(tmp_path):
     seeding["per_seed"]["0"]["runs"].append({"memory_entry": 2})
     _write(tmp_path, "controls", {"rows": rows, "memory_seeding": seeding})
     assert "similarity vs random (reproduced)" in measured(_claim("controls"), tmp_path)[0].text
+
+
+def test_controls_lge_comparisons_are_undetermined_when_lge_never_ran(tmp_path):
+    rows = [{"group": "exploration", "arm": "lge", "reference": True, "success": summarise([0.6, 0.7]),
+             "warm_starts": None, "lge_runs": 0, "runs": 2},
+            {"group": "exploration", "arm": "rnd", "reference": False, "success": summarise([0.1, 0.1]),
+             "warm_starts": None, "lge_runs": None, "runs": 2}]
+    _write(tmp_path, "controls", {"rows": rows})
+    result = measured(_claim("controls"), tmp_path)[0]
+    assert result.verdict == "undetermined" and "lge vs rnd (undetermined: no lge run explored with LGE (0/2))" in result.text
+    rows[0]["lge_runs"] = 1
+    _write(tmp_path, "controls", {"rows": rows})
+    assert measured(_claim("controls"), tmp_path)[0].verdict == "reproduced"

@@ -230,6 +230,25 @@ def test_controls_says_when_a_single_entry_memory_cannot_separate_the_retrievals
     assert "cannot tell them apart" not in markdown(payload)
 
 
+def test_controls_marks_the_lge_arms_and_counts_their_lge_runs():
+    """The arms that keep the scene critic are the LGE arms (lge, and retrieval's ARS + LGE + EM);
+    the table counts their runs that explored, and names the suggestion base every arm starts from."""
+    from ops.bench.protocols.controls import GROUPS, markdown, uses_lge
+
+    assert {(g, a) for g, arms in GROUPS.items() for a in arms if uses_lge(g, a)} == {
+        ("exploration", "lge"), ("retrieval", "similarity"), ("retrieval", "random")}
+    rows = [{"group": "exploration", "arm": "lge", "reference": True, "success": summarise([0.2]), "rollouts": 48,
+             "warm_starts": None, "lge_runs": 0, "lge_off_reasons": ["off: base not trained to follow suggestions"],
+             "runs": 1},
+            {"group": "exploration", "arm": "rnd", "reference": False, "success": summarise([0.2]), "rollouts": 48,
+             "warm_starts": None, "lge_runs": None, "lge_off_reasons": None, "runs": 1}]
+    payload = {"suite": "libero_10", "tasks": ["libero_10/0"], "rows": rows, "base": "b",
+               "memory_seeding": {"neighbour_tasks": [], "how": "h", "per_seed": {}}}
+    text = markdown(payload)
+    assert "Base: b." in text
+    assert "Runs of the LGE arms that explored with LGE: exploration lge 0/1 (the others: LGE off: base not" in text
+
+
 def test_paper_numbers_only_where_stated():
     from ops.bench.paper_numbers import paper_numbers
 

@@ -36,16 +36,9 @@ from pathlib import Path
 
 from prefect import flow
 
-from flows.config import SUGGESTION_BRANCHES, SUGGESTION_FRACTION
-from ops.bench.protocols.base import (SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt, lge_ran,
-                                      lge_sentence, sft_base, summarise, warm_started, write_results)
-
-# The suggestion recipe's SFT settings (the `sft --suggestions` defaults), as ``sft_base`` takes them.
-BASE_TRAIN = {"suggestion_fraction": SUGGESTION_FRACTION}
-BASE_PERTURBATION = {"branches": SUGGESTION_BRANCHES}
-BASE_NOTE = (f"every row starts from the suggestion recipe's SFT base (perturbed demos with {SUGGESTION_BRANCHES} "
-             f"counterfactual branch points each, {SUGGESTION_FRACTION} of the samples relabelled with their hindsight "
-             "suggestion; docs/lge.md), so that LGE rows can explore")
+from ops.bench.protocols.base import (SUGGESTION_BASE_NOTE, SUITE_LABELS, BenchContext, adapt_arm, bar_plot,
+                                      evaluate_arm, fmt, lge_ran, lge_sentence, suggestion_base, summarise,
+                                      warm_started, write_results)
 
 # row -> (reward kind, LGE, EM); None: the SFT base itself
 ROWS: dict[str, tuple[str, bool, bool] | None] = {
@@ -97,8 +90,7 @@ def measure(ctx: BenchContext) -> dict:
     adapted: dict[str, list[dict]] = {}  # arm -> its adapt results (the EM rows count warm starts from them)
     single = len(tasks) == 1
     for seed in ctx.seeds:
-        base = sft_base(ctx, tasks, profile.demos_for(profile.long_suite), seed, train=BASE_TRAIN,
-                        perturbation=BASE_PERTURBATION)
+        base = suggestion_base(ctx, tasks, profile.demos_for(profile.long_suite), seed)
         success.setdefault("sft", {})[seed] = evaluate_arm(ctx, "sft", base, tasks, seed)["tasks"]
         for task in tasks:  # curriculum order: the EM arms' memories grow task by task
             ran = {}
@@ -130,7 +122,7 @@ def measure(ctx: BenchContext) -> dict:
     full = next(r for r in rows if r["arm"] == "full")["success"]["mean"]
     for r in rows:
         r["delta_vs_full_points"] = round(100.0 * (r["success"]["mean"] - full), 2)
-    return {"rows": rows, "tasks": tasks, "suite": profile.long_suite, "base": BASE_NOTE,
+    return {"rows": rows, "tasks": tasks, "suite": profile.long_suite, "base": SUGGESTION_BASE_NOTE,
             "curriculum": "EM arms: the tasks in registry order, one memory per (arm, seed) growing as it goes"}
 
 

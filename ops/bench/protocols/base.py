@@ -492,6 +492,20 @@ def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed:
 _NOT_IN_HASH = ("workers", "rollout_backend", "dask_address")
 
 
+SUGGESTION_BASE_NOTE = ("every row starts from the suggestion recipe's SFT base (`agentic-vla sft --suggestions`: "
+                        "perturbed demos with counterfactual branch points, half of the samples relabelled with "
+                        "their hindsight suggestion; docs/lge.md), so that LGE rows can explore")
+
+
+def suggestion_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed: int) -> str:
+    """``sft_base`` with the settings of ``agentic-vla sft --suggestions``: a base that follows
+    suggestions, which protocols with LGE rows need (the adapt flow turns LGE off otherwise)."""
+    from flows.config import SUGGESTION_BRANCHES, SUGGESTION_FRACTION
+
+    return sft_base(ctx, tasks, demos_per_task, seed, train={"suggestion_fraction": SUGGESTION_FRACTION},
+                    perturbation={"branches": SUGGESTION_BRANCHES})
+
+
 def _result_settings(config: dict) -> dict:
     return {k: v for k, v in config.items() if k not in _NOT_IN_HASH}
 

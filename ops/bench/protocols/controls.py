@@ -17,6 +17,10 @@ protocol's target tasks (LIBERO-Long):
   ``insert_threshold=0`` so that short runs that never succeeded are stored too; each retrieval
   arm then adapts each target from its own copy of that seeded memory (arms never see each other's
   insertions, and a target never retrieves itself).
+
+Every arm starts from the suggestion recipe's base (``agentic-vla sft --suggestions``), as in the
+ablation: LGE needs a base that follows suggestions (the adapt flow turns it off otherwise), and
+one base for every arm keeps the groups comparable. The LGE arms count the runs that explored.
 """
 
 from __future__ import annotations
@@ -27,8 +31,9 @@ from pathlib import Path
 from prefect import flow
 
 from ops.bench.claims import single_entry_seeded_memory
-from ops.bench.protocols.base import (SUITE_LABELS, BenchContext, adapt_arm, bar_plot, fmt, sft_base, summarise,
-                                      tasks_with_expert, warm_started, write_results)
+from ops.bench.protocols.base import (SUGGESTION_BASE_NOTE, SUITE_LABELS, BenchContext, adapt_arm, bar_plot, fmt,
+                                      lge_ran, lge_sentence, suggestion_base, summarise, tasks_with_expert,
+                                      warm_started, write_results)
 
 # group -> arm -> AdaptRunConfig overrides (explorer default: scene critic; memory default: on)
 GROUPS: dict[str, dict[str, dict]] = {
@@ -66,6 +71,11 @@ def split_tasks(profile) -> tuple[list[str], list[str]]:
     if not rest:
         targets, rest = targets[:-n], targets[-n:]
     return targets, rest[:n]
+
+
+def uses_lge(group: str, arm: str) -> bool:
+    """Whether an arm explores with LGE (its overrides keep the default scene critic)."""
+    return "explorer" not in GROUPS[group][arm]
 
 
 def _arm_key(group: str, arm: str) -> str:
@@ -117,7 +127,7 @@ def measure(ctx: BenchContext) -> dict:
     results: dict[str, dict[int, dict[str, dict]]] = {}  # arm key -> seed -> task -> result
     seeding = {}
     for seed in ctx.seeds:
-        base = sft_base(ctx, targets + neighbours, profile.demos_for(profile.long_suite), seed)
+        base = suggestion_base(ctx, targets + neighbours, profile.demos_for(profile.long_suite), seed)
         seeding[seed] = seed_memory(ctx, neighbours, base, seed)
         for task in targets:
             for group, arms in GROUPS.items():
@@ -142,8 +152,11 @@ def measure(ctx: BenchContext) -> dict:
                                               for s in ctx.seeds),
                          "rollouts": runs[0]["rollouts"],
                          "warm_starts": sum(warm_started(r) for r in runs) if group == "retrieval" else None,
+                         "lge_runs": sum(map(lge_ran, runs)) if uses_lge(group, arm) else None,
+                         "lge_off_reasons": sorted({str(r.get("lge")) for r in runs if not lge_ran(r)})
+                         if uses_lge(group, arm) else None,
                          "runs": len(runs)})
-    return {"rows": rows, "tasks": targets, "suite": profile.long_suite,
+    return {"rows": rows, "tasks": targets, "suite": profile.long_suite, "base": SUGGESTION_BASE_NOTE,
             "memory_seeding": {"neighbour_tasks": neighbours, "insert_threshold": 0.0,
                                "per_seed": {str(s): v for s, v in seeding.items()},
                                "how": "adapt (ARS + LGE) on neighbour tasks into one memory per seed, every run "
@@ -165,6 +178,13 @@ def markdown(payload: dict) -> str:
     if (size := single_entry_seeded_memory(payload)) is not None:
         lines[-1] += (f" Each seed's memory held {size} entry, so random and similarity retrieval warm-started "
                       "from the same weights: this profile cannot tell them apart.")
+    if payload.get("base"):  # absent in files written before the suggestion base
+        lines.append(f"Base: {payload['base']}.")
+    lge_rows = [r for r in payload["rows"] if r.get("lge_runs") is not None]
+    if lge_rows:
+        reasons = sorted({why for r in lge_rows for why in r["lge_off_reasons"]})
+        lines.append(lge_sentence("; ".join(f"{r['group']} {r['arm']} {r['lge_runs']}/{r['runs']}" for r in lge_rows),
+                                  reasons).replace("Full-method runs", "Runs of the LGE arms"))
     return "\n".join(lines) + "\n"
 
 
