@@ -66,6 +66,8 @@ SECTIONS = [
      "Share of the policy's next actions that move the suggested way, by SFT recipe (which part makes it work)."),
     ("results/suggestions/suggestion_direction_libero_object", "Suggestion following: libero_object/0",
      "The same measurement of the recipe on a LIBERO task."),
+    ("results/lge_rollouts/lge_rollouts", "Training rollouts with LGE's suggestions acted on",
+     "The adapt flow's training draw on one suggestion-recipe base, instruction only against every suggestion acted on."),
     ("results/rollout_throughput/rollout_throughput", "Rollout throughput",
      "The rollout engine with 1 and 2 workers on both control paths against the old raw env, an adapt iteration "
      "on both paths, and where an adapt run's wall time goes."),
