@@ -233,8 +233,8 @@ class _EnvRunner:
             if terminated or truncated:
                 done = True
                 break
-            if self.schedule is not None and self.schedule.due(self.steps):
-                break  # the next decision is the first to see what is suggested at this step
+            if self.schedule is not None and (self.schedule.due(self.steps) or self._hold_ends()):
+                break  # the next decision is the first to see what is suggested (or no longer) at this step
         if done:
             trace = self.monitor.finish(self._context(obs)) if self.monitor is not None else None
             return ChunkReply(obs, done, infos, frames, None, (trace, self.suggestions))
@@ -247,6 +247,8 @@ class _EnvRunner:
         """The suggestion the next decision acts on: a fresh one at a query step (if the draw says
         so), else the one in force since the last query."""
         if self.schedule is None or not self.schedule.due(self.steps):
+            if self._hold_ends():
+                self.active = None
             return None if self.active is None else self.active.text
         self.active = None
         if self.schedule.draw():
@@ -254,6 +256,12 @@ class _EnvRunner:
             if self.active is not None:
                 self.suggestions.append((self.steps, self.active))
         return None if self.active is None else self.active.text
+
+    def _hold_ends(self) -> bool:
+        """Whether the suggestion in force has been held for ``ExplorationConfig.hold`` steps now."""
+        hold = self.setup.explorer.hold if self.setup.explorer is not None else None
+        return (hold is not None and self.active is not None and bool(self.suggestions)
+                and self.suggestions[-1][1] is self.active and self.steps - self.suggestions[-1][0] >= hold)
 
     def _current_subgoal(self) -> int | None:
         """The first sub-goal the progress critic has not yet seen achieved (at any check so far);

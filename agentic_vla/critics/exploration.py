@@ -225,6 +225,9 @@ class ExplorationConfig:
     p_max: float = 0.8
     lam: float = 0.5
     interval: int = 50  # env steps between queries; the first is at step 0
+    # env steps a suggestion acted on stays in force before the policy is back on the instruction
+    # alone; None: until the next query (a suggestion is trained for the next chunk, docs/lge.md)
+    hold: int | None = None
     # progress at which a sub-goal counts as done; an adapt run derives it from its
     # RewardConfig.success_threshold (flows/adapt_config.py), this default serves standalone use
     achieved_threshold: float = 0.9
@@ -244,6 +247,9 @@ class ExplorationConfig:
             raise ConfigError(f"ExplorationConfig.lam must be non-negative, got {self.lam!r}")
         if not isinstance(self.interval, int) or self.interval < 1:
             raise ConfigError(f"ExplorationConfig.interval must be a positive number of steps, got {self.interval!r}")
+        if self.hold is not None and (not isinstance(self.hold, int) or isinstance(self.hold, bool) or self.hold < 1):
+            raise ConfigError(f"ExplorationConfig.hold must be a positive number of steps or None (until the next "
+                              f"query), got {self.hold!r}")
         if not 0.0 < self.achieved_threshold <= 1.0:
             raise ConfigError(f"ExplorationConfig.achieved_threshold must lie in (0, 1], got {self.achieved_threshold}")
         if self.kind == "vlm" and self.client is None:

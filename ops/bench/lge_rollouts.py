@@ -9,8 +9,10 @@ groups, temperature and seeds, ``flows.adapt.group_requests``) once per mode, on
 episodes: ``off`` (instruction only), and the scene critic's suggestions acted on at every query
 (p = 1, the most LGE does; the adapt flow's p = p_max exp(-lambda R_bar) is 0.70-0.80 on
 LIBERO-Long) with queries every 50 steps (the default) or every 8 (a suggestion then never
-outlives the 8-step horizon that relabelling trains it for). Success is the environment's own
-check, with 95% Wilson intervals; the phrases acted on are tallied by their first words.
+outlives the 8-step horizon that relabelling trains it for), or every 50 with each suggestion
+held for 8 steps (``ExplorationConfig.hold``) and the instruction alone in between. Success is
+the environment's own check, with 95% Wilson intervals; the phrases acted on are tallied by
+their first words.
 Embedded stand-ins: TinyVLA, the scene critic (privileged state, for a VLM), the rule decomposer.
 """
 
@@ -19,13 +21,16 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 
-MODES = {"off": None, "p=1, query every 50 steps": 50, "p=1, query every 8 steps": 8}
+# mode -> (steps between queries, steps a suggestion is held; None: until the next query); None: no LGE
+MODES = {"off": None, "p=1, query every 50 steps": (50, None), "p=1, query every 8 steps": (8, None),
+         "p=1, query every 50 steps, each held 8": (50, 8)}
 
 
 def measure(checkpoint: str, task: str, interval: int | None, iterations: int, max_steps: int, workers: int,
-            seed: int, grpo=None) -> dict:
+            seed: int, grpo=None, hold: int | None = None) -> dict:
     """One mode's row: the adapt flow's training draw of ``iterations`` iterations on ``task``,
-    suggestions acted on at every query every ``interval`` steps (None: none)."""
+    suggestions acted on at every query every ``interval`` steps (None: none), each for ``hold``
+    steps (None: until the next query)."""
     from agentic_vla.critics.exploration import ExplorationConfig
     from agentic_vla.policy import load_policy
     from agentic_vla.policy.protocol import follows_suggestions
@@ -36,7 +41,7 @@ def measure(checkpoint: str, task: str, interval: int | None, iterations: int, m
     from flows.adapt_config import AdaptRunConfig
     from tasks.decompose import decompose_task
 
-    explorer = None if interval is None else ExplorationConfig(p_max=1.0, lam=0.0, interval=interval)
+    explorer = None if interval is None else ExplorationConfig(p_max=1.0, lam=0.0, interval=interval, hold=hold)
     extra = {} if grpo is None else {"grpo": grpo}
     config = AdaptRunConfig(task=task, base_checkpoint=checkpoint, run_dir="unused", explorer=explorer,
                             use_memory=False, workers=workers, max_steps=max_steps, seed=seed, **extra)
@@ -54,7 +59,7 @@ def measure(checkpoint: str, task: str, interval: int | None, iterations: int, m
                 episodes += 1
                 acted += len(episode.suggestions)
                 heads.update(" ".join(s.text.split()[:3]) for _, s in episode.suggestions)
-    return {"query_interval": interval, "success": rate_summary(successes, episodes),
+    return {"query_interval": interval, "hold": hold, "success": rate_summary(successes, episodes),
             "suggestions_acted_per_episode": acted / episodes, "phrases_acted_on": dict(heads.most_common(8))}
 
 
@@ -81,9 +86,10 @@ def main() -> None:
     record.settings = vars(args)
     grpo = GRPOConfig() if args.temperature is None else dataclasses.replace(GRPOConfig(), temperature=args.temperature)
     rows = []
-    for mode, interval in MODES.items():
+    for mode, schedule in MODES.items():
+        interval, hold = schedule or (None, None)
         rows.append({"mode": mode, **measure(args.checkpoint, args.task, interval, args.iterations, args.max_steps,
-                                             args.workers, args.seed, grpo)})
+                                             args.workers, args.seed, grpo, hold)})
         print(rows[-1]["mode"], rows[-1]["success"], flush=True)
         record.results["rows"] = rows
         table = ["| mode | success | 95% CI | suggestions acted on per episode |", "|---|---|---|---|"]

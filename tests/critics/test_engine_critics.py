@@ -60,6 +60,23 @@ def test_in_process_engine_returns_traces_and_acts_on_suggestions_at_query_steps
     assert quiet.suggestions == [] and all(d.suggestion is None for d in quiet.decisions)
 
 
+def test_a_held_suggestion_ends_after_hold_steps_and_the_policy_is_back_on_the_instruction(policy):
+    held = ExplorationConfig("scene", p_max=1.0, interval=10, hold=3, options={"use_text_encoder": False})
+    with RolloutEngine(policy, ENV, workers=0, seed=0, explorer=held) as engine:
+        (episode,) = engine.run(_requests(1))
+    # queries at 0 and 10, each held 3 steps: chunks cut at 3, 10, 13 (and the 8-step cap)
+    starts = [0]
+    for d in episode.decisions[:-1]:
+        starts.append(starts[-1] + d.n_executed)
+    assert starts[:4] == [0, 3, 10, 13]
+    by_step = dict(episode.suggestions)
+    for start, decision in zip(starts, episode.decisions):
+        assert decision.suggestion == (by_step[start].text if start in by_step else None)
+    assert episode.decisions[1].suggestion is None and episode.decisions[3].suggestion is None
+    with pytest.raises(ConfigError, match="hold must be a positive number of steps"):
+        ExplorationConfig(hold=0)
+
+
 def test_an_explorer_without_a_progress_critic_judges_the_subgoal_itself(policy):
     with RolloutEngine(policy, ENV, workers=0, seed=0, explorer=explorer()) as engine:
         (episode,) = engine.run(_requests(1))
