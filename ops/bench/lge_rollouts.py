@@ -63,6 +63,19 @@ def measure(checkpoint: str, task: str, interval: int | None, iterations: int, m
             "suggestions_acted_per_episode": acted / episodes, "phrases_acted_on": dict(heads.most_common(8))}
 
 
+def following(checkpoint: str, task: str, max_steps: int, n_states: int = 10) -> dict:
+    """Share of first actions that move the suggested way (and with no or the opposite suggestion)."""
+    from agentic_vla.envs import EnvConfig
+    from agentic_vla.policy import load_policy
+    from ops.bench.suggestion_direction import measure_suggestion_following
+
+    overall = measure_suggestion_following(load_policy(checkpoint), [task], n_states=n_states,
+                                           env_config=EnvConfig(max_steps=max_steps))["all"]["overall"]
+    return {"suggested": overall["suggested"]["follow_first"], "opposite": overall["opposite"]["follow_first"],
+            "instruction_only": overall["instruction_only"]["follow_first"], "n": overall["suggested"]["n"],
+            "n_states": n_states}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", required=True, help="a base trained with `agentic-vla sft --suggestions`")
@@ -92,16 +105,25 @@ def main() -> None:
                                              args.workers, args.seed, grpo, hold)})
         print(rows[-1]["mode"], rows[-1]["success"], flush=True)
         record.results["rows"] = rows
+        if len(rows) == len(MODES):  # the same base's following of suggested directions, beside
+            record.results["following"] = following(args.checkpoint, args.task, args.max_steps)
         table = ["| mode | success | 95% CI | suggestions acted on per episode |", "|---|---|---|---|"]
         table += [f"| {r['mode']} | {r['success']['successes']}/{r['success']['episodes']} | "
                   f"{r['success']['ci95'][0]:.2f}-{r['success']['ci95'][1]:.2f} | {r['suggestions_acted_per_episode']:.1f} |"
                   for r in rows]
         phrases = [f"- {r['mode']}: " + ", ".join(f"\"{k} ...\" {v}" for k, v in r["phrases_acted_on"].items())
                    for r in rows if r["phrases_acted_on"]]
+        follow = record.results.get("following")
+        follow_line = ("" if follow is None else
+                       f"\n\nThe same base's next action moves the suggested way on {follow['suggested']:.2f} of "
+                       f"{follow['n']} probes (instruction only {follow['instruction_only']:.2f}, opposite "
+                       f"{follow['opposite']:.2f}; `ops.bench.suggestion_direction.measure_suggestion_following`, "
+                       f"{follow['n_states']} held-out initial states and their rollouts after 8 and 24 steps, six "
+                       "directions, greedy).")
         record.write(args.out, markdown=f"# Training rollouts with and without LGE on {args.task} (embedded stand-ins)\n\n"
                      + "\n".join(table) + "\n\nThe same episodes in every mode: the adapt flow's training draw "
                      f"({args.iterations} iterations x {grpo.batch_size}), its temperature and seeds; base `{args.checkpoint}`.\n\n"
-                     "Phrases acted on (first three words):\n\n" + "\n".join(phrases) + "\n")
+                     "Phrases acted on (first three words):\n\n" + "\n".join(phrases) + follow_line + "\n")
 
 
 if __name__ == "__main__":
