@@ -260,8 +260,8 @@ class _EnvRunner:
     def _hold_ends(self) -> bool:
         """Whether the suggestion in force has been held for ``ExplorationConfig.hold`` steps now."""
         hold = self.setup.explorer.hold if self.setup.explorer is not None else None
-        return (hold is not None and self.active is not None and bool(self.suggestions)
-                and self.suggestions[-1][1] is self.active and self.steps - self.suggestions[-1][0] >= hold)
+        # an active suggestion is always the last one acted on, so its step is the last entry's
+        return hold is not None and self.active is not None and self.steps - self.suggestions[-1][0] >= hold
 
     def _current_subgoal(self) -> int | None:
         """The first sub-goal the progress critic has not yet seen achieved (at any check so far);

@@ -99,32 +99,35 @@ def main() -> None:
     record.settings = vars(args)
     grpo = GRPOConfig() if args.temperature is None else dataclasses.replace(GRPOConfig(), temperature=args.temperature)
     rows = []
-    for mode, schedule in MODES.items():
+    for mode, schedule in MODES.items():  # written after each mode, so a cut-off run keeps what it measured
         interval, hold = schedule or (None, None)
         rows.append({"mode": mode, **measure(args.checkpoint, args.task, interval, args.iterations, args.max_steps,
                                              args.workers, args.seed, grpo, hold)})
         print(rows[-1]["mode"], rows[-1]["success"], flush=True)
         record.results["rows"] = rows
-        if len(rows) == len(MODES):  # the same base's following of suggested directions, beside
-            record.results["following"] = following(args.checkpoint, args.task, args.max_steps)
-        table = ["| mode | success | 95% CI | suggestions acted on per episode |", "|---|---|---|---|"]
-        table += [f"| {r['mode']} | {r['success']['successes']}/{r['success']['episodes']} | "
-                  f"{r['success']['ci95'][0]:.2f}-{r['success']['ci95'][1]:.2f} | {r['suggestions_acted_per_episode']:.1f} |"
-                  for r in rows]
-        phrases = [f"- {r['mode']}: " + ", ".join(f"\"{k} ...\" {v}" for k, v in r["phrases_acted_on"].items())
-                   for r in rows if r["phrases_acted_on"]]
-        follow = record.results.get("following")
-        follow_line = ("" if follow is None else
-                       f"\n\nThe same base's next action moves the suggested way on {follow['suggested']:.2f} of "
-                       f"{follow['n']} probes (instruction only {follow['instruction_only']:.2f}, opposite "
-                       f"{follow['opposite']:.2f}; `ops.bench.suggestion_direction.measure_suggestion_following`, "
-                       f"{follow['n_states']} held-out initial states and their rollouts after 8 and 24 steps, six "
-                       "directions, greedy).")
-        record.write(args.out, markdown=f"# Training rollouts with and without LGE on {args.task} (embedded stand-ins)\n\n"
-                     + "\n".join(table) + "\n\nThe same episodes in every mode: the adapt flow's training draw "
-                     f"({args.iterations} iterations x {grpo.batch_size}), its temperature and seeds; base `{args.checkpoint}`.\n\n"
-                     "Phrases acted on (first three words):\n\n" + "\n".join(phrases) + follow_line + "\n")
+        record.write(args.out, markdown=markdown(args, grpo.batch_size, rows, None))
+    # the same base's following of suggested directions, beside its rollouts
+    record.results["following"] = following(args.checkpoint, args.task, args.max_steps)
+    record.write(args.out, markdown=markdown(args, grpo.batch_size, rows, record.results["following"]))
 
+
+def markdown(args, batch_size: int, rows: list[dict], follow: dict | None) -> str:
+    table = ["| mode | success | 95% CI | suggestions acted on per episode |", "|---|---|---|---|"]
+    table += [f"| {r['mode']} | {r['success']['successes']}/{r['success']['episodes']} | "
+              f"{r['success']['ci95'][0]:.2f}-{r['success']['ci95'][1]:.2f} | {r['suggestions_acted_per_episode']:.1f} |"
+              for r in rows]
+    phrases = [f"- {r['mode']}: " + ", ".join(f"\"{k} ...\" {v}" for k, v in r["phrases_acted_on"].items())
+               for r in rows if r["phrases_acted_on"]]
+    follow_line = ("" if follow is None else
+                   f"\n\nThe same base's next action moves the suggested way on {follow['suggested']:.2f} of "
+                   f"{follow['n']} probes (instruction only {follow['instruction_only']:.2f}, opposite "
+                   f"{follow['opposite']:.2f}; `ops.bench.suggestion_direction.measure_suggestion_following`, "
+                   f"{follow['n_states']} held-out initial states and their rollouts after 8 and 24 steps, six "
+                   "directions, greedy).")
+    return (f"# Training rollouts with and without LGE on {args.task} (embedded stand-ins)\n\n"
+            + "\n".join(table) + "\n\nThe same episodes in every mode: the adapt flow's training draw "
+            f"({args.iterations} iterations x {batch_size}), its temperature and seeds; base `{args.checkpoint}`.\n\n"
+            "Phrases acted on (first three words):\n\n" + "\n".join(phrases) + follow_line + "\n")
 
 if __name__ == "__main__":
     main()

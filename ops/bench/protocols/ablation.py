@@ -37,7 +37,7 @@ from pathlib import Path
 from prefect import flow
 
 from ops.bench.protocols.base import (SUGGESTION_BASE_NOTE, SUITE_LABELS, BenchContext, adapt_arm, bar_plot,
-                                      evaluate_arm, fmt, lge_ran, lge_sentence, suggestion_base, summarise,
+                                      evaluate_arm, fmt, lge_counts, lge_sentence, suggestion_base, summarise,
                                       warm_started, write_results)
 
 # row -> (reward kind, LGE, EM); None: the SFT base itself
@@ -70,9 +70,8 @@ def run_of(arm: str, single_task: bool) -> str:
 def runs_needed(single_task: bool) -> dict[str, tuple[str, bool, bool]]:
     """The configurations that are actually run, in ROWS order (EM arms folded into their twins)."""
     needed = {}
-    for arm in unique_arms():
-        source = run_of(arm, single_task)
-        needed.setdefault(source, unique_arms().get(source) or (*unique_arms()[arm][:2], False))
+    for arm, (reward, lge, em) in unique_arms().items():
+        needed.setdefault(run_of(arm, single_task), (reward, lge, em and not single_task))
     return needed
 
 
@@ -113,9 +112,7 @@ def measure(ctx: BenchContext) -> dict:
                      "run_of": source if source not in (None, arm) else None,
                      "warm_starts": ({"warm": sum(map(warm_started, adapted[arm])), "runs": len(adapted[arm])}
                                      if spec and spec[2] else None),
-                     "lge_runs": ({"on": sum(map(lge_ran, adapted[arm])), "runs": len(adapted[arm]),
-                                   "off_reasons": sorted({str(r.get("lge")) for r in adapted[arm] if not lge_ran(r)})}
-                                  if spec and spec[1] else None),
+                     "lge_runs": lge_counts(adapted[arm]) if spec and spec[1] else None,
                      "success": summarise(sum(per_seed[s].values()) / len(tasks) for s in ctx.seeds),
                      "tasks": {t: summarise(per_seed[s][t] for s in ctx.seeds) for t in tasks}})
         seen.add(arm)
@@ -147,7 +144,7 @@ def markdown(payload: dict) -> str:
     if lge_rows:
         reasons = sorted({why for r in lge_rows for why in r["lge_runs"]["off_reasons"]})
         lines.append(lge_sentence("; ".join(f"{r['arm']} {r['lge_runs']['on']}/{r['lge_runs']['runs']}" for r in lge_rows),
-                                  reasons).replace("Full-method runs", "Runs of the LGE rows"))
+                                  reasons, subject="Runs of the LGE rows"))
     reused = [r for r in payload["rows"] if r.get("run_of")]
     if reused:
         lines.append("With one task, an EM arm's memory is empty when its only run starts and no later task reads it, "

@@ -740,10 +740,18 @@ def tally_lge(tally: list[int], reasons: set[str], result: dict) -> None:
         reasons.add(str(result.get("lge")))
 
 
-def lge_sentence(counts: str, reasons: Sequence[str] | None) -> str:
+def lge_counts(results: Sequence[dict]) -> dict:
+    """{"on": runs that explored with LGE, "runs": all, "off_reasons": why it was off, sorted}."""
+    tally, reasons = [0, 0], set()
+    for result in results:
+        tally_lge(tally, reasons, result)
+    return {"on": tally[0], "runs": tally[1], "off_reasons": sorted(reasons)}
+
+
+def lge_sentence(counts: str, reasons: Sequence[str] | None, subject: str = "Full-method runs") -> str:
     """The tables' line on LGE: ``counts`` ('0/1', or 'LIBERO-Spatial 0/1; ...') and why it was off."""
     why = "; ".join(reasons or [])
-    return f"Full-method runs that explored with LGE: {counts}" + (f" (the others: LGE {why})." if why else ".")
+    return f"{subject} that explored with LGE: {counts}" + (f" (the others: LGE {why})." if why else ".")
 
 
 def warm_started(result: dict) -> bool:

@@ -32,7 +32,7 @@ from prefect import flow
 
 from ops.bench.claims import single_entry_seeded_memory
 from ops.bench.protocols.base import (SUGGESTION_BASE_NOTE, SUITE_LABELS, BenchContext, adapt_arm, bar_plot, fmt,
-                                      lge_ran, lge_sentence, suggestion_base, summarise, tasks_with_expert,
+                                      lge_counts, lge_sentence, suggestion_base, summarise, tasks_with_expert,
                                       warm_started, write_results)
 
 # group -> arm -> AdaptRunConfig overrides (explorer default: scene critic; memory default: on)
@@ -147,14 +147,14 @@ def measure(ctx: BenchContext) -> dict:
         for arm in arms:
             per_seed = results[_arm_key(group, arm)]
             runs = [per_seed[s][t] for s in ctx.seeds for t in targets]
+            lge = lge_counts(runs) if uses_lge(group, arm) else None
             rows.append({"group": group, "arm": arm, "reference": arm == REFERENCE[group],
                          "success": summarise(sum(per_seed[s][t]["success_after"] for t in targets) / len(targets)
                                               for s in ctx.seeds),
                          "rollouts": runs[0]["rollouts"],
                          "warm_starts": sum(warm_started(r) for r in runs) if group == "retrieval" else None,
-                         "lge_runs": sum(map(lge_ran, runs)) if uses_lge(group, arm) else None,
-                         "lge_off_reasons": sorted({str(r.get("lge")) for r in runs if not lge_ran(r)})
-                         if uses_lge(group, arm) else None,
+                         "lge_runs": None if lge is None else lge["on"],
+                         "lge_off_reasons": None if lge is None else lge["off_reasons"],
                          "runs": len(runs)})
     return {"rows": rows, "tasks": targets, "suite": profile.long_suite, "base": SUGGESTION_BASE_NOTE,
             "memory_seeding": {"neighbour_tasks": neighbours, "insert_threshold": 0.0,
@@ -184,7 +184,7 @@ def markdown(payload: dict) -> str:
     if lge_rows:
         reasons = sorted({why for r in lge_rows for why in r["lge_off_reasons"]})
         lines.append(lge_sentence("; ".join(f"{r['group']} {r['arm']} {r['lge_runs']}/{r['runs']}" for r in lge_rows),
-                                  reasons).replace("Full-method runs", "Runs of the LGE arms"))
+                                  reasons, subject="Runs of the LGE arms"))
     return "\n".join(lines) + "\n"
 
 
