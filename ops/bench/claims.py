@@ -42,6 +42,7 @@ from typing import Callable
 
 from agentic_vla.stats import gain_summary
 from ops.bench.paper_numbers import paper_numbers
+from ops.bench.protocols.base import success_counts
 
 
 @dataclass(frozen=True)
@@ -66,14 +67,7 @@ VERDICTS = {"higher": "reproduced", "lower": "not reproduced", "within": "within
 def _counts(row: dict, episodes: int | None) -> tuple[int, int] | None:
     """(successes, episodes) of one arm's row, pooled over its tasks and seeds; None without the
     evaluation size. Rates are per task and seed, each over ``episodes`` evaluation episodes."""
-    if not episodes:
-        return None
-    tasks = row.get("tasks") or {}
-    per_task = [t.get("success", t) for t in tasks.values()] or [row["success"]]
-    rates = [v for t in per_task for v in t["values"] if v is not None]
-    if not rates:
-        return None
-    return sum(round(r * episodes) for r in rates), episodes * len(rates)
+    return success_counts(row["success"], episodes, row.get("tasks") if isinstance(row.get("tasks"), dict) else None)
 
 
 def _pool(counts: list[tuple[int, int] | None]) -> tuple[int, int] | None:

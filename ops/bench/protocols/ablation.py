@@ -37,7 +37,7 @@ from pathlib import Path
 from prefect import flow
 
 from ops.bench.protocols.base import (SUGGESTION_BASE_NOTE, SUITE_LABELS, BenchContext, adapt_arm, bar_plot,
-                                      evaluate_arm, fmt, lge_counts, lge_sentence, suggestion_base, summarise,
+                                      evaluate_arm, fmt, fmt_rate, RATE_CAPTION, lge_counts, lge_sentence, suggestion_base, summarise,
                                       warm_started, write_results)
 
 # row -> (reward kind, LGE, EM); None: the SFT base itself
@@ -119,7 +119,7 @@ def measure(ctx: BenchContext) -> dict:
     full = next(r for r in rows if r["arm"] == "full")["success"]["mean"]
     for r in rows:
         r["delta_vs_full_points"] = round(100.0 * (r["success"]["mean"] - full), 2)
-    return {"rows": rows, "tasks": tasks, "suite": profile.long_suite, "base": SUGGESTION_BASE_NOTE,
+    return {"rows": rows, "tasks": tasks, "suite": profile.long_suite, "base": SUGGESTION_BASE_NOTE, "eval_episodes_per_task": profile.eval_episodes,
             "curriculum": "EM arms: the tasks in registry order, one memory per (arm, seed) growing as it goes"}
 
 
@@ -128,14 +128,14 @@ def markdown(payload: dict) -> str:
              "| configuration | ARS | LGE | EM | success (%) | vs full (points) | warm starts |",
              "|---|---|---|---|---|---|---|"]
     tick = {True: "✓", False: "–"}
+    rate = lambda r: fmt_rate(r["success"], payload.get("eval_episodes_per_task"), r.get("tasks"))  # noqa: E731
     for r in payload["rows"]:
         note = " (same run as + ARS + LGE)" if r["same_run_as_above"] else ""
         w = r.get("warm_starts")  # absent in files written before it was recorded
         warm = f"{w['warm']}/{w['runs']}" if w else ""
         lines.append(f"| {r['arm']}{note} | {tick[r['ars']]} | {tick[r['lge']]} | {tick[r['em']]} | "
-                     f"{fmt(r['success'])} | {r['delta_vs_full_points']:+.1f} | {warm} |")
-    lines += ["", "Success rate in percent, mean ± std over seeds of the mean over the tasks "
-              f"({', '.join(payload['tasks'])}); the ARS column off with a reward means the binary reward. "
+                     f"{rate(r)} | {r['delta_vs_full_points']:+.1f} | {warm} |")
+    lines += ["", f"Success rate in {RATE_CAPTION}, over the tasks ({', '.join(payload['tasks'])}); the ARS column off with a reward means the binary reward. "
               f"EM curriculum: {payload['curriculum']}; warm starts: EM runs that started from memory "
               "entries rather than the SFT base."]
     if payload.get("base"):  # absent in files written before the suggestion base
@@ -155,7 +155,7 @@ def markdown(payload: dict) -> str:
         # The EM-off twin of a cold EM row: the first row with the same reward and LGE and no EM.
         twins = [(r, next((t for t in payload["rows"] if not t["em"] and t["config"] != "sft" and
                            (t["ars"], t["lge"]) == (r["ars"], r["lge"])), None)) for r in cold]
-        pairs = "; ".join(f"{r['arm']} {fmt(r['success'])} vs {t['arm']} {fmt(t['success'])}"
+        pairs = "; ".join(f"{r['arm']} {rate(r)} vs {t['arm']} {rate(t)}"
                           for r, t in twins if t is not None)
         lines.append(f"No run of {', '.join(r['arm'] for r in cold)} warm-started (no earlier task's adapted "
                      "policy passed the memory's insertion threshold), so these rows ran the same computation as "

@@ -618,6 +618,45 @@ def fmt(summary: dict | None, scale: float = 100.0, digits: int = 1) -> str:
     return f"{summary['mean'] * scale:.{digits}f} ± {summary['std'] * scale:.{digits}f}"
 
 
+def success_counts(summary: dict | None, episodes: int | None, per_task: dict | None = None,
+                   n_tasks: int = 1) -> tuple[int, int] | None:
+    """(successes, episodes) pooled over tasks and seeds; None without the evaluation size or a rate.
+
+    ``per_task`` maps a task to its ``summarise`` dict of per-seed rates, each over ``episodes``
+    episodes; without it, ``summary``'s per-seed values are means over ``n_tasks`` tasks."""
+    if not episodes:
+        return None
+    if per_task:
+        rates = [v for t in per_task.values() for v in t.get("success", t)["values"] if v is not None]
+        size = episodes
+    else:
+        rates = [v for v in (summary or {}).get("values", []) if v is not None]
+        size = episodes * n_tasks
+    if not rates:
+        return None
+    return sum(round(r * size) for r in rates), size * len(rates)
+
+
+def fmt_rate(summary: dict | None, episodes: int | None, per_task: dict | None = None, n_tasks: int = 1) -> str:
+    """A success-rate cell in percent: the rate pooled over tasks and seeds with its 95% Wilson
+    interval, ``"34.0 [22.4, 47.6]"``, and ``± std`` over seeds where there are several; without the
+    evaluation size (files that did not record it), ``fmt``'s ``mean ± std``."""
+    from agentic_vla.stats import wilson_interval
+
+    counts = success_counts(summary, episodes, per_task, n_tasks)
+    if counts is None:
+        return fmt(summary)
+    k, n = counts
+    low, high = wilson_interval(k, n)
+    seeds = len([v for v in summary["values"] if v is not None])
+    spread = f" ± {100 * summary['std']:.1f}" if seeds > 1 else ""
+    return f"{100 * k / n:.1f}{spread} [{100 * low:.1f}, {100 * high:.1f}]"
+
+
+RATE_CAPTION = ("percent, pooled over the evaluation episodes of every task and seed, with its 95% Wilson "
+                "interval in brackets (± the std over seeds where there are several)")
+
+
 # ---------------------------------------------------------------------- results
 def missing_readme_fields(protocol: str, data: dict) -> list[str]:
     """The README_FIELDS paths of ``protocol`` absent from ``data["results"]``."""
@@ -711,7 +750,9 @@ def rerender_markdown(json_path: Path, markdown: Callable[[dict], str]) -> Path:
     if not isinstance(data, dict) or not {"results", "profile", "cuts", "backends", "command"} <= set(data):
         raise ConfigError(f"{json_path} is not a benchmark results file (written by agentic-vla bench)")
     md = json_path.with_suffix(".md")
-    md.write_text(results_markdown(data, markdown(data["results"])))
+    results = dict(data["results"])  # files from before a protocol recorded its evaluation size
+    results.setdefault("eval_episodes_per_task", data["profile"].get("eval_episodes"))
+    md.write_text(results_markdown(data, markdown(results)))
     return md
 
 

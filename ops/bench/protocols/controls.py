@@ -31,7 +31,7 @@ from pathlib import Path
 from prefect import flow
 
 from ops.bench.claims import single_entry_seeded_memory
-from ops.bench.protocols.base import (SUGGESTION_BASE_NOTE, SUITE_LABELS, BenchContext, adapt_arm, bar_plot, fmt,
+from ops.bench.protocols.base import (SUGGESTION_BASE_NOTE, SUITE_LABELS, BenchContext, adapt_arm, bar_plot, fmt, fmt_rate, RATE_CAPTION,
                                       lge_counts, lge_sentence, suggestion_base, summarise, tasks_with_expert,
                                       warm_started, write_results)
 
@@ -156,7 +156,7 @@ def measure(ctx: BenchContext) -> dict:
                          "lge_runs": None if lge is None else lge["on"],
                          "lge_off_reasons": None if lge is None else lge["off_reasons"],
                          "runs": len(runs)})
-    return {"rows": rows, "tasks": targets, "suite": profile.long_suite, "base": SUGGESTION_BASE_NOTE,
+    return {"rows": rows, "tasks": targets, "suite": profile.long_suite, "base": SUGGESTION_BASE_NOTE, "eval_episodes_per_task": ctx.profile.eval_episodes,
             "memory_seeding": {"neighbour_tasks": neighbours, "insert_threshold": 0.0,
                                "per_seed": {str(s): v for s, v in seeding.items()},
                                "how": "adapt (ARS + LGE) on neighbour tasks into one memory per seed, every run "
@@ -169,10 +169,10 @@ def markdown(payload: dict) -> str:
     for r in payload["rows"]:
         name = f"**{r['arm']}** (method)" if r["reference"] else r["arm"]
         warm = "" if r["warm_starts"] is None else f"{r['warm_starts']}/{r['runs']}"
-        lines.append(f"| {r['group']} | {name} | {fmt(r['success'])} | {r['rollouts']} | {warm} |")
+        cell = fmt_rate(r['success'], payload.get('eval_episodes_per_task'), n_tasks=len(payload['tasks']))
+        lines.append(f"| {r['group']} | {name} | {cell} | {r['rollouts']} | {warm} |")
     seeding = payload["memory_seeding"]
-    lines += ["", "Success rate in percent, mean ± std over seeds of the mean over the target tasks "
-              f"({', '.join(payload['tasks'])}). Reward arms run without LGE and EM; exploration arms with the ARS "
+    lines += ["", f"Success rate in {RATE_CAPTION}, over the target tasks ({', '.join(payload['tasks'])}). Reward arms run without LGE and EM; exploration arms with the ARS "
               "reward and without EM (\"none\" has the reward group's ars settings); retrieval arms with ARS + LGE + EM. "
               f"Retrieval memory: {seeding['how']} (neighbour tasks: {', '.join(seeding['neighbour_tasks']) or 'none'})."]
     if (size := single_entry_seeded_memory(payload)) is not None:

@@ -25,7 +25,7 @@ from pathlib import Path
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 
-from ops.bench.protocols.base import (ARMS, BenchContext, _read_json, _write_json, adapt_arm, bar_plot, fmt,
+from ops.bench.protocols.base import (ARMS, BenchContext, _read_json, _write_json, adapt_arm, bar_plot, fmt, fmt_rate, RATE_CAPTION,
                                       lge_sentence, sft_base, summarise, tally_lge,
                                       warm_started, write_results)
 
@@ -140,7 +140,7 @@ def measure(ctx: BenchContext) -> dict:
                                    "final_progress": summarise(per_seed[s][i]["final_progress_mean"] for s in ctx.seeds)}
                                for i, t in enumerate(targets)}})
     return {"rows": rows, "source_tasks": sources, "target_tasks": targets, "full_warm_starts": {"warm": warm, "runs": len(targets) * len(ctx.seeds)},
-            "full_lge": {"on": lge[0], "runs": lge[1]}, "full_lge_off_reasons": sorted(lge_off),
+            "full_lge": {"on": lge[0], "runs": lge[1]}, "eval_episodes_per_task": ctx.profile.eval_episodes, "full_lge_off_reasons": sorted(lge_off),
             "final_progress_definition": "mean over the task's sub-goals of the state critic's progress at the last "
                                          "step, averaged over evaluation episodes (greedy)"}
 
@@ -149,9 +149,12 @@ def markdown(payload: dict) -> str:
     lines = ["# Cross-task transfer (Table 3): SFT on one set of tasks, adapted to others without their demos", "",
              "| arm | success (%) | final progress (%) |", "|---|---|---|"]
     for r in payload["rows"]:
-        lines.append(f"| {r['label']} | {fmt(r['success'])} | {fmt(r['final_progress'])} |")
+        n_tasks = len(payload['target_tasks'])
+        lines.append(f"| {r['label']} | {fmt_rate(r['success'], payload.get('eval_episodes_per_task'), n_tasks=n_tasks)} | "
+                     f"{fmt(r['final_progress'])} |")
     w = payload["full_warm_starts"]
-    lines += ["", f"Mean ± std over seeds of the mean over the target tasks ({', '.join(payload['target_tasks'])}); "
+    lines += ["", f"Success rate in {RATE_CAPTION}, over the target tasks ({', '.join(payload['target_tasks'])}); "
+              "final progress: mean ± std over seeds; "
               f"SFT on {', '.join(payload['source_tasks'])} only. Final progress: "
               f"{payload['final_progress_definition']} (state critic, the stand-in for VLAC). The full method's "
               "memory starts empty and grows over the targets in order: target i warm-starts from the adapted "

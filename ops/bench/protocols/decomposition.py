@@ -37,7 +37,7 @@ from prefect import flow
 from agentic_vla.decomposers import DecomposerConfig, make_decomposer
 from agentic_vla.errors import AgenticVLAError
 from ops.bench.decomposition_metrics import ORACLE_PATH, aggregate, load_oracle, score_task
-from ops.bench.protocols.base import (BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt, get_profile, sft_base,
+from ops.bench.protocols.base import (BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt, fmt_rate, RATE_CAPTION, get_profile, sft_base,
                                       summarise, write_results)
 
 BASELINES = ("none", "fixed3", "rule")
@@ -136,7 +136,7 @@ def downstream(ctx: BenchContext, kinds: list[str], llm: dict | None = None) -> 
     def over_seeds(per_seed: dict) -> dict:
         return summarise(sum(per_seed[s].values()) / len(tasks) for s in ctx.seeds)
 
-    return {"tasks": tasks, "sft": over_seeds(sft),
+    return {"tasks": tasks, "sft": over_seeds(sft), "eval_episodes": ctx.profile.eval_episodes,
             "sft_tasks": {t: summarise(sft[s][t] for s in ctx.seeds) for t in tasks},
             "success": {k: over_seeds(success[k]) for k in kinds},
             "per_task": {k: {t: summarise(success[k][s][t] for s in ctx.seeds) for t in tasks} for k in kinds},
@@ -164,25 +164,27 @@ def build_payload(quality: dict, down: dict, kinds: list[str], llm: dict | None)
             "llm": llm if llm else f"not run: no LLM server given ({LLM_URL_ENV} or --llm-url)",
             "downstream_settings": {"reward": "ars", "lge": True, "em": False,
                                     "why": "EM off so that tasks of one arm do not warm-start each other"},
-            "per_instruction": quality["per_instruction"], "caveat": CAVEAT}
+            "per_instruction": quality["per_instruction"], "caveat": CAVEAT,
+            "eval_episodes_per_task": down.get("eval_episodes")}
 
 
 def markdown(payload: dict) -> str:
     lines = ["# Decomposition strategies (Table 7)", "",
              "| decomposer | sub-goals | coverage | coverage (ordered) | precision | exact sequence | "
              "success after adapt | vs SFT (points) |", "|---|---|---|---|---|---|---|---|"]
+    rate = lambda s, per_task: fmt_rate(s, payload.get("eval_episodes_per_task"), per_task)  # noqa: E731
     for r in payload["rows"]:
         delta = "n/a" if r["delta_vs_sft_points"] is None else f"{r['delta_vs_sft_points']:+.1f}"
         lines.append(f"| {r['label']} | {r['n_subgoals']:.1f} | {100 * r['coverage']:.0f}% | "
                      f"{100 * r['coverage_ordered']:.0f}% | {100 * r['precision']:.0f}% | "
-                     f"{100 * r['exact_sequence']:.0f}% | {fmt(r['success'])} | {delta} |")
+                     f"{100 * r['exact_sequence']:.0f}% | {rate(r['success'], r.get('tasks'))} | {delta} |")
     llm = payload["llm"]
     lines += ["", f"Sub-goal columns: the {payload['instructions']} instructions of libero_10 and libero_goal against "
                   f"hand-written oracle sub-goals (`{payload['oracle']['path']}`, {payload['oracle_n_subgoals']:.1f} "
                   "per instruction on average); a match needs the same skill, object and target after name "
                   "normalisation. Success: the SFT base scored "
-                  f"{fmt(payload['sft_success'])}% on {', '.join(payload['downstream_tasks'])}; each decomposer then "
-                  "drove one adapt run per task (ARS reward, LGE on, EM off); mean ± std over seeds, in percent.",
+                  f"{rate(payload['sft_success'], payload.get('sft_tasks'))} on {', '.join(payload['downstream_tasks'])}; each decomposer then "
+                  f"drove one adapt run per task (ARS reward, LGE on, EM off). Success rate in {RATE_CAPTION}.",
               "LLM: " + (f"{llm['url']} (model {llm['model'] or 'server default'}), no rule fallback."
                          if isinstance(llm, dict) else llm + "."),
               payload["caveat"]]

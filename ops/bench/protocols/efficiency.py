@@ -29,7 +29,7 @@ from pathlib import Path
 
 from prefect import flow
 
-from ops.bench.protocols.base import (ARMS, SUITE_LABELS, BenchContext, adapt_arm, evaluate_arm, fmt, sft_base,
+from ops.bench.protocols.base import (ARMS, SUITE_LABELS, BenchContext, adapt_arm, evaluate_arm, fmt, fmt_rate, RATE_CAPTION, sft_base,
                                       summarise, warm_started, write_results)
 
 EVAL_EVERY = 5  # iterations between greedy evaluations of a run's checkpoint
@@ -153,12 +153,12 @@ def markdown(payload: dict) -> str:
                       f"{'≥' if ratio['bound'] == 'lower' else '≤'} {ratio['value']:.2f}x")
         lines.append(f"| {r['label']} | {_cell(r['iterations_to_target'], budget)} | "
                      f"{_cell(r['rollouts_to_target'], rollout_budget)} | {r['reached']['runs']}/{r['reached']['of']} | "
-                     f"{ratio_text} | {fmt(r['success_after'])} |")
+                     f"{ratio_text} | {fmt_rate(r['success_after'], payload.get('eval_episodes') or payload.get('eval_episodes_per_task'), n_tasks=len(payload['tasks']))} |")
     targets = ", ".join(f"{k}: {v:.2f}" for k, v in payload.get("targets", {}).items())
     lines += ["", f"Target: {payload['criterion']} ({targets}; {payload.get('eval_episodes')} evaluation episodes "
               f"per point). Budget {budget} iterations x {payload['batch_size']} rollouts; runs "
               "that never reach the target are censored (\"> budget\"), and means are over the runs that reached it. "
-              f"Tasks: {', '.join(payload['tasks'])}. Success after budget: instruction-only evaluation, percent.",
+              f"Tasks: {', '.join(payload['tasks'])}. Success after budget: instruction-only evaluation, in {RATE_CAPTION}.",
               f"EM curriculum: {payload['curriculum']}; full-method runs that warm-started: "
               f"{payload['full_warm_starts']['warm']}/{payload['full_warm_starts']['runs']}."]
     return "\n".join(lines) + "\n"

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from prefect import flow
 
-from ops.bench.protocols.base import (ARMS, SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt,
+from ops.bench.protocols.base import (ARMS, SUITE_LABELS, BenchContext, adapt_arm, bar_plot, evaluate_arm, fmt, fmt_rate, RATE_CAPTION,
                                       lge_sentence, sft_base, summarise, tally_lge, warm_started,
                                       write_results)
 
@@ -97,7 +97,7 @@ def suite_markdown(payload: dict, title: str) -> str:
              "| suite | " + " | ".join(ARM_LABELS[a] for a in arms) + " | full − SFT (points) |",
              "|---|" + "---|" * (len(arms) + 1)]
     for suite in payload["suites"]:
-        cells = {r["arm"]: fmt(r["success"]) for r in payload["rows"] if r["suite"] == suite}
+        cells = {r["arm"]: fmt_rate(r["success"], payload.get("eval_episodes_per_task"), r.get("tasks")) for r in payload["rows"] if r["suite"] == suite}
         lines.append(f"| {SUITE_LABELS.get(suite, suite)} | " + " | ".join(cells[a] for a in arms)
                      + f" | {payload['delta_vs_sft'][suite]['full']:+.1f} |")
     warm = "; ".join(f"{SUITE_LABELS.get(s, s)} {v['warm']}/{v['runs']}" for s, v in payload["full_warm_starts"].items())
@@ -105,8 +105,7 @@ def suite_markdown(payload: dict, title: str) -> str:
     same = set(by_suite.values()) or {payload["demos_per_task"]}  # files before demos_by_suite have only the one count
     demos = (f"{same.pop()} demo(s) per task for SFT" if len(same) == 1 else
              "demos per task for SFT: " + ", ".join(f"{SUITE_LABELS.get(s, s)} {n}" for s, n in by_suite.items()))
-    lines += ["", "Success rate in percent, mean ± std over seeds of the mean over each suite's tasks "
-              f"({demos}). Tasks: "
+    lines += ["", f"Success rate in {RATE_CAPTION} ({demos}). Tasks: "
               + "; ".join(f"{SUITE_LABELS.get(s, s)}: {', '.join(t)}" for s, t in payload["tasks"].items()) + ".",
               f"EM curriculum: {payload['curriculum']}. Full-method runs that warm-started from the memory: {warm}."]
     if "full_lge" in payload:  # the full arm asks for LGE; the flow refuses it for a base not trained to follow suggestions
