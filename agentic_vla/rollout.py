@@ -51,6 +51,7 @@ from agentic_vla.critics.exploration import (
 from agentic_vla.critics.protocol import CriticConfig, CriticContext, ProgressMonitor, ProgressTrace, make_critic
 from agentic_vla.envs.base import EnvConfig
 from agentic_vla.errors import ConfigError
+from agentic_vla.policy.temporal_ensemble import TemporalEnsembler
 from agentic_vla.subgoals import SubGoal
 
 
@@ -168,6 +169,7 @@ class _Slot:
     episode: "Episode | None" = None  # None until the reset's reply arrives
     obs: dict | None = None
     suggestion: str | None = None
+    ensembler: Any = None  # a TemporalEnsembler when the policy's config asks for one
 
 
 class _EnvRunner:
@@ -394,6 +396,7 @@ class RolloutEngine:
         self.suggestion_fn = suggestion_fn
         self.critic = critic
         self.explorer = explorer
+        self.evaluation = evaluation
         self._runs = 0  # run calls so far: without a run seed, each run's draws differ, reproducibly
         self.stats = RolloutStats()  # timing counters, read by ops/bench/rollout_throughput.py
         setup = _WorkerSetup(self.env_config, critic, explorer, check_interval, worker_nice)
@@ -438,6 +441,7 @@ class RolloutEngine:
                 raise ConfigError(f"this engine runs a critic or an explorer, which score and advise per sub-goal, "
                                   f"but {len(missing)} request(s) ({missing[0]}, ...) have no subgoals")
         p = self.explorer.probability(recent_reward) if self.explorer is not None and not evaluation else 0.0
+        ensemble = self._temporal_ensemble(evaluation or self.evaluation)
         run_id, self._runs = self._runs, self._runs + 1
         run_key = [seed] if seed is not None else [self.seed, run_id]
         pending = deque(enumerate(requests))
@@ -456,7 +460,7 @@ class RolloutEngine:
             generators[index] = torch.Generator().manual_seed(action_seed)
             # The tag stays here: it is the caller's, and need not be picklable.
             self._send(w, "reset", replace(request, tag=None), p, env_seed, evaluation)
-            active[w] = _Slot(index)
+            active[w] = _Slot(index, ensembler=None if ensemble is None else TemporalEnsembler(ensemble))
             awaiting[w] = "reset"
 
         for w in range(len(self.workers)):
@@ -502,6 +506,20 @@ class RolloutEngine:
         self.stats.run_s += time.perf_counter() - started
         return results  # type: ignore[return-value]
 
+    def _temporal_ensemble(self, evaluation: bool) -> float | None:
+        """The policy's temporal-ensembling coefficient (None: chunks run as they come), checked."""
+        coeff = getattr(self.policy.config, "temporal_ensemble_coeff", None)
+        if coeff is None:
+            return None
+        if not evaluation:
+            raise ConfigError("temporal ensembling executes a mean of several chunks' actions, which no sampled "
+                              "token describes, so GRPO cannot credit it: evaluate with it (evaluation=True), and "
+                              "adapt with the policy's temporal_ensemble_coeff=None")
+        if int(getattr(self.policy.config, "n_action_steps", 0)) != 1:
+            raise ConfigError(f"temporal_ensemble_coeff={coeff} needs the policy's n_action_steps=1 (asked every "
+                              f"step), got {self.policy.config.n_action_steps}")
+        return coeff
+
     def _send(self, w: int, command: str, *args) -> None:
         # An in-process worker runs the command inside send: that is environment time.
         t0 = time.perf_counter()
@@ -537,6 +555,9 @@ class RolloutEngine:
                 for i in range(len(worker_ids))]
         n_steps = int(getattr(self.policy.config, "n_action_steps", outs[0].actions.shape[1]))
         actions = torch.cat([o.actions[:, :n_steps] for o in outs]).cpu().numpy()
+        for i, w in enumerate(worker_ids):
+            if active[w].ensembler is not None:  # n_steps is 1: the mean of the chunks covering this step
+                actions[i, 0] = active[w].ensembler(episodes[i].length, outs[i].actions[0].cpu().numpy())
         tokens = torch.cat([o.tokens for o in outs]).cpu().numpy()
         log_probs = torch.cat([o.log_probs for o in outs]).cpu().numpy()
         self.stats.policy_s += time.perf_counter() - t0

@@ -15,6 +15,7 @@ from agentic_vla.envs import OBS_MODES, EnvConfig, get_task
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import TinyVLAConfig
 from agentic_vla.policy.training import TrainConfig
+from agentic_vla.policy.temporal_ensemble import TemporalEnsembler
 
 
 # The suggestion recipe (docs/lge.md), `agentic-vla sft --suggestions`: perturbed demos with this
@@ -109,9 +110,14 @@ class EvalRunConfig:
     workers: int = 0  # environment worker processes (0: in-process)
     greedy: bool = True  # greedy decoding; False (CLI: --sample): sample actions at temperature 1
     max_steps: int | None = None  # override the tasks' episode length (smoke tests, benchmarks)
+    # ACT's temporal ensembling, e.g. 0.01: the policy is asked every step and the weighted mean of
+    # the chunks covering it runs (agentic_vla.policy.temporal_ensemble); None: chunks as trained.
+    temporal_ensemble: float | None = None
 
     def __post_init__(self) -> None:
         self.tasks = _check_tasks(self.tasks, "EvalRunConfig")
+        if self.temporal_ensemble is not None:
+            TemporalEnsembler(self.temporal_ensemble)
         if not self.checkpoints:
             raise ConfigError("EvalRunConfig.checkpoints is empty: pass a policy folder written by `agentic-vla sft`")
         for checkpoint in self.checkpoints:

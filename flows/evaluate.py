@@ -22,7 +22,8 @@ def evaluate_flow(config: EvalRunConfig) -> dict:
     evaluations = []
     for i, checkpoint in enumerate(config.checkpoints):
         raw = evaluate_policy_task(checkpoint, config.tasks, config.episodes, config.env_config(),
-                                   config.workers, str(run_dir / f"checkpoint{i}.json"), config.greedy)
+                                   config.workers, str(run_dir / f"checkpoint{i}.json"), config.greedy,
+                                   temporal_ensemble=config.temporal_ensemble)
         evaluations.append(Evaluation.from_dict(raw))
     rows = summarize_over_seeds(evaluations)
     publish_table([{k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items() if k != "per_seed"}

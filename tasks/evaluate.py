@@ -150,12 +150,14 @@ def summarize_over_seeds(evaluations: list[Evaluation]) -> list[dict]:
 @task(name="evaluate-policy", cache_policy=NO_CACHE, task_run_name="evaluate {checkpoint}")
 def evaluate_policy_task(checkpoint: str, task_names: list[str], n_episodes: int, env_config: EnvConfig,
                          workers: int, output_path: str, greedy: bool = True, seed: int = 0,
-                         engine: RolloutEngine | None = None) -> dict:
+                         engine: RolloutEngine | None = None, temporal_ensemble: float | None = None) -> dict:
     """``evaluate_policy`` of the checkpoint, written to ``output_path`` and published; ``engine``:
-    a live engine to run on (``workers`` is then the engine's)."""
+    a live engine to run on (``workers`` is then the engine's); ``temporal_ensemble``: ACT's
+    coefficient, the policy asked every step (None: its chunks as trained)."""
     from agentic_vla.policy import load_policy
+    from agentic_vla.policy.temporal_ensemble import ask_every_step
 
-    policy = load_policy(checkpoint)
+    policy = ask_every_step(load_policy(checkpoint), temporal_ensemble)
     video_dir = Path(output_path).parent / "videos" if env_config.use_camera else None
     evaluation = evaluate_policy(policy, task_names, n_episodes, env_config, workers, greedy=greedy,
                                  seed=seed, video_dir=video_dir, checkpoint=checkpoint, engine=engine,

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 
 from agentic_vla.config import positive_ints, typed_from_dict
 from agentic_vla.errors import ConfigError
+from agentic_vla.policy.temporal_ensemble import TemporalEnsembler
 from agentic_vla.text_encoder import DEFAULT_TEXT_ENCODER
 
 IMAGE_KEYS = ("agentview_image", "robot0_eye_in_hand_image")
@@ -25,6 +26,10 @@ class TinyVLAConfig:
     chunk_size: int = 8
     # How many actions of each chunk an executor runs before it asks the policy again.
     n_action_steps: int = 8
+    # ACT's temporal ensembling (agentic_vla.policy.temporal_ensemble): None runs chunks as they
+    # come; a coefficient >= 0 asks the policy every step (n_action_steps=1) and executes the
+    # weighted mean of the chunks covering that step. Evaluation only: GRPO cannot credit it.
+    temporal_ensemble_coeff: float | None = None
     n_action_bins: int = 256
     action_low: float = -1.0
     action_high: float = 1.0
@@ -91,6 +96,14 @@ class TinyVLAConfig:
                 f"TinyVLAConfig.n_action_steps={self.n_action_steps} exceeds chunk_size={self.chunk_size}: "
                 "an executor cannot run more actions than a chunk holds; lower n_action_steps or raise chunk_size."
             )
+        if self.temporal_ensemble_coeff is not None:
+            TemporalEnsembler(self.temporal_ensemble_coeff)  # validates the coefficient
+            if self.n_action_steps != 1:
+                raise ConfigError(
+                    f"TinyVLAConfig.temporal_ensemble_coeff={self.temporal_ensemble_coeff} needs n_action_steps=1 "
+                    f"(the policy is asked every step), got {self.n_action_steps}: set n_action_steps=1, or "
+                    "temporal_ensemble_coeff=None to run chunks as they come."
+                )
         if not self.action_high > self.action_low:
             raise ConfigError(
                 f"TinyVLAConfig needs action_high > action_low, got [{self.action_low}, {self.action_high}]"
