@@ -15,7 +15,7 @@ from agentic_vla.envs import OBS_MODES, EnvConfig, get_task
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy import TinyVLAConfig
 from agentic_vla.policy.training import TrainConfig
-from agentic_vla.policy.temporal_ensemble import TemporalEnsembler
+from agentic_vla.policy.temporal_ensemble import check_coeff
 
 
 # The suggestion recipe (docs/lge.md), `agentic-vla sft --suggestions`: perturbed demos with this
@@ -117,7 +117,7 @@ class EvalRunConfig:
     def __post_init__(self) -> None:
         self.tasks = _check_tasks(self.tasks, "EvalRunConfig")
         if self.temporal_ensemble is not None:
-            TemporalEnsembler(self.temporal_ensemble)
+            check_coeff(self.temporal_ensemble)
         if not self.checkpoints:
             raise ConfigError("EvalRunConfig.checkpoints is empty: pass a policy folder written by `agentic-vla sft`")
         for checkpoint in self.checkpoints:

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass
 
 from agentic_vla.config import positive_ints, typed_from_dict
 from agentic_vla.errors import ConfigError
-from agentic_vla.policy.temporal_ensemble import TemporalEnsembler
+from agentic_vla.policy.temporal_ensemble import check_coeff
 from agentic_vla.text_encoder import DEFAULT_TEXT_ENCODER
 
 IMAGE_KEYS = ("agentview_image", "robot0_eye_in_hand_image")
@@ -97,7 +97,7 @@ class TinyVLAConfig:
                 "an executor cannot run more actions than a chunk holds; lower n_action_steps or raise chunk_size."
             )
         if self.temporal_ensemble_coeff is not None:
-            TemporalEnsembler(self.temporal_ensemble_coeff)  # validates the coefficient
+            check_coeff(self.temporal_ensemble_coeff)
             if self.n_action_steps != 1:
                 raise ConfigError(
                     f"TinyVLAConfig.temporal_ensemble_coeff={self.temporal_ensemble_coeff} needs n_action_steps=1 "

@@ -27,14 +27,21 @@ def ensemble_weights(n: int, coeff: float) -> np.ndarray:
     return w / w.sum()
 
 
+def check_coeff(coeff) -> float:
+    """``coeff`` as a float, or a ConfigError saying what a coefficient must be."""
+    if not (isinstance(coeff, (int, float)) and not isinstance(coeff, bool) and math.isfinite(coeff)
+            and coeff >= 0):
+        raise ConfigError(f"temporal_ensemble_coeff must be a finite number >= 0 (ACT uses 0.01), got {coeff!r}")
+    return float(coeff)
+
+
 def ask_every_step(policy, coeff: float | None):
     """``policy`` set to run with temporal ensembling of coefficient ``coeff`` (asked every step);
     unchanged for None. For evaluation: the rollout engine refuses it in training."""
     if coeff is None:
         return policy
-    TemporalEnsembler(coeff)  # the coefficient's check and its message
+    policy.config.temporal_ensemble_coeff = check_coeff(coeff)
     policy.config.n_action_steps = 1
-    policy.config.temporal_ensemble_coeff = float(coeff)
     return policy
 
 
@@ -42,10 +49,7 @@ class TemporalEnsembler:
     """The chunks one episode has been given so far, and the ensembled action of each step."""
 
     def __init__(self, coeff: float) -> None:
-        if not (isinstance(coeff, (int, float)) and not isinstance(coeff, bool) and math.isfinite(coeff)
-                and coeff >= 0):
-            raise ConfigError(f"temporal_ensemble_coeff must be a finite number >= 0 (ACT uses 0.01), got {coeff!r}")
-        self.coeff = float(coeff)
+        self.coeff = check_coeff(coeff)
         self._chunks: deque[tuple[int, np.ndarray]] = deque()  # (first step, (H, action_dim) actions)
 
     def __call__(self, step: int, chunk: np.ndarray) -> np.ndarray:
