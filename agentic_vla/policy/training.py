@@ -58,6 +58,9 @@ class TrainConfig:
     # (HL-Gauss): neighbouring bins then share the signal, which one-hot cross-entropy ignores, and
     # held-out Lift success rose with it (results/bc_recipe). 0 trains on one-hot targets.
     target_sigma_bins: float = 2.0
+    # Decay of an exponential moving average of the weights (Polyak averaging, as Diffusion Policy
+    # and ACT-style BC use), which is what the policy ends with; None keeps the last step's weights.
+    ema_decay: float | None = None
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.log_every < 1:
@@ -68,6 +71,9 @@ class TrainConfig:
         if self.target_sigma_bins < 0:
             raise ConfigError(f"TrainConfig: target_sigma_bins is a std in bins, >= 0 (0: one-hot targets); "
                               f"got {self.target_sigma_bins}")
+        if self.ema_decay is not None and not 0.0 < self.ema_decay < 1.0:
+            raise ConfigError(f"TrainConfig: ema_decay is a decay in (0, 1), e.g. 0.999, or None (no average); "
+                              f"got {self.ema_decay}")
         if self.lr <= 0 or self.position_noise < 0 or self.scene_shift < 0:
             raise ConfigError(f"TrainConfig: lr must be positive, position_noise and scene_shift non-negative; got "
                               f"lr={self.lr}, position_noise={self.position_noise}, scene_shift={self.scene_shift}")
@@ -166,6 +172,17 @@ def bc_loss(policy, batch: PolicyInput, targets: torch.Tensor, valid: torch.Tens
     return loss, {"loss": loss.item(), "token_accuracy": accuracy.item()}
 
 
+def ema_update(average: dict[str, torch.Tensor], current: dict[str, torch.Tensor], step: int, decay: float) -> None:
+    """average <- d * average + (1 - d) * current for floating tensors, in place, with the usual warm-up
+    d = min(decay, (1 + step) / (10 + step)) so that the first steps' random weights fade quickly."""
+    d = min(decay, (1 + step) / (10 + step))
+    for key, value in current.items():
+        if value.is_floating_point():
+            average[key].mul_(d).add_(value.detach(), alpha=1.0 - d)
+        else:
+            average[key].copy_(value)
+
+
 def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfig(),
                      progress: bool = True) -> list[dict]:
     """Behaviour cloning with AdamW; returns one record per ``log_every`` steps (and the last step).
@@ -173,7 +190,8 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
     Each record holds ``step``, ``loss`` and ``token_accuracy`` averaged since the previous record,
     ``lr`` and ``time_s``. Deterministic given ``config.seed`` (single-threaded CPU); leaves the
     policy in eval mode. With ``suggestion_fraction > 0`` it also sets the policy config's
-    ``trained_with_suggestions`` (where the config has that field); it never clears it.
+    ``trained_with_suggestions`` (where the config has that field); it never clears it. With
+    ``ema_decay`` the policy ends with the moving average of its weights (the records log the online ones).
     """
     image_keys = policy.config.image_keys if getattr(policy.config, "use_images", False) else ()
     data = build_chunk_dataset(demos, policy.config.chunk_size, policy.tokenizer, image_keys)
@@ -193,6 +211,8 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
 
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_factor)
 
+    average = ({k: v.detach().clone() for k, v in policy.state_dict().items()}
+               if config.ema_decay is not None else None)
     policy.train()
     history, window, start = [], [], time.perf_counter()
     bar = progress_bar(range(config.steps), desc="sft", disable=not progress, unit="step")
@@ -212,6 +232,8 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
         torch.nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip)
         optimizer.step()
         scheduler.step()
+        if average is not None:
+            ema_update(average, policy.state_dict(), step, config.ema_decay)
         window.append(metrics)
 
         if (step + 1) % config.log_every == 0 or step + 1 == config.steps:
@@ -226,6 +248,8 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
             window = []
             # refresh=False: a forced redraw per record is what flooded piped logs
             bar.set_postfix(loss=f"{record['loss']:.3f}", acc=f"{record['token_accuracy']:.3f}", refresh=False)
+    if average is not None:
+        policy.load_state_dict(average)
     policy.eval()
     if config.suggestion_fraction > 0 and hasattr(policy.config, "trained_with_suggestions"):
         # Persisted with the config, so LGE can tell a base that learnt suggestions from one that did not.

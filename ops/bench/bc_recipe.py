@@ -14,7 +14,8 @@ Variants (``VARIANTS``): training steps and learning rate, receding-horizon exec
 (``n_action_steps`` of the 8-step chunk run before the policy is asked again), and DAgger rounds
 (``agentic_vla.policy.dagger``: the expert labels the policy's own states), and DART noise in
 the demos (``agentic_vla.experts.perturb``: noisy execution, the expert's clean action recorded),
-Gaussian bin targets, a scene shift (``TrainConfig.scene_shift``), and TinyVLA config overrides
+Gaussian bin targets, a scene shift (``TrainConfig.scene_shift``), a moving average of the weights
+(``TrainConfig.ema_decay``), and TinyVLA config overrides
 (``policy``: a wider or deeper trunk, the relative positions' scale). ``--obs-mode camera`` runs
 demos, training (``use_images``) and evaluation with camera images as well.
 """
@@ -59,6 +60,8 @@ VARIANTS: dict[str, dict] = {
     # Labels to the end of every episode, as DAgger ran before ``DAggerConfig.stop_off_plan``.
     "bc-5000+gauss2+dagger3-allsteps": {"steps": 5000, "target_sigma_bins": 2.0,
                                         "dagger": {"rounds": 3, "steps_per_round": 3000, "stop_off_plan": False}},
+    # The policy ends with an exponential moving average of its weights (``TrainConfig.ema_decay``).
+    "bc-5000+gauss2+ema999": {"steps": 5000, "target_sigma_bins": 2.0, "ema_decay": 0.999},
     # A wider, deeper trunk (``policy``: TinyVLAConfig overrides).
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
@@ -124,7 +127,8 @@ def main() -> None:
                     else:
                         train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed,
                                             target_sigma_bins=spec.get("target_sigma_bins", 0.0),
-                                            scene_shift=spec.get("scene_shift", 0.0))
+                                            scene_shift=spec.get("scene_shift", 0.0),
+                                            ema_decay=spec.get("ema_decay"))
                         policy_config = {"use_images": True, **spec.get("policy", {})} if camera else spec.get("policy", {})
                         summary = train_base_policy({task: report.path}, n_demos, policy_config, train,
                                                     checkpoint, progress=False, dagger=spec.get("dagger"),

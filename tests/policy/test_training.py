@@ -130,3 +130,34 @@ def test_gaussian_targets_reward_a_near_miss_that_one_hot_targets_score_like_a_f
     assert soft[0] < soft[1] - 2.0
     with __import__("pytest").raises(Exception, match="target_sigma_bins"):
         TrainConfig(target_sigma_bins=-1.0)
+
+
+def test_ema_update_is_the_warmed_up_moving_average_and_copies_integer_buffers():
+    from agentic_vla.policy.training import ema_update
+
+    average = {"w": torch.zeros(3), "n": torch.tensor(0)}
+    ema_update(average, {"w": torch.ones(3), "n": torch.tensor(7)}, step=0, decay=0.999)
+    assert torch.allclose(average["w"], torch.full((3,), 0.9))  # d = min(0.999, 1/10) at step 0
+    assert average["n"].item() == 7
+    ema_update(average, {"w": torch.full((3,), 2.0), "n": torch.tensor(8)}, step=10_000, decay=0.5)
+    assert torch.allclose(average["w"], torch.full((3,), 1.45))  # 0.5 * 0.9 + 0.5 * 2
+
+
+def test_sft_with_ema_ends_on_the_averaged_weights_and_logs_the_online_ones():
+    import pytest
+
+    from agentic_vla.errors import ConfigError
+
+    demos = [reach_demo(np.random.default_rng(2)) for _ in range(2)]
+    runs = {}
+    for decay in (None, 0.9):
+        torch.manual_seed(0)
+        policy = TinyVLAPolicy(TinyVLAConfig())
+        history = train_supervised(policy, demos, TrainConfig(steps=20, batch_size=16, log_every=10, ema_decay=decay),
+                                   progress=False)
+        runs[decay] = ([r["loss"] for r in history], policy.state_dict())
+    assert runs[None][0] == runs[0.9][0]  # the same online training
+    differs = [k for k, v in runs[None][1].items() if v.is_floating_point() and not torch.equal(v, runs[0.9][1][k])]
+    assert "head.weight" in differs
+    with pytest.raises(ConfigError, match="ema_decay is a decay in"):
+        TrainConfig(ema_decay=1.0)
