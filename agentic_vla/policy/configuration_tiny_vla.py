@@ -43,6 +43,9 @@ class TinyVLAConfig:
     # Scale of the object-minus-gripper positions alone (None: position_scale). Larger makes the
     # centimetres that decide a grasp O(1) features instead of O(0.1).
     relative_position_scale: float | None = None
+    # False zeroes the objects' table positions, leaving their offsets from the gripper: a policy
+    # can then not key a grasp on where an object lies, only on where it lies from the hand.
+    object_world_positions: bool = True
     gripper_scale: float = 25.0
 
     # --- language
@@ -87,6 +90,9 @@ class TinyVLAConfig:
         if not isinstance(self.trained_with_suggestions, bool):
             raise ConfigError(f"TinyVLAConfig.trained_with_suggestions must be true or false, "
                               f"got {self.trained_with_suggestions!r}")
+        if not isinstance(self.object_world_positions, bool):
+            raise ConfigError(f"TinyVLAConfig.object_world_positions must be true or false, "
+                              f"got {self.object_world_positions!r}")
         if self.max_suggestion_words < 1:
             raise ConfigError(f"TinyVLAConfig.max_suggestion_words must be positive, got {self.max_suggestion_words}")
         if self.n_action_bins < 2:

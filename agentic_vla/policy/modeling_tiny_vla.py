@@ -202,8 +202,9 @@ class TinyVLAPolicy(nn.Module):
     def _object_features(self, poses: torch.Tensor, sim_instruction, sim_suggestion) -> torch.Tensor:
         s = self.config.position_scale
         r = s if self.config.relative_position_scale is None else self.config.relative_position_scale
+        world = poses[..., 0:3] * s if self.config.object_world_positions else torch.zeros_like(poses[..., 0:3])
         return torch.cat(
-            [poses[..., 0:3] * s, quat_to_rot6(poses[..., 3:7]), poses[..., 7:10] * r, quat_to_rot6(poses[..., 10:14]),
+            [world, quat_to_rot6(poses[..., 3:7]), poses[..., 7:10] * r, quat_to_rot6(poses[..., 10:14]),
              sim_instruction.unsqueeze(-1), sim_suggestion.unsqueeze(-1)],
             dim=-1,
         )

@@ -57,6 +57,8 @@ VARIANTS: dict[str, dict] = {
     "bc-5000+gauss2+rel50": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"relative_position_scale": 50.0}},
     "bc-5000+gauss2+shift5+rel50": {"steps": 5000, "target_sigma_bins": 2.0, "scene_shift": 0.05,
                                     "policy": {"relative_position_scale": 50.0}},
+    # Object tokens without their table positions, only their offsets from the gripper.
+    "bc-5000+gauss2+offsets": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"object_world_positions": False}},
     # Labels to the end of every episode, as DAgger ran before ``DAggerConfig.stop_off_plan``.
     "bc-5000+gauss2+dagger3-allsteps": {"steps": 5000, "target_sigma_bins": 2.0,
                                         "dagger": {"rounds": 3, "steps_per_round": 3000, "stop_off_plan": False}},

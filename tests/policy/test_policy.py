@@ -146,6 +146,17 @@ def test_relative_position_scale_scales_only_the_relative_positions():
         TinyVLAConfig(relative_position_scale=0.0)
 
 
+def test_object_world_positions_off_zeroes_only_the_table_positions():
+    zeros = torch.zeros(1, 2)
+    poses = torch.rand(1, 2, 14)
+    features = TinyVLAPolicy(TinyVLAConfig(object_world_positions=False))._object_features(poses, zeros, zeros)
+    default = TinyVLAPolicy(TinyVLAConfig())._object_features(poses, zeros, zeros)
+    assert torch.all(features[..., 0:3] == 0) and torch.all(default[..., 0:3] != 0)
+    assert torch.equal(features[..., 3:], default[..., 3:])  # rotations and offsets untouched
+    with pytest.raises(ConfigError, match="object_world_positions must be true or false"):
+        TinyVLAConfig(object_world_positions="no")
+
+
 def test_too_many_objects_is_a_clear_error(batch):
     policy = TinyVLAPolicy(TinyVLAConfig(max_objects=4))
     with pytest.raises(ConfigError, match="raise max_objects"):
