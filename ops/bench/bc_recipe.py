@@ -62,6 +62,9 @@ VARIANTS: dict[str, dict] = {
     # Labels to the end of every episode, as DAgger ran before ``DAggerConfig.stop_off_plan``.
     "bc-5000+gauss2+dagger3-allsteps": {"steps": 5000, "target_sigma_bins": 2.0,
                                         "dagger": {"rounds": 3, "steps_per_round": 3000, "stop_off_plan": False}},
+    # Fewer steps, and dropout in the trunk: 20000 steps lowered held-out stack success (overfitting).
+    "bc-2500+gauss2": {"steps": 2500, "target_sigma_bins": 2.0},
+    "bc-5000+gauss2+drop0.1": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"dropout": 0.1}},
     # The policy ends with an exponential moving average of its weights (``TrainConfig.ema_decay``).
     "bc-5000+gauss2+ema999": {"steps": 5000, "target_sigma_bins": 2.0, "ema_decay": 0.999},
     # A wider, deeper trunk (``policy``: TinyVLAConfig overrides).
