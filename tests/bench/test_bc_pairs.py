@@ -1,0 +1,34 @@
+"""ops.bench.bc_pairs pairs a variant with the base only on the same task, demos, seed and expert."""
+
+import json
+import subprocess
+import sys
+
+from ops.bench.bc_pairs import markdown, pair_rows, pooled
+
+
+def row(task, variant, k, seed=0, demos=50, version=6):
+    return {"task": task, "variant": variant, "demos": demos, "seed": seed, "expert_version": version,
+            "success": {"successes": k, "episodes": 50}}
+
+
+def test_pairs_match_task_demos_seed_and_expert_and_pool_over_tasks():
+    runs = [row("a", "base", 30), row("a", "x", 40), row("b", "base", 40), row("b", "x", 45),
+            row("a", "x", 10, seed=1),  # no base at seed 1: unpaired
+            row("c", "x", 50, version=5), row("c", "base", 0)]  # another expert: unpaired
+    paired = pair_rows(runs, "base")
+    assert list(paired) == ["x"] and [p["task"] for p in paired["x"]] == ["a", "b"]
+    assert paired["x"][0]["base"] == [30, 50] and paired["x"][0]["variant"] == [40, 50]
+    total = pooled(paired["x"])
+    assert total["variant"] == [85, 100] and total["base"] == [70, 100]
+    assert abs(total["gain"]["gain"] - 0.15) < 1e-9 and total["gain"]["verdict"] == "higher"
+    table = markdown(paired, "base", ["f.json"])
+    assert "| `x` | **pooled (2 tasks)** | | | 70/100 | 85/100 | +0.15" in table
+
+
+def test_cli_refuses_a_file_from_another_benchmark(tmp_path):
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"benchmark": "efficiency", "results": {}}))
+    result = subprocess.run([sys.executable, "-m", "ops.bench.bc_pairs", str(other), "--out", str(tmp_path / "o.json")],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and "is not a bc_recipe result" in result.stderr
