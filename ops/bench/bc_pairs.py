@@ -60,7 +60,7 @@ def markdown(paired: dict[str, list[dict]], base: str, sources: list[str]) -> st
                          f"| {p['variant'][0]}/{p['variant'][1]} | {gain(p['gain'])} |")
         if len(rows) > 1:
             total = pooled(rows)
-            lines.append(f"| `{variant}` | **pooled ({len(rows)} tasks)** | | | {total['base'][0]}/{total['base'][1]} "
+            lines.append(f"| `{variant}` | **pooled ({len(rows)} runs)** | | | {total['base'][0]}/{total['base'][1]} "
                          f"| {total['variant'][0]}/{total['variant'][1]} | {gain(total['gain'])} |")
     return "\n".join(lines) + "\n"
 
