@@ -16,7 +16,8 @@ Variants (``VARIANTS``): training steps and learning rate, receding-horizon exec
 the demos (``agentic_vla.experts.perturb``: noisy execution, the expert's clean action recorded),
 Gaussian bin targets, a scene shift (``TrainConfig.scene_shift``), a moving average of the weights
 (``TrainConfig.ema_decay``), and TinyVLA config overrides
-(``policy``: a wider or deeper trunk, the relative positions' scale). ``--obs-mode camera`` runs
+(``policy``: a wider or deeper trunk, the relative positions' scale, dropout, objects without
+their table positions). ``--obs-mode camera`` runs
 demos, training (``use_images``) and evaluation with camera images as well.
 """
 
