@@ -87,12 +87,9 @@ class TinyVLAConfig:
         if self.suggestion_encoding not in SUGGESTION_ENCODINGS:
             raise ConfigError(f"TinyVLAConfig.suggestion_encoding must be one of {list(SUGGESTION_ENCODINGS)}, "
                               f"got {self.suggestion_encoding!r}")
-        if not isinstance(self.trained_with_suggestions, bool):
-            raise ConfigError(f"TinyVLAConfig.trained_with_suggestions must be true or false, "
-                              f"got {self.trained_with_suggestions!r}")
-        if not isinstance(self.object_world_positions, bool):
-            raise ConfigError(f"TinyVLAConfig.object_world_positions must be true or false, "
-                              f"got {self.object_world_positions!r}")
+        for name in ("trained_with_suggestions", "object_world_positions"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"TinyVLAConfig.{name} must be true or false, got {getattr(self, name)!r}")
         if self.max_suggestion_words < 1:
             raise ConfigError(f"TinyVLAConfig.max_suggestion_words must be positive, got {self.max_suggestion_words}")
         if self.n_action_bins < 2:
