@@ -5,8 +5,8 @@
 
 Reads rows that ``ops.bench.bc_recipe`` wrote (any number of its files) and, for every variant other
 than ``--base``, lists its success next to the base's on the same (task, demos, seed, expert
-version), with Newcombe's 95% interval of the difference, then pools each variant over the tasks it
-was run on. Nothing is trained or evaluated here: the numbers are the files' own.
+version), with Newcombe's 95% interval of the difference, then pools each variant over its paired
+runs. Nothing is trained or evaluated here: the numbers are the files' own.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def pooled(rows: list[dict]) -> dict:
     return {"variant": [k, n], "base": [kb, nb], "gain": gain_summary(k, n, kb, nb)}
 
 
-def markdown(paired: dict[str, list[dict]], base: str, sources: list[str]) -> str:
+def markdown(paired: dict[str, list[dict]], totals: dict[str, dict], base: str, sources: list[str]) -> str:
     def gain(g: dict) -> str:
         lo, hi = g["ci95"]
         return f"{g['gain']:+.2f} [{lo:+.2f}, {hi:+.2f}]: {g['verdict']}"
@@ -59,7 +59,7 @@ def markdown(paired: dict[str, list[dict]], base: str, sources: list[str]) -> st
             lines.append(f"| `{variant}` | {p['task']} | {p['demos']} | {p['seed']} | {p['base'][0]}/{p['base'][1]} "
                          f"| {p['variant'][0]}/{p['variant'][1]} | {gain(p['gain'])} |")
         if len(rows) > 1:
-            total = pooled(rows)
+            total = totals[variant]
             lines.append(f"| `{variant}` | **pooled ({len(rows)} runs)** | | | {total['base'][0]}/{total['base'][1]} "
                          f"| {total['variant'][0]}/{total['variant'][1]} | {gain(total['gain'])} |")
     return "\n".join(lines) + "\n"
@@ -85,8 +85,9 @@ def main() -> None:
     record = BenchmarkRecord("bc_pairs", notes="embedded stand-in: TinyVLA; pairs of ops.bench.bc_recipe rows, "
                                                "nothing re-run")
     record.settings = {"files": args.files, "base": args.base}
-    record.results = {"paired": paired, "pooled": {v: pooled(rows) for v, rows in paired.items()}}
-    record.write(Path(args.out), markdown=markdown(paired, args.base, args.files))
+    totals = {v: pooled(rows) for v, rows in paired.items()}
+    record.results = {"paired": paired, "pooled": totals}
+    record.write(Path(args.out), markdown=markdown(paired, totals, args.base, args.files))
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ def test_pairs_match_task_demos_seed_and_expert_and_pool_over_tasks():
     total = pooled(paired["x"])
     assert total["variant"] == [85, 100] and total["base"] == [70, 100]
     assert abs(total["gain"]["gain"] - 0.15) < 1e-9 and total["gain"]["verdict"] == "higher"
-    table = markdown(paired, "base", ["f.json"])
+    table = markdown(paired, {"x": total}, "base", ["f.json"])
     assert "| `x` | **pooled (2 runs)** | | | 70/100 | 85/100 | +0.15" in table
 
 
