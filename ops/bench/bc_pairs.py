@@ -6,14 +6,20 @@
 Reads rows that ``ops.bench.bc_recipe`` wrote (any number of its files) and, for every variant other
 than ``--base``, lists its success next to the base's on the same (task, demos, seed, expert
 version), with Newcombe's 95% interval of the difference, then pools each variant over its paired
-runs. Nothing is trained or evaluated here: the numbers are the files' own.
+runs. A file of ``ops.bench.dagger_rounds`` pairs each stage of one DAgger run with that run's own
+policy before its first round (the demos' BC: same demos, seed and weights up to the first round).
+Nothing is trained or evaluated here: the numbers are the files' own.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
+
+# How ops.bench.bc_recipe names a checkpoint folder: <variant>-d<demos>-s<seed>-e<expert version>-...
+_CHECKPOINT_NAME = re.compile(r"^(?P<variant>.+)-d(?P<demos>\d+)-s(?P<seed>\d+)-e(?P<expert>\d+)-")
 
 
 def pair_rows(runs: list[dict], base: str) -> dict[str, list[dict]]:
@@ -35,6 +41,27 @@ def pair_rows(runs: list[dict], base: str) -> dict[str, list[dict]]:
     return {v: sorted(rows, key=lambda p: p["task"]) for v, rows in sorted(paired.items())}
 
 
+def pair_dagger_rounds(data: dict) -> dict[str, list[dict]]:
+    """"<variant> after round R" -> one entry pairing that stage of a dagger_rounds file with its
+    stage "before round 0"."""
+    from agentic_vla.stats import gain_summary
+
+    settings, rows = data["settings"], data["results"]["rows"]
+    name = _CHECKPOINT_NAME.match(Path(settings["checkpoint"]).name)
+    if name is None:
+        raise ValueError(f"checkpoint {settings['checkpoint']!r} is not named as ops.bench.bc_recipe names them")
+    base = rows[0]["success"]
+    paired = {}
+    for r in rows[1:]:
+        s, done = r["success"], int(r["stage"].split()[2]) + (0 if r["stage"].startswith("before") else 1)
+        paired[f"{name['variant']} after round {done}"] = [{
+            "task": settings["task"], "demos": int(name["demos"]), "seed": int(name["seed"]),
+            "base": [base["successes"], base["episodes"]], "variant": [s["successes"], s["episodes"]],
+            "gain": gain_summary(s["successes"], s["episodes"], base["successes"], base["episodes"]),
+        }]
+    return paired
+
+
 def pooled(rows: list[dict]) -> dict:
     from agentic_vla.stats import gain_summary
 
@@ -50,7 +77,8 @@ def markdown(paired: dict[str, list[dict]], totals: dict[str, dict], base: str, 
 
     lines = [f"# Behaviour-cloning ingredients against `{base}` (embedded TinyVLA, low-dim)", "",
              "Each row pairs a variant with the base recipe on the same task, demos, training seed and "
-             "expert version (the same demos), both evaluated greedily on the same held-out states. "
+             "expert version (the same demos), both evaluated greedily on the same held-out states; "
+             "an `after round R` row's base is the same DAgger run before its first round. "
              "Gains with Newcombe's 95% interval; a verdict only when it excludes zero. From: "
              + ", ".join(f"`{s}`" for s in sources) + ".", "",
              "| variant | task | demos | seed | base | variant | gain [95%] |", "|---|---|---|---|---|---|---|"]
@@ -67,19 +95,29 @@ def markdown(paired: dict[str, list[dict]], totals: dict[str, dict], base: str, 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("files", nargs="+", help="JSON files written by ops.bench.bc_recipe")
+    parser.add_argument("files", nargs="+", help="JSON files written by ops.bench.bc_recipe or ops.bench.dagger_rounds")
     parser.add_argument("--base", default="bc-5000+gauss2")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     from ops.bench.common import BenchmarkRecord
 
-    runs = []
+    runs, rounds = [], {}
     for name in args.files:
         data = json.loads(Path(name).read_text())
-        if data.get("benchmark") != "bc_recipe":
-            parser.error(f"{name} is not a bc_recipe result (benchmark={data.get('benchmark')!r})")
-        runs += data["results"].get("runs", [])
+        if data.get("benchmark") == "dagger_rounds":
+            try:
+                stages = pair_dagger_rounds(data)
+            except ValueError as error:
+                parser.error(f"{name}: {error}")
+            for variant, entries in stages.items():
+                rounds.setdefault(variant, []).extend(entries)
+        elif data.get("benchmark") == "bc_recipe":
+            runs += data["results"].get("runs", [])
+        else:
+            parser.error(f"{name} is neither a bc_recipe nor a dagger_rounds result "
+                         f"(benchmark={data.get('benchmark')!r})")
     paired = pair_rows(runs, args.base)
+    paired |= {v: sorted(rows, key=lambda p: p["task"]) for v, rows in sorted(rounds.items())}
     if not paired:
         parser.error(f"no variant shares a task, demo count and seed with {args.base!r} in these files")
     record = BenchmarkRecord("bc_pairs", notes="embedded stand-in: TinyVLA; pairs of ops.bench.bc_recipe rows, "

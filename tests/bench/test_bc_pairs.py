@@ -4,7 +4,7 @@ import json
 import subprocess
 import sys
 
-from ops.bench.bc_pairs import markdown, pair_rows, pooled
+from ops.bench.bc_pairs import markdown, pair_dagger_rounds, pair_rows, pooled
 
 
 def row(task, variant, k, seed=0, demos=50, version=6):
@@ -31,4 +31,28 @@ def test_cli_refuses_a_file_from_another_benchmark(tmp_path):
     other.write_text(json.dumps({"benchmark": "efficiency", "results": {}}))
     result = subprocess.run([sys.executable, "-m", "ops.bench.bc_pairs", str(other), "--out", str(tmp_path / "o.json")],
                             capture_output=True, text=True)
-    assert result.returncode == 2 and "is not a bc_recipe result" in result.stderr
+    assert result.returncode == 2 and "is neither a bc_recipe nor a dagger_rounds result" in result.stderr
+
+
+def rounds_file(stages, checkpoint="runs/bench-bc/robosuite_stack/bc-5000+gauss2+dagger2-d50-s1-e6-sampled"):
+    return {"benchmark": "dagger_rounds", "settings": {"checkpoint": checkpoint, "task": "robosuite/stack"},
+            "results": {"rows": [{"stage": label, "success": {"successes": k, "episodes": 50}}
+                                 for label, k in stages]}}
+
+
+def test_dagger_rounds_pair_each_stage_with_the_run_before_its_first_round():
+    data = rounds_file([("before round 0", 30), ("before round 1", 35), ("after round 1 (final)", 45)])
+    paired = pair_dagger_rounds(data)
+    assert list(paired) == ["bc-5000+gauss2+dagger2 after round 1", "bc-5000+gauss2+dagger2 after round 2"]
+    final = paired["bc-5000+gauss2+dagger2 after round 2"][0]
+    assert final["base"] == [30, 50] and final["variant"] == [45, 50]
+    assert (final["task"], final["demos"], final["seed"]) == ("robosuite/stack", 50, 1)
+    assert final["gain"]["verdict"] == "higher"
+
+
+def test_cli_names_a_dagger_checkpoint_it_cannot_read(tmp_path):
+    bad = tmp_path / "rounds.json"
+    bad.write_text(json.dumps(rounds_file([("before round 0", 1), ("after round 0 (final)", 2)], "runs/x/final")))
+    result = subprocess.run([sys.executable, "-m", "ops.bench.bc_pairs", str(bad), "--out", str(tmp_path / "o.json")],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and "is not named as ops.bench.bc_recipe names them" in result.stderr
