@@ -39,6 +39,7 @@ recorded at rollout time disagree with those recomputed in the update, and the P
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Protocol, Sequence, runtime_checkable
@@ -99,6 +100,22 @@ def follows_suggestions(policy: Any) -> bool:
     if answer is None:
         answer = getattr(getattr(policy, "config", None), "trained_with_suggestions", False)
     return bool(answer)
+
+
+def reconfigure(policy: Any, **changes: Any) -> Any:
+    """``policy`` with its config's fields ``changes`` set through the config's own checks (a
+    dataclass ``replace`` runs ``__post_init__`` again), e.g. ``n_action_steps``; a field the
+    config lacks or a value it refuses is a ConfigError naming it, and the policy is left as it was."""
+    from agentic_vla.errors import ConfigError
+
+    config = policy.config
+    fields = {f.name for f in dataclasses.fields(config)}
+    unknown = sorted(set(changes) - fields)
+    if unknown:
+        raise ConfigError(f"{type(config).__name__} has no field {', '.join(unknown)}: this backend cannot run "
+                          f"with {', '.join(f'{k}={changes[k]!r}' for k in unknown)}")
+    policy.config = dataclasses.replace(config, **changes)
+    return policy
 
 
 def uniform_noise(shape: torch.Size | tuple[int, ...], generator: torch.Generator | Sequence[torch.Generator] | None,

@@ -40,9 +40,9 @@ def ask_every_step(policy, coeff: float | None):
     unchanged for None. For evaluation: the rollout engine refuses it in training."""
     if coeff is None:
         return policy
-    policy.config.temporal_ensemble_coeff = check_coeff(coeff)
-    policy.config.n_action_steps = 1
-    return policy
+    from agentic_vla.policy.protocol import reconfigure  # protocol imports what imports this module
+
+    return reconfigure(policy, temporal_ensemble_coeff=check_coeff(coeff), n_action_steps=1)
 
 
 class TemporalEnsembler:

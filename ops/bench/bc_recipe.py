@@ -93,6 +93,7 @@ def main() -> None:
     from agentic_vla.envs import EnvConfig
     from agentic_vla.experts import EXPERT_VERSION
     from agentic_vla.policy import load_policy
+    from agentic_vla.policy.protocol import reconfigure
     from agentic_vla.policy.training import TrainConfig
     from agentic_vla.stats import rate_summary
     from ops.bench.common import BenchmarkRecord
@@ -141,7 +142,7 @@ def main() -> None:
                                                     workers=args.workers)
                     policy = load_policy(checkpoint)
                     if "n_action_steps" in spec:
-                        policy.config.n_action_steps = spec["n_action_steps"]
+                        policy = reconfigure(policy, n_action_steps=spec["n_action_steps"])
                     evaluation = evaluate_policy(policy, [task], args.episodes, EnvConfig(obs_mode=args.obs_mode),
                                                  workers=args.workers,
                                                  seed=seed, progress=False)

@@ -56,8 +56,8 @@ def main() -> None:
     import torch
 
     from agentic_vla.envs import EnvConfig
-    from agentic_vla.errors import ConfigError
     from agentic_vla.policy import load_policy
+    from agentic_vla.policy.protocol import reconfigure
     from agentic_vla.policy.temporal_ensemble import ask_every_step
     from agentic_vla.stats import gain_summary, rate_summary
     from ops.bench.common import BenchmarkRecord
@@ -71,9 +71,7 @@ def main() -> None:
     for mode, change in modes.items():
         policy = load_policy(args.checkpoint)
         if "n_action_steps" in change:
-            if change["n_action_steps"] > policy.config.chunk_size:
-                raise ConfigError(f"{mode}: the checkpoint's chunks hold {policy.config.chunk_size} actions")
-            policy.config.n_action_steps = change["n_action_steps"]
+            policy = reconfigure(policy, n_action_steps=change["n_action_steps"])
         policy = ask_every_step(policy, change.get("temporal_ensemble"))
         started = time.perf_counter()
         evaluation = evaluate_policy(policy, [args.task], args.episodes, EnvConfig(max_steps=args.max_steps),

@@ -75,3 +75,19 @@ def test_an_evaluation_config_checks_the_coefficient_first():
 
     with pytest.raises(ConfigError, match="temporal_ensemble_coeff must be a finite number"):
         EvalRunConfig(checkpoints=["missing"], tasks=["robosuite/lift"], temporal_ensemble=-1.0)
+
+
+def test_reconfigure_runs_the_configs_checks_and_leaves_a_refused_policy_as_it_was():
+    from agentic_vla.policy import TinyVLAPolicy
+    from agentic_vla.policy.protocol import reconfigure
+
+    policy = TinyVLAPolicy(TinyVLAConfig(d_model=32, n_heads=2, ff_dim=32, n_layers=1))
+    assert reconfigure(policy, n_action_steps=4).config.n_action_steps == 4
+    with pytest.raises(ConfigError, match="exceeds chunk_size=8"):
+        reconfigure(policy, n_action_steps=9)
+    with pytest.raises(ConfigError, match="has no field colour"):
+        reconfigure(policy, colour="red")
+    assert policy.config.n_action_steps == 4
+    with pytest.raises(ConfigError, match="needs n_action_steps=1"):
+        reconfigure(policy, temporal_ensemble_coeff=0.01)
+    assert policy.config.temporal_ensemble_coeff is None
