@@ -78,7 +78,8 @@ def write_gif(frames: list[np.ndarray], path: Path, fps: int = 20) -> Path:
 def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_config: EnvConfig | None = None,
                     workers: int = 0, greedy: bool = True, temperature: float = 1.0, seed: int = 0,
                     video_dir: str | Path | None = None, checkpoint: str = "", progress: bool = True,
-                    engine: RolloutEngine | None = None, desc: str = "evaluate") -> Evaluation:
+                    engine: RolloutEngine | None = None, desc: str = "evaluate",
+                    init_states: dict[str, list[int]] | None = None) -> Evaluation:
     """Run ``n_episodes`` per task and report success per episode (greedy decoding by default,
     as OpenVLA's LIBERO evaluation does). Never with language-guided exploration: the engine is an
     evaluation engine, which refuses explorers and suggestions, and this function takes none.
@@ -86,13 +87,18 @@ def evaluate_policy(policy, task_names: list[str], n_episodes: int = 50, env_con
     ``engine``: run on that live engine's workers (and the environments they keep) instead of
     starting new ones, ``policy`` standing in for its own for this call; its critic and explorer
     sit out (``RolloutEngine.run(evaluation=True)``). Greedy episodes are the same either way;
-    sampled ones draw from (``seed``, request) there, from (``seed``, 0, request) on a new engine."""
+    sampled ones draw from (``seed``, request) there, from (``seed``, 0, request) on a new engine.
+
+    ``init_states``: task -> the initial states to run instead of its held-out evaluation states
+    (``n_episodes`` is then ignored for it). A diagnostic, e.g. a base on its demos' own start
+    states (``ops.bench.bc_generalisation``); a protocol's evaluation never passes it."""
     torch.set_num_threads(1)
     env_config = env_config or EnvConfig()
     record_video = video_dir is not None and env_config.use_camera
     requests = []
     for name in task_names:
-        for k, index in enumerate(evaluation_init_states(name, n_episodes)):
+        indices = (init_states or {}).get(name) or evaluation_init_states(name, n_episodes)
+        for k, index in enumerate(indices):
             requests.append(EpisodeRequest(name, index, record_frames=record_video and k == 0, tag=name))
     start = time.perf_counter()
     bar = progress_bar(total=len(requests), desc=desc, disable=not progress, unit="episode")
