@@ -17,7 +17,7 @@ from prefect.cache_policies import NO_CACHE
 
 from agentic_vla.data import read_demos
 from agentic_vla.policy import make_policy
-from agentic_vla.policy.dagger import DAggerConfig
+from agentic_vla.policy.dagger import DAggerConfig, fresh_start_states
 from agentic_vla.policy.training import TrainConfig, train_supervised
 from tasks.artifacts import publish_media, publish_table
 
@@ -60,15 +60,27 @@ def _dagger_episode(task_name: str, checkpoint: str, init_state_index: int, beta
                             init_state_index, beta, seed, stop_off_plan)
 
 
+def dagger_jobs(demos: list, config: DAggerConfig, round_index: int) -> list[tuple[str, int]]:
+    """(task, initial state) of each labelled episode of round ``round_index``: every expert demo's
+    start state ``episodes_per_state`` times, or as many fresh placements per task."""
+    jobs = [(d.task_name, int(d.attrs["init_state_index"])) for d in demos
+            if d.attrs.get("source") == "scripted_expert"] * config.episodes_per_state
+    if config.start_states == "demos":
+        return jobs
+    per_task: dict[str, int] = {}
+    for task_name, _ in jobs:
+        per_task[task_name] = per_task.get(task_name, 0) + 1
+    return [(t, s) for t, n in per_task.items() for s in fresh_start_states(round_index, n)]
+
+
 def dagger_round(checkpoint: str, demos: list, config: DAggerConfig, round_index: int, seed: int,
                  workers: int = 2) -> tuple[list, dict]:
-    """Labelled policy episodes from every demo's initial state: (demos, per-task success of the
-    executed episodes)."""
+    """Labelled policy episodes from every demo's initial state (or, with ``start_states="fresh"``,
+    from as many new placements per task): (demos, per-task success of the executed episodes)."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
-    jobs = [(d.task_name, int(d.attrs["init_state_index"])) for d in demos
-            if d.attrs.get("source") == "scripted_expert"] * config.episodes_per_state
+    jobs = dagger_jobs(demos, config, round_index)
     beta = config.beta_at(round_index)
     with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=get_context("spawn")) as pool:
         futures = [pool.submit(_dagger_episode, task_name, checkpoint, state, beta,

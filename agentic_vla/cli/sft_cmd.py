@@ -48,6 +48,9 @@ def register(subparsers) -> None:
                             "(SFTRunConfig.dagger; docs/recipe.md). Supervision beyond the demos: off by default")
         p.add_argument("--dagger-steps", type=int, default=None,
                        help="with --dagger-rounds: training steps after each round (default: DAggerConfig's)")
+        p.add_argument("--dagger-fresh", action="store_true",
+                       help="with --dagger-rounds: start each round's episodes from new placements instead of the "
+                            "demos' start states (DAggerConfig.start_states='fresh': more scenes than demos)")
         add_server_options(p)
 
     p = add_command(subparsers, "sft", build, help="pre-train the base policy on expert demos (flow `sft`)",
@@ -69,11 +72,13 @@ def config_from_args(args):
     if args.suggestions:
         values["perturbation"] = {"branches": args.branches}
         values["train.suggestion_fraction"] = args.suggestion_fraction
-    if args.dagger_steps is not None and not args.dagger_rounds:
-        raise ConfigError("--dagger-steps sets the training steps after each DAgger round: give --dagger-rounds too")
+    for flag, value in (("--dagger-steps", args.dagger_steps is not None), ("--dagger-fresh", args.dagger_fresh)):
+        if value and not args.dagger_rounds:
+            raise ConfigError(f"{flag} changes the DAgger rounds: give --dagger-rounds too")
     if args.dagger_rounds:
         values["dagger"] = {"rounds": args.dagger_rounds,
-                            **({} if args.dagger_steps is None else {"steps_per_round": args.dagger_steps})}
+                            **({} if args.dagger_steps is None else {"steps_per_round": args.dagger_steps}),
+                            **({"start_states": "fresh"} if args.dagger_fresh else {})}
     return from_dict(cls, nest(values))
 
 

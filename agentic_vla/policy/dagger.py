@@ -5,7 +5,8 @@ take it to states no demo covers, and its errors there compound (Ross et al., 20
 here has a scripted expert that reads privileged state, so it can say what it would do from any
 state the policy reaches. One DAgger round:
 
-    for each initial state of the demos (the demo-count knob stays what limits the scenes seen):
+    for each initial state of the demos (the demo-count knob stays what limits the scenes seen;
+    ``start_states="fresh"`` starts as many episodes from placements no demo or evaluation uses):
         run the current policy (greedy, chunks as deployed); with probability ``beta`` per chunk
         the expert's actions are executed instead; at every step record the expert's action
     aggregate those labelled episodes with the demos, then train on the aggregate
@@ -34,6 +35,24 @@ from agentic_vla.experts.base import ScriptedExpert, run_expert_episode
 from agentic_vla.policy.batch import collate
 
 
+DAGGER_START_STATES = ("demos", "fresh")
+# Fresh DAgger placements: sampled-state indices from here, 100000 per round. Demos are collected
+# from SAMPLED_STATE_OFFSET on (a few hundred indices), evaluation uses robosuite seeds from
+# 100000 and LIBERO's 50 fixed states, so none of these scenes is a demo's or an evaluation's.
+FRESH_STATE_OFFSET = 500_000
+FRESH_STATES_PER_ROUND = 100_000
+
+
+def fresh_start_states(round_index: int, n: int) -> list[int]:
+    """``n`` initial-state indices for DAgger round ``round_index`` with ``start_states="fresh"``."""
+    from agentic_vla.envs.libero_tasks import SAMPLED_STATE_OFFSET
+
+    first = SAMPLED_STATE_OFFSET + FRESH_STATE_OFFSET + round_index * FRESH_STATES_PER_ROUND
+    if n > FRESH_STATES_PER_ROUND:
+        raise ConfigError(f"{n} fresh DAgger episodes in one round: at most {FRESH_STATES_PER_ROUND}")
+    return list(range(first, first + n))
+
+
 @dataclass(frozen=True)
 class DAggerConfig:
     rounds: int = 2
@@ -45,9 +64,16 @@ class DAggerConfig:
     # Keep a labelled episode only up to where the expert went off its plan (see the module doc);
     # False keeps every step, as before (results/bc_recipe rows without this field).
     stop_off_plan: bool = True
+    # "demos": every round starts from the demos' own initial states, so DAgger corrects the
+    # policy on the scenes it was cloned from. "fresh": from new sampled placements each round
+    # (``fresh_start_states``), which adds scenes: supervision beyond the demo count.
+    start_states: str = "demos"
 
     def __post_init__(self) -> None:
         positive_ints(self, "rounds", "episodes_per_state", "steps_per_round")
+        if self.start_states not in DAGGER_START_STATES:
+            raise ConfigError(f"DAggerConfig.start_states must be one of {list(DAGGER_START_STATES)}, "
+                              f"got {self.start_states!r}")
         if not isinstance(self.stop_off_plan, bool):
             raise ConfigError(f"DAggerConfig.stop_off_plan must be true or false, got {self.stop_off_plan!r}")
         if not 0.0 <= self.beta <= 1.0 or not 0.0 <= self.beta_decay <= 1.0:

@@ -48,6 +48,9 @@ VARIANTS: dict[str, dict] = {
     # DAgger on the current recipe, with enough steps per round for long demos.
     "bc-5000+gauss2+dagger2": {"steps": 5000, "target_sigma_bins": 2.0,
                                "dagger": {"rounds": 2, "steps_per_round": 3000}},
+    # DAgger whose rounds start from new placements, not the demos' own (``DAggerConfig.start_states``).
+    "bc-5000+gauss2+dagger2-fresh": {"steps": 5000, "target_sigma_bins": 2.0,
+                                     "dagger": {"rounds": 2, "steps_per_round": 3000, "start_states": "fresh"}},
     # As many steps on the demos alone as the DAgger run has trained after one and two rounds.
     "bc-8000+gauss2": {"steps": 8000, "target_sigma_bins": 2.0},
     "bc-11000+gauss2": {"steps": 11000, "target_sigma_bins": 2.0},

@@ -192,3 +192,7 @@ def test_sft_dagger_flags_fill_the_dagger_config_and_steps_alone_is_refused():
     assert parse("--dagger-rounds", "1").dagger["steps_per_round"] == DAggerConfig().steps_per_round
     with pytest.raises(ConfigError, match="--dagger-rounds"):
         parse("--dagger-steps", "3000")
+    assert parse("--dagger-rounds", "1", "--dagger-fresh").dagger["start_states"] == "fresh"
+    assert config.dagger["start_states"] == "demos"
+    with pytest.raises(ConfigError, match="--dagger-fresh changes the DAgger rounds"):
+        parse("--dagger-fresh")

@@ -104,3 +104,26 @@ def test_stop_off_plan_false_keeps_every_step(policy):
     assert len(demo) == 120
     with pytest.raises(ConfigError, match="stop_off_plan"):
         DAggerConfig(stop_off_plan="yes")
+
+
+def test_fresh_dagger_rounds_start_where_no_demo_evaluation_or_other_round_does():
+    from agentic_vla.data.demo import Demo
+    from tasks.collect import candidate_init_states
+    from tasks.evaluate import evaluation_init_states
+    from tasks.sft import dagger_jobs
+
+    def demo(task, state, source="scripted_expert"):
+        return Demo(task, "x", np.zeros((1, 7)), {"proprio": np.zeros((1, 9))},
+                    attrs={"init_state_index": state, "source": source})
+
+    demos = [demo("robosuite/lift", 1_000_000 + i) for i in range(3)] + [demo("robosuite/stack", 1_000_001),
+                                                                        demo("robosuite/lift", 7, source="dagger")]
+    assert dagger_jobs(demos, DAggerConfig(), 0) == [(d.task_name, d.attrs["init_state_index"]) for d in demos[:4]]
+    fresh = DAggerConfig(start_states="fresh", episodes_per_state=2)
+    rounds = [dagger_jobs(demos, fresh, r) for r in range(2)]
+    assert [sum(t == "robosuite/lift" for t, _ in jobs) for jobs in rounds] == [6, 6]
+    used = set(candidate_init_states("robosuite/lift", 1000)) | set(evaluation_init_states("robosuite/lift", 1000))
+    per_round = [{s for _, s in jobs} for jobs in rounds]
+    assert not per_round[0] & per_round[1] and not (per_round[0] | per_round[1]) & used
+    with pytest.raises(ConfigError, match="start_states must be one of"):
+        DAggerConfig(start_states="new")
