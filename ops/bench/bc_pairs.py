@@ -97,6 +97,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("files", nargs="+", help="JSON files written by ops.bench.bc_recipe or ops.bench.dagger_rounds")
     parser.add_argument("--base", default="bc-5000+gauss2")
+    parser.add_argument("--variants", nargs="+", help="report only these variants (a DAgger stage as "
+                                                      "'<variant> after round R'; default: all)")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
     from ops.bench.common import BenchmarkRecord
@@ -118,11 +120,16 @@ def main() -> None:
                          f"(benchmark={data.get('benchmark')!r})")
     paired = pair_rows(runs, args.base)
     paired |= {v: sorted(rows, key=lambda p: p["task"]) for v, rows in sorted(rounds.items())}
+    if args.variants:
+        missing = sorted(set(args.variants) - set(paired))
+        if missing:
+            parser.error(f"no pairs for {', '.join(missing)}; these files pair {', '.join(paired) or 'nothing'}")
+        paired = {v: paired[v] for v in args.variants}
     if not paired:
         parser.error(f"no variant shares a task, demo count and seed with {args.base!r} in these files")
     record = BenchmarkRecord("bc_pairs", notes="embedded stand-in: TinyVLA; pairs of ops.bench.bc_recipe rows, "
                                                "nothing re-run")
-    record.settings = {"files": args.files, "base": args.base}
+    record.settings = {"files": args.files, "base": args.base, "variants": args.variants}
     totals = {v: pooled(rows) for v, rows in paired.items()}
     record.results = {"paired": paired, "pooled": totals}
     record.write(Path(args.out), markdown=markdown(paired, totals, args.base, args.files))

@@ -56,3 +56,15 @@ def test_cli_names_a_dagger_checkpoint_it_cannot_read(tmp_path):
     result = subprocess.run([sys.executable, "-m", "ops.bench.bc_pairs", str(bad), "--out", str(tmp_path / "o.json")],
                             capture_output=True, text=True)
     assert result.returncode == 2 and "is not named as ops.bench.bc_recipe names them" in result.stderr
+
+
+def test_cli_reports_only_the_variants_asked_for_and_names_a_missing_one(tmp_path):
+    runs = tmp_path / "runs.json"
+    runs.write_text(json.dumps({"benchmark": "bc_recipe", "results": {"runs": [
+        row("a", "bc-5000+gauss2", 30), row("a", "x", 40), row("a", "y", 20)]}}))
+    out = tmp_path / "o.json"
+    cli = [sys.executable, "-m", "ops.bench.bc_pairs", str(runs), "--out", str(out), "--variants"]
+    assert subprocess.run([*cli, "y"], capture_output=True, text=True).returncode == 0
+    assert list(json.loads(out.read_text())["results"]["paired"]) == ["y"]
+    missing = subprocess.run([*cli, "z"], capture_output=True, text=True)
+    assert missing.returncode == 2 and "no pairs for z; these files pair x, y" in missing.stderr
