@@ -56,6 +56,12 @@ SECTIONS = [
      "Demos from sampled placements, evaluation on the 50 fixed states: 50 demos, 5000 steps, per suite."),
     ("results/bc_recipe/bc_demo_curve", "Behaviour cloning against the number of demos",
      "The default BC recipe (5000 steps; 8 or 4 actions executed per chunk) on 1, 5, 10 and 50 demos, 50 held-out episodes."),
+    ("results/bc_recipe/bc_v6_ingredients", "Behaviour-cloning ingredients on expert v6, paired with the base",
+     "Training length, weight averaging, dropout and object offsets, each against the base recipe trained on the "
+     "same demos and seed."),
+    ("results/bc_recipe/bc_v6_dagger", "DAgger on the robosuite bases, round by round",
+     "Each DAgger run against its own policy before the first round, from the demos' start states or fresh "
+     "placements, and the same step counts on the demos alone."),
     ("results/demo/demo_job_suggestions", "Main job with the suggestion recipe (`agentic-vla demo --suggestions`)",
      "The same job with the base pre-trained to follow suggestions (then the default; now opt-in)."),
     ("results/memory/memory_bench", "Experience Memory",
