@@ -51,6 +51,10 @@ VARIANTS: dict[str, dict] = {
     # DAgger whose rounds start from new placements, not the demos' own (``DAggerConfig.start_states``).
     "bc-5000+gauss2+dagger2-fresh": {"steps": 5000, "target_sigma_bins": 2.0,
                                      "dagger": {"rounds": 2, "steps_per_round": 3000, "start_states": "fresh"}},
+    # DAgger's schedule with the expert driving every chunk (beta 1): its rounds relabel the demos'
+    # own trajectories, so this changes the training schedule and nothing the labels say.
+    "bc-5000+gauss2+dagger2-beta1": {"steps": 5000, "target_sigma_bins": 2.0,
+                                     "dagger": {"rounds": 2, "steps_per_round": 3000, "beta": 1.0, "beta_decay": 1.0}},
     # As many steps on the demos alone as the DAgger run has trained after one and two rounds.
     "bc-8000+gauss2": {"steps": 8000, "target_sigma_bins": 2.0},
     "bc-11000+gauss2": {"steps": 11000, "target_sigma_bins": 2.0},
