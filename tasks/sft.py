@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import Counter
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -67,9 +68,7 @@ def dagger_jobs(demos: list, config: DAggerConfig, round_index: int) -> list[tup
             if d.attrs.get("source") == "scripted_expert"] * config.episodes_per_state
     if config.start_states == "demos":
         return jobs
-    per_task: dict[str, int] = {}
-    for task_name, _ in jobs:
-        per_task[task_name] = per_task.get(task_name, 0) + 1
+    per_task = Counter(task_name for task_name, _ in jobs)
     return [(t, s) for t, n in per_task.items() for s in fresh_start_states(round_index, n)]
 
 

@@ -15,11 +15,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 from pathlib import Path
 
-# How ops.bench.bc_recipe names a checkpoint folder: <variant>-d<demos>-s<seed>-e<expert version>-...
-_CHECKPOINT_NAME = re.compile(r"^(?P<variant>.+)-d(?P<demos>\d+)-s(?P<seed>\d+)-e(?P<expert>\d+)-")
+from ops.bench.bc_recipe import CHECKPOINT_NAME
 
 
 def pair_rows(runs: list[dict], base: str) -> dict[str, list[dict]]:
@@ -47,13 +45,13 @@ def pair_dagger_rounds(data: dict) -> dict[str, list[dict]]:
     from agentic_vla.stats import gain_summary
 
     settings, rows = data["settings"], data["results"]["rows"]
-    name = _CHECKPOINT_NAME.match(Path(settings["checkpoint"]).name)
+    name = CHECKPOINT_NAME.match(Path(settings["checkpoint"]).name)
     if name is None:
         raise ValueError(f"checkpoint {settings['checkpoint']!r} is not named as ops.bench.bc_recipe names them")
     base = rows[0]["success"]
     paired = {}
-    for r in rows[1:]:
-        s, done = r["success"], int(r["stage"].split()[2]) + (0 if r["stage"].startswith("before") else 1)
+    for done, r in enumerate(rows[1:], start=1):  # row R: the policy after R rounds
+        s = r["success"]
         paired[f"{name['variant']} after round {done}"] = [{
             "task": settings["task"], "demos": int(name["demos"]), "seed": int(name["seed"]),
             "base": [base["successes"], base["episodes"]], "variant": [s["successes"], s["episodes"]],

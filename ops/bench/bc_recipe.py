@@ -25,7 +25,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
+
+# A checkpoint folder's name, and the pattern that reads it back (ops.bench.bc_pairs).
+CHECKPOINT_NAME = re.compile(r"^(?P<variant>.+)-d(?P<demos>\d+)-s(?P<seed>\d+)-e(?P<expert>\d+)-")
+
+
+def checkpoint_name(variant: str, n_demos: int, seed: int, expert_version: int, camera: bool = False) -> str:
+    return f"{variant}-d{n_demos}-s{seed}-e{expert_version}-sampled{'-camera' if camera else ''}"
+
 
 VARIANTS: dict[str, dict] = {
     "bc-1500": {"steps": 1500},  # the previous sft_bench setting
@@ -138,7 +147,7 @@ def main() -> None:
                     report = reports[key]
                     # execution-only variants evaluate the checkpoint of the variant they name
                     trained_as = spec.get("checkpoint_of", variant)
-                    checkpoint = work / task.replace("/", "_") / f"{trained_as}-d{n_demos}-s{seed}-e{EXPERT_VERSION}-sampled{'-camera' if camera else ''}"
+                    checkpoint = work / task.replace("/", "_") / checkpoint_name(trained_as, n_demos, seed, EXPERT_VERSION, camera)
                     if (checkpoint / "training.json").is_file():
                         summary = json.loads((checkpoint / "training.json").read_text())
                     else:
