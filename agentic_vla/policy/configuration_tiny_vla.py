@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 
 from agentic_vla.config import positive_ints, typed_from_dict
 from agentic_vla.errors import ConfigError
+from agentic_vla.policy.normalize import ACTION_MODES, STATE_MODES, check_norm_stats
 from agentic_vla.policy.temporal_ensemble import check_coeff
 from agentic_vla.text_encoder import DEFAULT_TEXT_ENCODER
 
@@ -47,6 +48,13 @@ class TinyVLAConfig:
     # can then not key a grasp on where an object lies, only on where it lies from the hand.
     object_world_positions: bool = True
     gripper_scale: float = 25.0
+    # Per-dimension normalisation fitted to the demos (agentic_vla.policy.normalize), held in
+    # norm_stats and fitted by ``train_supervised`` when it is None. "min_max" / "q01_q99" cut each
+    # action dimension's bins over the demos' range instead of [action_low, action_high]; "mean_std"
+    # standardises the positions (hand, fingers, objects, offsets) instead of the fixed scales above.
+    action_normalization: str = "none"
+    state_normalization: str = "none"
+    norm_stats: dict | None = None
 
     # --- language
     text_encoder: str = DEFAULT_TEXT_ENCODER
@@ -90,6 +98,12 @@ class TinyVLAConfig:
         for name in ("trained_with_suggestions", "object_world_positions"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"TinyVLAConfig.{name} must be true or false, got {getattr(self, name)!r}")
+        for name, modes in (("action_normalization", ACTION_MODES), ("state_normalization", STATE_MODES)):
+            if getattr(self, name) not in modes:
+                raise ConfigError(f"TinyVLAConfig.{name} must be one of {list(modes)}, got {getattr(self, name)!r}")
+        if self.norm_stats is not None:
+            check_norm_stats(self.norm_stats, self.action_normalization, self.state_normalization, self.action_dim,
+                             "TinyVLAConfig")
         if self.max_suggestion_words < 1:
             raise ConfigError(f"TinyVLAConfig.max_suggestion_words must be positive, got {self.max_suggestion_words}")
         if self.n_action_bins < 2:

@@ -42,7 +42,8 @@ from torch import nn
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.batch import PolicyInput
 from agentic_vla.policy.configuration_tiny_vla import TinyVLAConfig
-from agentic_vla.policy.protocol import ActOutput, uniform_noise
+from agentic_vla.policy.normalize import fit_norm_stats
+from agentic_vla.policy.protocol import ActOutput, reconfigure, uniform_noise
 from agentic_vla.policy.tokenizer import ActionTokenizer
 from agentic_vla.text_encoder import TextEncoder, get_text_encoder
 
@@ -149,7 +150,7 @@ class TinyVLAPolicy(nn.Module):
     def __init__(self, config: TinyVLAConfig, text_encoder: TextEncoder | None = None):
         super().__init__()
         self.config = config
-        self.tokenizer = ActionTokenizer(config.n_action_bins, config.action_low, config.action_high)
+        self._normalizers: tuple | None = None  # (config, tokenizer, state tensors), see _normalization
         # Loaded lazily: building or loading a policy should not cost the 4 s sentence-transformers import.
         self._text_encoder = text_encoder
         self._texts = _TextTable(config.text_dim)
@@ -188,6 +189,50 @@ class TinyVLAPolicy(nn.Module):
             )
         return self._text_encoder
 
+    def _normalization(self) -> tuple[ActionTokenizer, dict[str, tuple[torch.Tensor, torch.Tensor]] | None]:
+        """The action tokenizer and the state's (mean, std) tensors for the current config, rebuilt
+        when the config object changes (``reconfigure`` replaces it; training fits ``norm_stats``)."""
+        c = self.config
+        if self._normalizers is None or self._normalizers[0] is not c:
+            stats = c.norm_stats or {}
+            missing = [name for name, mode, key in (("action_normalization", c.action_normalization, "action"),
+                                                    ("state_normalization", c.state_normalization, "state"))
+                       if mode != "none" and key not in stats]
+            if missing:
+                raise ConfigError(f"TinyVLAConfig.{missing[0]} is set but norm_stats has not been fitted: train the "
+                                  "policy (train_supervised fits them from its demos) or load a trained checkpoint")
+            if c.action_normalization != "none":
+                tokenizer = ActionTokenizer(c.n_action_bins, stats["action"]["low"], stats["action"]["high"])
+            else:
+                tokenizer = ActionTokenizer(c.n_action_bins, c.action_low, c.action_high)
+            state = None
+            if c.state_normalization != "none":
+                state = {name: (torch.tensor(entry["mean"]), torch.tensor(entry["std"]))
+                         for name, entry in stats["state"].items()}
+            self._normalizers = (c, tokenizer, state)
+        return self._normalizers[1], self._normalizers[2]
+
+    @property
+    def tokenizer(self) -> ActionTokenizer:
+        return self._normalization()[0]
+
+    def fit_normalization(self, demos) -> bool:
+        """Fit ``norm_stats`` on ``demos`` when a normalisation is asked for and none is fitted yet
+        (a fine-tuning run keeps its base's); True when it fitted."""
+        c = self.config
+        if c.norm_stats is not None or (c.action_normalization == "none" and c.state_normalization == "none"):
+            return False
+        reconfigure(self, norm_stats=fit_norm_stats(demos, c.action_normalization, c.state_normalization))
+        return True
+
+    def _scaled(self, values: torch.Tensor, name: str, scale: float) -> torch.Tensor:
+        """Positions in metres -> features: standardised by the fitted stats, or times ``scale``."""
+        state = self._normalization()[1]
+        if state is None:
+            return values * scale
+        mean, std = state[name]
+        return (values - mean.to(values)) / std.to(values)
+
     def embed_texts(self, texts: list[str | None]) -> torch.Tensor:
         """Frozen (n, text_dim) embeddings; "" and None give zeros."""
         return self._texts.lookup(texts, self.text_encoder).to(self.head.weight.device)
@@ -195,16 +240,19 @@ class TinyVLAPolicy(nn.Module):
     def _proprio_features(self, proprio: torch.Tensor) -> torch.Tensor:
         c = self.config
         return torch.cat(
-            [proprio[..., 0:3] * c.position_scale, quat_to_rot6(proprio[..., 3:7]), proprio[..., 7:9] * c.gripper_scale],
+            [self._scaled(proprio[..., 0:3], "eef_pos", c.position_scale), quat_to_rot6(proprio[..., 3:7]),
+             self._scaled(proprio[..., 7:9], "fingers", c.gripper_scale)],
             dim=-1,
         )
 
     def _object_features(self, poses: torch.Tensor, sim_instruction, sim_suggestion) -> torch.Tensor:
         s = self.config.position_scale
         r = s if self.config.relative_position_scale is None else self.config.relative_position_scale
-        world = poses[..., 0:3] * s if self.config.object_world_positions else torch.zeros_like(poses[..., 0:3])
+        world = (self._scaled(poses[..., 0:3], "object_pos", s) if self.config.object_world_positions
+                 else torch.zeros_like(poses[..., 0:3]))
         return torch.cat(
-            [world, quat_to_rot6(poses[..., 3:7]), poses[..., 7:10] * r, quat_to_rot6(poses[..., 10:14]),
+            [world, quat_to_rot6(poses[..., 3:7]), self._scaled(poses[..., 7:10], "object_rel_pos", r),
+             quat_to_rot6(poses[..., 10:14]),
              sim_instruction.unsqueeze(-1), sim_suggestion.unsqueeze(-1)],
             dim=-1,
         )

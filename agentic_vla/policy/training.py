@@ -190,9 +190,14 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
     Each record holds ``step``, ``loss`` and ``token_accuracy`` averaged since the previous record,
     ``lr`` and ``time_s``. Deterministic given ``config.seed`` (single-threaded CPU); leaves the
     policy in eval mode. With ``suggestion_fraction > 0`` it also sets the policy config's
-    ``trained_with_suggestions`` (where the config has that field); it never clears it. With
+    ``trained_with_suggestions`` (where the config has that field); it never clears it. A policy
+    that asks for normalisation and has no ``norm_stats`` yet fits them on ``demos`` first
+    (``fit_normalization``); one that has them (a base being fine-tuned) keeps them. With
     ``ema_decay`` the policy ends with the moving average of its weights (the records log the online ones).
     """
+    fit_normalization = getattr(policy, "fit_normalization", None)
+    if fit_normalization is not None:  # before the targets are tokenised: the bounds set the bins
+        fit_normalization(demos)
     image_keys = policy.config.image_keys if getattr(policy.config, "use_images", False) else ()
     data = build_chunk_dataset(demos, policy.config.chunk_size, policy.tokenizer, image_keys)
     hindsight = hindsight_suggestions(demos, policy.config.chunk_size) if config.suggestion_fraction > 0 else None

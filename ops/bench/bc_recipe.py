@@ -17,7 +17,7 @@ the demos (``agentic_vla.experts.perturb``: noisy execution, the expert's clean 
 Gaussian bin targets, a scene shift (``TrainConfig.scene_shift``), a moving average of the weights
 (``TrainConfig.ema_decay``), and TinyVLA config overrides
 (``policy``: a wider or deeper trunk, the relative positions' scale, dropout, objects without
-their table positions). ``--obs-mode camera`` runs
+their table positions, per-dimension action and state normalisation). ``--obs-mode camera`` runs
 demos, training (``use_images``) and evaluation with camera images as well.
 """
 
@@ -87,6 +87,12 @@ VARIANTS: dict[str, dict] = {
     "bc-5000+gauss2+drop0.1": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"dropout": 0.1}},
     # The policy ends with an exponential moving average of its weights (``TrainConfig.ema_decay``).
     "bc-5000+gauss2+ema999": {"steps": 5000, "target_sigma_bins": 2.0, "ema_decay": 0.999},
+    # Per-dimension normalisation fitted to the demos (agentic_vla.policy.normalize): the action bins
+    # over each dimension's demo range (min-max), the positions standardised (mean-std), or both.
+    "bc-5000+gauss2+anorm": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"action_normalization": "min_max"}},
+    "bc-5000+gauss2+snorm": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"state_normalization": "mean_std"}},
+    "bc-5000+gauss2+norm": {"steps": 5000, "target_sigma_bins": 2.0,
+                            "policy": {"action_normalization": "min_max", "state_normalization": "mean_std"}},
     # A wider, deeper trunk (``policy``: TinyVLAConfig overrides).
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
@@ -193,7 +199,8 @@ def markdown(runs: list[dict], episodes: int, expert_version: int) -> str:
              "`+gaussS` Gaussian bin targets of std S bins, `+dartX` demos with DART noise of std X on the "
              "executed translation, `-exec4` 4 actions of each 8-step chunk run before the next query, "
              "`+daggerR` R DAgger rounds, `+shift5` the scene shifted up to 5 cm per sample, `+rel50` "
-             "object-minus-gripper positions at scale 50.", "",
+             "object-minus-gripper positions at scale 50, `+anorm` / `+snorm` / `+norm` per-dimension "
+             "action bounds, standardised positions, or both, fitted to the demos.", "",
              "| task | variant | demos | seed | success | 95% CI | token acc. | SFT s |",
              "|---|---|---|---|---|---|---|---|"]
     for r in sorted(runs, key=lambda r: (r["task"], r["demos"], r["variant"], r["seed"])):
