@@ -104,6 +104,8 @@ def check_norm_stats(stats: dict, action_mode: str, state_mode: str, action_dim:
         if "action" not in stats:
             raise ConfigError(f"{where}.action_normalization={action_mode!r} but norm_stats has no 'action' bounds: "
                               "fit them with agentic_vla.policy.normalize.fit_norm_stats, or train the policy")
+        if not isinstance(stats["action"], dict):
+            raise ConfigError(f"{where}.norm_stats['action'] must be a mapping with 'low' and 'high', got {stats['action']!r}")
         low = numbers(stats["action"].get("low"), action_dim, "['action']['low']")
         high = numbers(stats["action"].get("high"), action_dim, "['action']['high']")
         if not all(h > lo for lo, h in zip(low, high)):
@@ -112,6 +114,9 @@ def check_norm_stats(stats: dict, action_mode: str, state_mode: str, action_dim:
         if "state" not in stats:
             raise ConfigError(f"{where}.state_normalization={state_mode!r} but norm_stats has no 'state' entry: "
                               "fit it with agentic_vla.policy.normalize.fit_norm_stats, or train the policy")
+        if not isinstance(stats["state"], dict):
+            raise ConfigError(f"{where}.norm_stats['state'] must be a mapping of {sorted(STATE_SLICES)}, "
+                              f"got {stats['state']!r}")
         for name, (_, columns) in STATE_SLICES.items():
             size = columns.stop - columns.start
             entry = stats["state"].get(name)

@@ -58,6 +58,12 @@ def test_config_refuses_unknown_modes_and_malformed_stats_with_what_to_change():
         TinyVLAConfig(action_normalization="min_max", norm_stats={"action": {"low": [0.0] * 6, "high": [1.0] * 7}})
     with pytest.raises(ConfigError, match="no 'state' entry"):
         TinyVLAConfig(state_normalization="mean_std", norm_stats={})
+    for hostile in ([1, 2], {"action": [0.0] * 7}, {"action": {"low": ["x"] * 7, "high": [1.0] * 7}},
+                    {"action": {"low": [float("nan")] * 7, "high": [1.0] * 7}}):
+        with pytest.raises(ConfigError, match="norm_stats"):
+            TinyVLAConfig(action_normalization="min_max", norm_stats=hostile)
+    with pytest.raises(ConfigError, match=r"norm_stats\['state'\] must be a mapping"):
+        TinyVLAConfig(state_normalization="mean_std", norm_stats={"state": "eef"})
     stats = fit_norm_stats([reach_demo(np.random.default_rng(0))], "none", "mean_std")
     stats["state"]["fingers"]["std"] = [0.0, 1.0]
     with pytest.raises(ConfigError, match="must be positive"):
@@ -110,3 +116,17 @@ def test_decoded_actions_follow_the_fitted_bounds_not_the_default_range():
     actions = policy.tokenizer.decode(torch.tensor([[0] * 7, [255] * 7]))
     assert bool((actions[0] > low).all() and (actions[0] < low + (high - low) / 128).all())
     assert bool((actions[1] < high).all() and (actions[1] > high - (high - low) / 128).all())
+
+
+def test_a_checkpoint_with_hostile_stats_is_refused_in_one_line(tmp_path):
+    from agentic_vla.policy import load_policy
+
+    policy = TinyVLAPolicy(TinyVLAConfig(action_normalization="min_max"))
+    policy.fit_normalization([reach_demo(np.random.default_rng(3))])
+    policy.save(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    config["norm_stats"]["action"]["high"] = config["norm_stats"]["action"]["low"]
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ConfigError, match="high > low") as caught:
+        load_policy(tmp_path)
+    assert "\n" not in str(caught.value)
