@@ -93,6 +93,10 @@ VARIANTS: dict[str, dict] = {
     "bc-5000+gauss2+snorm": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"state_normalization": "mean_std"}},
     "bc-5000+gauss2+norm": {"steps": 5000, "target_sigma_bins": 2.0,
                             "policy": {"action_normalization": "min_max", "state_normalization": "mean_std"}},
+    # Standardised positions on object tokens without their table positions: which positions the
+    # standardisation's loss on pick-and-place came from.
+    "bc-5000+gauss2+snorm+offsets": {"steps": 5000, "target_sigma_bins": 2.0,
+                                     "policy": {"state_normalization": "mean_std", "object_world_positions": False}},
     # A wider, deeper trunk (``policy``: TinyVLAConfig overrides), at the base's steps or twice them.
     "bc-5000+gauss2+d256l3": {"steps": 5000, "target_sigma_bins": 2.0,
                               "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
