@@ -62,6 +62,9 @@ SECTIONS = [
     ("results/bc_recipe/bc_v6_dagger", "DAgger on the robosuite bases, round by round",
      "Each DAgger run against its own policy before the first round, from the demos' start states or fresh "
      "placements, and the same step counts on the demos alone."),
+    ("results/bc_recipe/bc_v6_norm_capacity", "Normalisation and a wider trunk on expert v6, paired with the base",
+     "Per-dimension action bounds, standardised positions, both, and a 2.55 M-weight trunk, each against the base "
+     "recipe on the same demos and seed."),
     ("results/demo/demo_job_suggestions", "Main job with the suggestion recipe (`agentic-vla demo --suggestions`)",
      "The same job with the base pre-trained to follow suggestions (then the default; now opt-in)."),
     ("results/memory/memory_bench", "Experience Memory",
