@@ -100,6 +100,9 @@ VARIANTS: dict[str, dict] = {
     # A wider, deeper trunk (``policy``: TinyVLAConfig overrides), at the base's steps or twice them.
     "bc-5000+gauss2+d256l3": {"steps": 5000, "target_sigma_bins": 2.0,
                               "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
+    "bc-5000+gauss2+d256l3+offsets": {"steps": 5000, "target_sigma_bins": 2.0,
+                                      "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3,
+                                                 "object_world_positions": False}},
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
 }
