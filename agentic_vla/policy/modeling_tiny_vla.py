@@ -9,7 +9,8 @@ Inputs become a short token sequence for a pre-LN transformer encoder:
   ``suggestion_encoding="sentence+words"`` each word of the suggestion is also a token (its own
   MiniLM embedding plus a learnt slot embedding, placed before the queries): sentence embeddings
   barely separate "left" from "right", single words do.
-* proprio and each object: an MLP over pose features (positions scaled to O(1), quaternions turned
+* proprio and each object: an MLP over pose features (positions scaled to O(1), or standardised
+  with statistics fitted to the demos: ``state_normalization``; quaternions turned
   into the first two columns of their rotation matrix, which is continuous where quaternions flip
   sign: the Panda's start pose points down, at w ~ 0). An object token adds the embedding of the
   object's name and two scalar features, the cosine similarity of that name to the instruction and
