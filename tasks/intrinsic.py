@@ -22,6 +22,7 @@ import numpy as np
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
+from agentic_vla.policy.tokenizer import ActionTokenizer
 from agentic_vla.rl.intrinsic import IntrinsicConfig, IntrinsicModule, make_intrinsic
 from agentic_vla.rollout import Episode
 from tasks.artifacts import publish_table
@@ -37,9 +38,14 @@ class IntrinsicRewards:
 
 
 def intrinsic_config(kind: str, policy, seed: int = 0) -> IntrinsicConfig:
-    """The module config for a run: the bonus kind, the policy's action bins (to decode its
-    tokens into actions) and the run's seed (network initialisation)."""
-    return IntrinsicConfig(kind=kind, n_action_bins=int(getattr(policy.config, "n_action_bins", 256)), seed=seed)
+    """The module config for a run: the bonus kind, the policy's action bins and bounds (to decode
+    its tokens into the actions it executed) and the run's seed (network initialisation)."""
+    tokenizer = getattr(policy, "tokenizer", None)
+    bounds = {}
+    if isinstance(tokenizer, ActionTokenizer):
+        bounds = {"action_low": tokenizer.low.tolist(), "action_high": tokenizer.high.tolist()}
+    return IntrinsicConfig(kind=kind, n_action_bins=int(getattr(policy.config, "n_action_bins", 256)), seed=seed,
+                           **bounds)
 
 
 def load_intrinsic(config: IntrinsicConfig, checkpoint: Path | None = None) -> IntrinsicModule | None:

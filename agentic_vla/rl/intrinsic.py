@@ -61,6 +61,10 @@ class IntrinsicConfig:
     minibatch_size: int = 256
     icm_beta: float = 0.2  # weight of the forward loss against the inverse loss (Pathak et al.)
     n_action_bins: int = 256  # to decode the action tokens (the policy's n_action_bins)
+    # The policy's action bounds, one range or one per dimension (a policy with fitted bounds:
+    # TinyVLAConfig.action_normalization), so that tokens decode to the actions it executed.
+    action_low: float | list[float] = -1.0
+    action_high: float | list[float] = 1.0
     seed: int = 0  # network initialisation
 
     def __post_init__(self) -> None:
@@ -69,6 +73,10 @@ class IntrinsicConfig:
         positive_ints(self, "hidden", "embedding", "epochs", "minibatch_size", "n_action_bins")
         if not self.lr > 0:
             raise ConfigError(f"IntrinsicConfig.lr must be positive, got {self.lr}")
+        try:
+            ActionTokenizer(self.n_action_bins, self.action_low, self.action_high)
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(f"IntrinsicConfig.action_low/action_high: {exc}") from None
         if not 0.0 <= self.icm_beta <= 1.0:
             raise ConfigError(f"IntrinsicConfig.icm_beta must lie in [0, 1], got {self.icm_beta}")
 
@@ -144,7 +152,7 @@ class IntrinsicModule:
 
     def __init__(self, config: IntrinsicConfig) -> None:
         self.config = config
-        self.tokenizer = ActionTokenizer(config.n_action_bins)
+        self.tokenizer = ActionTokenizer(config.n_action_bins, config.action_low, config.action_high)
         self.obs_dim: int | None = None
         self.action_dim: int | None = None
         self.nets: nn.ModuleDict | None = None

@@ -97,3 +97,23 @@ def test_rewards_add_the_scaled_bonus_and_configs_validate():
         IntrinsicConfig("count")
     with pytest.raises(ValueError, match="record=True"):
         module.bonus([Episode(EpisodeRequest("robosuite/lift"), "lift the cube", ("cube",))])
+
+
+def test_tokens_decode_with_the_policys_fitted_action_bounds():
+    from agentic_vla.policy import TinyVLAConfig, TinyVLAPolicy
+    from agentic_vla.policy.normalize import action_bounds
+    from agentic_vla.rl.intrinsic import chunk_actions
+    from tasks.intrinsic import intrinsic_config
+
+    bounds = action_bounds(np.array([[-0.2, 0, 0, -0.1, 0, -0.3, -1], [0.6, 1, 1, 0.1, 0.2, 0.3, 1]]), "min_max")
+    policy = TinyVLAPolicy(TinyVLAConfig(action_normalization="min_max", norm_stats={"action": bounds}))
+    config = intrinsic_config("rnd", policy)
+    assert config.action_low == pytest.approx(bounds["low"]) and config.action_high == pytest.approx(bounds["high"])
+    tokens = np.full((8, 7), 255)
+    episode = Episode(EpisodeRequest(task_name="t", subgoals=[]), "i", [])
+    episode.decisions.append(Decision(obs={}, tokens=tokens, log_probs=np.zeros((8, 7)), n_executed=8))
+    decoded = chunk_actions(episode, make_intrinsic(config).tokenizer)[0]
+    assert np.allclose(decoded, policy.tokenizer.decode(torch.from_numpy(tokens))[0].numpy())
+    assert decoded[5] == pytest.approx(0.3 - 0.6 / 512, abs=1e-6)  # not the default range's 1 - 1/256
+    with pytest.raises(ConfigError, match="action_low/action_high"):
+        IntrinsicConfig(action_low=[0.0] * 7, action_high=[0.0] * 7)
