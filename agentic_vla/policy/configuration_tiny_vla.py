@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
-from agentic_vla.config import positive_ints, typed_from_dict
+from agentic_vla.config import check_choices, choices, positive_ints, typed_from_dict
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.normalize import ACTION_MODES, STATE_MODES, check_norm_stats
 from agentic_vla.policy.temporal_ensemble import check_coeff
@@ -52,8 +52,8 @@ class TinyVLAConfig:
     # norm_stats and fitted by ``train_supervised`` when it is None. "min_max" / "q01_q99" cut each
     # action dimension's bins over the demos' range instead of [action_low, action_high]; "mean_std"
     # standardises the positions (hand, fingers, objects, offsets) instead of the fixed scales above.
-    action_normalization: str = "none"
-    state_normalization: str = "none"
+    action_normalization: str = field(default="none", metadata=choices(ACTION_MODES))
+    state_normalization: str = field(default="none", metadata=choices(STATE_MODES))
     norm_stats: dict | None = None
 
     # --- language
@@ -98,9 +98,7 @@ class TinyVLAConfig:
         for name in ("trained_with_suggestions", "object_world_positions"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"TinyVLAConfig.{name} must be true or false, got {getattr(self, name)!r}")
-        for name, modes in (("action_normalization", ACTION_MODES), ("state_normalization", STATE_MODES)):
-            if getattr(self, name) not in modes:
-                raise ConfigError(f"TinyVLAConfig.{name} must be one of {list(modes)}, got {getattr(self, name)!r}")
+        check_choices(self)
         if self.norm_stats is not None:
             check_norm_stats(self.norm_stats, self.action_normalization, self.state_normalization, self.action_dim,
                              "TinyVLAConfig")
