@@ -4,6 +4,10 @@ The batch keeps the raw strings (instruction, suggestion, object names) rather t
 that each policy tokenises or embeds language its own way (TinyVLA through a frozen sentence
 encoder, OpenVLA through its Llama tokenizer), and keeps images as uint8 HWC as the environment
 gives them. Objects are padded to the largest count in the batch and masked.
+
+A policy that also looks back (TinyVLA's ``history_steps``) gets an earlier observation of the same
+episode in ``history_proprio`` / ``history_object_poses``, laid out as ``proprio`` / ``object_poses``
+(``collate(history=...)``); None where the caller has none, which a policy reads as "no motion".
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ class PolicyInput:
     object_poses: torch.Tensor  # (B, N, 14) float32, zeros where padded
     object_mask: torch.Tensor  # (B, N) bool, True for a real object
     images: dict[str, torch.Tensor]  # camera key -> (B, H, W, 3) uint8; empty in low-dim mode
+    history_proprio: torch.Tensor | None = None  # (B, 9): the proprio of an earlier step
+    history_object_poses: torch.Tensor | None = None  # (B, N, 14): the object poses of that step
 
     def __len__(self) -> int:
         return len(self.instructions)
@@ -41,6 +47,8 @@ class PolicyInput:
             object_poses=self.object_poses[rows],
             object_mask=self.object_mask[rows],
             images={k: v[rows] for k, v in self.images.items()},
+            history_proprio=None if self.history_proprio is None else self.history_proprio[rows],
+            history_object_poses=None if self.history_object_poses is None else self.history_object_poses[rows],
         )
 
     def to(self, device) -> "PolicyInput":
@@ -50,6 +58,8 @@ class PolicyInput:
             object_poses=self.object_poses.to(device),
             object_mask=self.object_mask.to(device),
             images={k: v.to(device) for k, v in self.images.items()},
+            history_proprio=None if self.history_proprio is None else self.history_proprio.to(device),
+            history_object_poses=None if self.history_object_poses is None else self.history_object_poses.to(device),
         )
 
 
@@ -59,11 +69,13 @@ def collate(
     instructions: list[str],
     suggestions: list[str | None] | None = None,
     image_keys: tuple[str, ...] = ("agentview_image", "robot0_eye_in_hand_image"),
+    history: list[dict] | None = None,
 ) -> PolicyInput:
     """Stack per-sample observation dicts (numpy, as the environment returns them) into a batch.
 
     Samples may come from different tasks with different object counts. Camera images are kept for
-    every key of ``image_keys`` that all observations carry.
+    every key of ``image_keys`` that all observations carry. ``history``: one earlier observation
+    per sample, of the same scene (its proprio and object poses fill the ``history_*`` fields).
     """
     batch_size = len(observations)
     if batch_size == 0:
@@ -97,6 +109,20 @@ def collate(
         mask[i, : counts[i]] = True
         padded_names.append(list(names) + [""] * (n_max - counts[i]))
 
+    history_proprio = history_poses = None
+    if history is not None:
+        if len(history) != batch_size:
+            raise ValueError(f"collate got {len(history)} history observations for {batch_size} observations")
+        history_poses = np.zeros_like(poses)
+        for i, earlier in enumerate(history):
+            earlier_poses = np.asarray(earlier["object_poses"])
+            if earlier_poses.shape != (counts[i], OBJECT_POSE_DIM):
+                raise ValueError(f"history observation {i}: object_poses has shape {earlier_poses.shape}, but its "
+                                 f"observation has {counts[i]} objects: history must come from the same scene")
+            history_poses[i, : counts[i]] = earlier_poses
+        history_proprio = torch.from_numpy(np.stack([np.asarray(h["proprio"], dtype=np.float32) for h in history]))
+        history_poses = torch.from_numpy(history_poses)
+
     images = {
         key: torch.from_numpy(np.stack([np.asarray(obs[key], dtype=np.uint8) for obs in observations]))
         for key in image_keys
@@ -110,4 +136,6 @@ def collate(
         object_poses=torch.from_numpy(poses),
         object_mask=torch.from_numpy(mask),
         images=images,
+        history_proprio=history_proprio,
+        history_object_poses=history_poses,
     )
