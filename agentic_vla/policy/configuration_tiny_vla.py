@@ -52,6 +52,13 @@ class TinyVLAConfig:
     # norm_stats and fitted by ``train_supervised`` when it is None. "min_max" / "q01_q99" cut each
     # action dimension's bins over the demos' range instead of [action_low, action_high]; "mean_std"
     # standardises the positions (hand, fingers, objects, offsets) instead of the fixed scales above.
+    # Observation history: > 0 also shows the policy the observation history_steps steps earlier
+    # (agentic_vla.policy.history), as the change of every position feature since then, times
+    # history_scale (centimetres of motion over a chunk become O(1) features). 0 (the default) sees
+    # the current observation alone. A chunk executed open loop cannot tell from one state whether the
+    # hand is still moving or has stopped, or the fingers closing or holding: the motion says which.
+    history_steps: int = 0
+    history_scale: float = 10.0
     action_normalization: str = field(default="none", metadata=choices(ACTION_MODES))
     state_normalization: str = field(default="none", metadata=choices(STATE_MODES))
     norm_stats: dict | None = None
@@ -102,6 +109,17 @@ class TinyVLAConfig:
         if self.norm_stats is not None:
             check_norm_stats(self.norm_stats, self.action_normalization, self.state_normalization, self.action_dim,
                              "TinyVLAConfig")
+        if not isinstance(self.history_steps, int) or self.history_steps < 0:
+            raise ConfigError(f"TinyVLAConfig.history_steps is a number of steps >= 0 (0: no history), e.g. 8 "
+                              f"(the previous chunk's observation); got {self.history_steps!r}")
+        if self.history_steps % self.n_action_steps:
+            raise ConfigError(
+                f"TinyVLAConfig.history_steps={self.history_steps} is not a multiple of n_action_steps="
+                f"{self.n_action_steps}: a rollout only observes the steps where the policy is asked, so it "
+                "could not show the observation training paired with each step; pick a multiple, or 0."
+            )
+        if not self.history_scale > 0:
+            raise ConfigError(f"TinyVLAConfig.history_scale must be positive, got {self.history_scale!r}")
         if self.max_suggestion_words < 1:
             raise ConfigError(f"TinyVLAConfig.max_suggestion_words must be positive, got {self.max_suggestion_words}")
         if self.n_action_bins < 2:

@@ -16,6 +16,8 @@ Inputs become a short token sequence for a pre-LN transformer encoder:
   object's name and two scalar features, the cosine similarity of that name to the instruction and
   to the suggestion: the instruction decides which object matters, and this gives attention that
   match from the first step instead of having to learn it from a handful of demos.
+* history (``history_steps > 0``): the proprio and object features also carry their change since
+  the observation ``history_steps`` earlier (``PolicyInput.history_*``; zero when there is none).
 * focus: the object features averaged with softmax(scale * similarity-to-instruction) weights, the
   scale learnt from 10 (near one-hot on the named object at initialisation). On a toy reach task with
   2-4 objects it cut the held-out position-action error by a third against attention alone; every
@@ -53,6 +55,7 @@ WEIGHTS_FILE = "model.safetensors"
 
 PROPRIO_FEATURES = 3 + 6 + 2  # eef pos, eef rotation (6-d), fingers
 OBJECT_FEATURES = 3 + 6 + 3 + 6 + 2  # pos, rot, rel. pos, rel. rot, sim. to instruction / suggestion
+OBJECT_POSE_FEATURES = OBJECT_FEATURES - 2  # the part that moves: what history differences
 # Token types, added to every token so that the trunk knows what each one is.
 INSTRUCTION, SUGGESTION, PROPRIO, FOCUS, OBJECT, IMAGE, QUERY = range(7)
 _FILLER_WORDS = frozenset({"the", "a", "an"})
@@ -165,10 +168,12 @@ class TinyVLAPolicy(nn.Module):
             self.suggestion_word_proj = nn.Linear(config.text_dim, d)
             self.suggestion_word_slot = nn.Parameter(torch.randn(config.max_suggestion_words, d) * 0.02)
         self.name_proj = nn.Linear(config.text_dim, d)
-        self.proprio_mlp = _mlp(PROPRIO_FEATURES, d)
-        self.object_mlp = _mlp(OBJECT_FEATURES, d)
+        history = config.history_steps > 0
+        self.proprio_mlp = _mlp(PROPRIO_FEATURES * (2 if history else 1), d)
+        object_features = OBJECT_FEATURES + (OBJECT_POSE_FEATURES if history else 0)
+        self.object_mlp = _mlp(object_features, d)
         self.focus_scale = nn.Parameter(torch.tensor(10.0))  # cosines differ by ~0.5: softmax near one-hot
-        self.focus_mlp = _mlp(OBJECT_FEATURES, d)
+        self.focus_mlp = _mlp(object_features, d)
         self.image_encoder = _ImageEncoder(config) if config.use_images else None
         self.type_embedding = nn.Embedding(7, d)
         self.queries = nn.Parameter(torch.randn(config.chunk_size, d) * 0.02)
@@ -258,6 +263,20 @@ class TinyVLAPolicy(nn.Module):
             dim=-1,
         )
 
+    def _with_motion(self, batch: PolicyInput, proprio: torch.Tensor, objects: torch.Tensor):
+        """The features with their change since the history observation appended (x history_scale);
+        a batch without history (an episode's first step, a caller that keeps none) shows no motion."""
+        if batch.history_proprio is None or batch.history_object_poses is None:
+            proprio_motion = torch.zeros_like(proprio)
+            object_motion = torch.zeros_like(objects[..., :OBJECT_POSE_FEATURES])
+        else:
+            device = proprio.device
+            earlier = self._object_features(batch.history_object_poses.to(device), objects[..., -2], objects[..., -1])
+            proprio_motion = proprio - self._proprio_features(batch.history_proprio.to(device))
+            object_motion = (objects - earlier)[..., :OBJECT_POSE_FEATURES]
+        scale = self.config.history_scale
+        return torch.cat([proprio, scale * proprio_motion], -1), torch.cat([objects, scale * object_motion], -1)
+
     def _tokens(self, batch: PolicyInput) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, L, d) input tokens and the (B, L) key padding mask (True = ignore)."""
         c = self.config
@@ -277,6 +296,9 @@ class TinyVLAPolicy(nn.Module):
         sim_instruction = torch.einsum("bnd,bd->bn", names, instruction)
         sim_suggestion = torch.einsum("bnd,bd->bn", names, suggestion)
         features = self._object_features(batch.object_poses.to(device), sim_instruction, sim_suggestion)
+        proprio = self._proprio_features(batch.proprio.to(device))
+        if c.history_steps > 0:
+            proprio, features = self._with_motion(batch, proprio, features)
         objects = self.name_proj(names) + self.object_mlp(features)
         mask = batch.object_mask.to(device)
         weights = torch.softmax((self.focus_scale * sim_instruction).masked_fill(~mask, -1e9), dim=-1)
@@ -287,7 +309,7 @@ class TinyVLAPolicy(nn.Module):
         parts = [
             (self.instruction_proj(instruction).unsqueeze(1), INSTRUCTION),
             (suggestion_token.unsqueeze(1), SUGGESTION),
-            (self.proprio_mlp(self._proprio_features(batch.proprio.to(device))).unsqueeze(1), PROPRIO),
+            (self.proprio_mlp(proprio).unsqueeze(1), PROPRIO),
             (focus.unsqueeze(1), FOCUS),
             (objects, OBJECT),
         ]
