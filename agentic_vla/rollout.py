@@ -51,6 +51,7 @@ from agentic_vla.critics.exploration import (
 from agentic_vla.critics.protocol import CriticConfig, CriticContext, ProgressMonitor, ProgressTrace, make_critic
 from agentic_vla.envs.base import EnvConfig
 from agentic_vla.errors import ConfigError
+from agentic_vla.policy.history import ObservationHistory
 from agentic_vla.policy.temporal_ensemble import TemporalEnsembler
 from agentic_vla.subgoals import SubGoal
 
@@ -79,6 +80,7 @@ class Decision:
     log_probs: np.ndarray  # (H, action_dim) float32, at the rollout temperature
     n_executed: int
     suggestion: str | None = None
+    history_obs: dict | None = None  # the earlier observation it also saw (a policy's history_steps)
 
 
 @dataclass
@@ -170,6 +172,7 @@ class _Slot:
     obs: dict | None = None
     suggestion: str | None = None
     ensembler: Any = None  # a TemporalEnsembler when the policy's config asks for one
+    history: Any = None  # an ObservationHistory when the policy's config has history_steps
 
 
 class _EnvRunner:
@@ -442,6 +445,7 @@ class RolloutEngine:
                                   f"but {len(missing)} request(s) ({missing[0]}, ...) have no subgoals")
         p = self.explorer.probability(recent_reward) if self.explorer is not None and not evaluation else 0.0
         ensemble = self._temporal_ensemble(evaluation or self.evaluation)
+        history_steps = int(getattr(self.policy.config, "history_steps", 0))
         run_id, self._runs = self._runs, self._runs + 1
         run_key = [seed] if seed is not None else [self.seed, run_id]
         pending = deque(enumerate(requests))
@@ -460,7 +464,8 @@ class RolloutEngine:
             generators[index] = torch.Generator().manual_seed(action_seed)
             # The tag stays here: it is the caller's, and need not be picklable.
             self._send(w, "reset", replace(request, tag=None), p, env_seed, evaluation)
-            active[w] = _Slot(index, ensembler=None if ensemble is None else TemporalEnsembler(ensemble))
+            active[w] = _Slot(index, ensembler=None if ensemble is None else TemporalEnsembler(ensemble),
+                              history=None if history_steps == 0 else ObservationHistory(history_steps))
             awaiting[w] = "reset"
 
         for w in range(len(self.workers)):
@@ -540,6 +545,11 @@ class RolloutEngine:
         episodes = [active[w].episode for w in worker_ids]
         episode_generators = [generators[active[w].index] for w in worker_ids]
         observations = [active[w].obs for w in worker_ids]
+        history = None
+        if active[worker_ids[0]].history is not None:
+            for w, episode, obs in zip(worker_ids, episodes, observations):
+                active[w].history.push(episode.length, obs)
+            history = [active[w].history.earlier(episode.length) for w, episode in zip(worker_ids, episodes)]
         suggestions = None  # and always so in an evaluation (plain): the instruction alone
         if not plain and self.explorer is not None:  # computed in the worker, next to the scene
             suggestions = [active[w].suggestion for w in worker_ids]
@@ -550,7 +560,8 @@ class RolloutEngine:
         # samples beside it, and which replies share a batch depends on worker timing, so two runs
         # of one seed drifted apart. Replies rarely arrive together, so this adds few forwards.
         outs = [self.policy.act(collate([observations[i]], [list(episodes[i].object_names)], [episodes[i].instruction],
-                                        None if suggestions is None else [suggestions[i]]),
+                                        None if suggestions is None else [suggestions[i]],
+                                        history=None if history is None else [history[i]]),
                                 temperature=temperature, greedy=greedy, generator=[episode_generators[i]])
                 for i in range(len(worker_ids))]
         n_steps = int(getattr(self.policy.config, "n_action_steps", outs[0].actions.shape[1]))
@@ -568,6 +579,7 @@ class RolloutEngine:
                 episode.decisions.append(Decision(
                     obs=observations[i], tokens=tokens[i], log_probs=log_probs[i], n_executed=0,
                     suggestion=None if suggestions is None else suggestions[i],
+                    history_obs=None if history is None else history[i],
                 ))
             self._send(w, "step_chunk", actions[i])
             awaiting[w] = "chunk"

@@ -33,6 +33,7 @@ from agentic_vla.data.demo import Demo
 from agentic_vla.errors import ConfigError
 from agentic_vla.experts.base import ScriptedExpert, run_expert_episode
 from agentic_vla.policy.batch import collate
+from agentic_vla.policy.history import ObservationHistory
 
 
 DAGGER_START_STATES = ("demos", "fresh")
@@ -110,14 +111,19 @@ class PolicyDrivenExpert(ScriptedExpert):
         self._names, self._instruction = list(env.object_names), env.task.instruction
         self._queue, self.label, self.expert_steps = [], None, 0
         self.steps, self.labelled_steps = 0, None
+        history_steps = int(getattr(self.policy.config, "history_steps", 0))
+        self._history = ObservationHistory(history_steps) if history_steps > 0 else None
 
     def act(self, env, obs: dict) -> np.ndarray:
         self.label = np.clip(np.asarray(self.expert.act(env, obs), dtype=np.float32), -1.0, 1.0)
         if self.labelled_steps is None and getattr(self.expert, "off_plan", False):
             self.labelled_steps = self.steps  # this step's label is already the plan's next phase
+        if self._history is not None:  # every step: the policy sees what a rollout would show it
+            self._history.push(self.steps, obs)
         self.steps += 1
         if not self._queue:
-            batch = collate([obs], [self._names], [self._instruction])
+            earlier = None if self._history is None else [self._history.earlier(self.steps - 1)]
+            batch = collate([obs], [self._names], [self._instruction], history=earlier)
             chunk = self.policy.act(batch, greedy=True).actions[0].numpy()
             n = int(getattr(self.policy.config, "n_action_steps", len(chunk)))
             self._queue = list(chunk[:n])

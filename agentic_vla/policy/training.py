@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from agentic_vla.data.demo import Demo
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.batch import PolicyInput, collate
+from agentic_vla.policy.history import history_index
 from agentic_vla.policy.relabel import attach_suggestions, detour_mask, hindsight_suggestions
 from agentic_vla.policy.tokenizer import ActionTokenizer
 from agentic_vla.progress import bar as progress_bar  # redraws every few seconds when piped
@@ -90,10 +91,12 @@ class ChunkDataset:
 
 
 def build_chunk_dataset(demos: list[Demo], chunk_size: int, tokenizer: ActionTokenizer,
-                        image_keys: tuple[str, ...] = ()) -> ChunkDataset:
+                        image_keys: tuple[str, ...] = (), history_steps: int = 0) -> ChunkDataset:
+    """One sample per demo step; with ``history_steps`` each also carries the observation of step
+    ``history_index(t, history_steps)``, the one a rollout shows the policy there."""
     if not demos:
         raise ValueError("build_chunk_dataset needs at least one demo")
-    observations, names, instructions, targets, valid = [], [], [], [], []
+    observations, history, names, instructions, targets, valid = [], [], [], [], [], []
     for d, demo in enumerate(demos):
         for key in ("proprio", "object_poses", *image_keys):
             if key not in demo.obs:
@@ -105,10 +108,14 @@ def build_chunk_dataset(demos: list[Demo], chunk_size: int, tokenizer: ActionTok
         valid.append(steps < T)
         for t in range(T):
             observations.append({key: demo.obs[key][t] for key in ("proprio", "object_poses", *image_keys)})
+            if history_steps > 0:
+                earlier = history_index(t, history_steps)
+                history.append({key: demo.obs[key][earlier] for key in ("proprio", "object_poses")})
         names += [demo.object_names] * T
         instructions += [demo.instruction] * T
     return ChunkDataset(
-        inputs=collate(observations, names, instructions, image_keys=image_keys),
+        inputs=collate(observations, names, instructions, image_keys=image_keys,
+                       history=history if history_steps > 0 else None),
         targets=torch.cat(targets),
         valid=torch.cat(valid),
     )
@@ -118,7 +125,8 @@ def augment(batch: PolicyInput, position_noise: float, generator: torch.Generato
             scene_shift: float = 0.0) -> PolicyInput:
     """Jitter the gripper and object positions, keeping object-minus-gripper positions consistent;
     with ``scene_shift``, also move each sample's whole scene by one horizontal offset drawn
-    uniformly from [-scene_shift, scene_shift]^2 (relative positions unchanged)."""
+    uniformly from [-scene_shift, scene_shift]^2 (relative positions unchanged). A sample's history
+    observation moves with it, so the motion it shows is the recorded one."""
     if position_noise == 0 and scene_shift == 0:
         return batch
     B, N = batch.object_mask.shape
@@ -134,7 +142,15 @@ def augment(batch: PolicyInput, position_noise: float, generator: torch.Generato
     poses = batch.object_poses.clone()
     poses[..., 0:3] += object_shift
     poses[..., 7:10] += object_shift - eef_shift.unsqueeze(1)
-    return replace(batch, proprio=proprio, object_poses=poses)
+    history = {}
+    if batch.history_proprio is not None and batch.history_object_poses is not None:
+        history_proprio = batch.history_proprio.clone()
+        history_proprio[:, 0:3] += eef_shift
+        history_poses = batch.history_object_poses.clone()
+        history_poses[..., 0:3] += object_shift
+        history_poses[..., 7:10] += object_shift - eef_shift.unsqueeze(1)
+        history = {"history_proprio": history_proprio, "history_object_poses": history_poses}
+    return replace(batch, proprio=proprio, object_poses=poses, **history)
 
 
 @functools.lru_cache(maxsize=8)
@@ -199,7 +215,8 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
     if fit_normalization is not None:  # before the targets are tokenised: the bounds set the bins
         fit_normalization(demos)
     image_keys = policy.config.image_keys if getattr(policy.config, "use_images", False) else ()
-    data = build_chunk_dataset(demos, policy.config.chunk_size, policy.tokenizer, image_keys)
+    data = build_chunk_dataset(demos, policy.config.chunk_size, policy.tokenizer, image_keys,
+                               int(getattr(policy.config, "history_steps", 0)))
     hindsight = hindsight_suggestions(demos, policy.config.chunk_size) if config.suggestion_fraction > 0 else None
     in_detour, own_detour = detour_mask(demos, policy.config.chunk_size)
     detours = (in_detour, own_detour) if bool(in_detour.any()) else None

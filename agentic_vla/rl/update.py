@@ -165,8 +165,11 @@ def build_update_batch(episodes: Sequence[Episode], advantages: np.ndarray, keep
                                dtype=torch.long)
     if not rows:
         raise ValueError("no decisions to learn from: record the rollouts with EpisodeRequest(record=True)")
+    # The history a decision saw travels with it: the update must score the input the rollout acted on.
+    history = [d.history_obs for _, d, _ in rows]
     inputs = collate([d.obs for _, d, _ in rows], [list(e.object_names) for e, _, _ in rows],
-                     [e.instruction for e, _, _ in rows], [d.suggestion for _, d, _ in rows])
+                     [e.instruction for e, _, _ in rows], [d.suggestion for _, d, _ in rows],
+                     history=history if all(h is not None for h in history) else None)
     tokens = torch.from_numpy(np.stack([d.tokens for _, d, _ in rows])).long()
     executed = torch.tensor([d.n_executed for _, d, _ in rows])
     mask = torch.arange(tokens.shape[1]).unsqueeze(0) < executed.unsqueeze(1)
