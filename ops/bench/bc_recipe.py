@@ -17,7 +17,7 @@ the demos (``agentic_vla.experts.perturb``: noisy execution, the expert's clean 
 Gaussian bin targets, a scene shift (``TrainConfig.scene_shift``), a moving average of the weights
 (``TrainConfig.ema_decay``), and TinyVLA config overrides
 (``policy``: a wider or deeper trunk, the relative positions' scale, dropout, objects without
-their table positions, per-dimension action and state normalisation). ``--obs-mode camera`` runs
+their table positions, per-dimension action and state normalisation, observation history). ``--obs-mode camera`` runs
 demos, training (``use_images``) and evaluation with camera images as well.
 """
 
@@ -103,6 +103,11 @@ VARIANTS: dict[str, dict] = {
     "bc-5000+gauss2+d256l3+offsets": {"steps": 5000, "target_sigma_bins": 2.0,
                                       "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3,
                                                  "object_world_positions": False}},
+    # Observation history (``TinyVLAConfig.history_steps``): the motion since the previous chunk's
+    # observation, 8 steps earlier, beside the current one.
+    "bc-5000+gauss2+hist8": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"history_steps": 8}},
+    "bc-5000+gauss2+hist8+offsets": {"steps": 5000, "target_sigma_bins": 2.0,
+                                     "policy": {"history_steps": 8, "object_world_positions": False}},
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
 }
@@ -209,7 +214,8 @@ def markdown(runs: list[dict], episodes: int, expert_version: int) -> str:
              "executed translation, `-exec4` 4 actions of each 8-step chunk run before the next query, "
              "`+daggerR` R DAgger rounds, `+shift5` the scene shifted up to 5 cm per sample, `+rel50` "
              "object-minus-gripper positions at scale 50, `+anorm` / `+snorm` / `+norm` per-dimension "
-             "action bounds, standardised positions, or both, fitted to the demos.", "",
+             "action bounds, standardised positions, or both, fitted to the demos, `+hist8` the motion since "
+             "the observation 8 steps earlier as well.", "",
              "| task | variant | demos | seed | success | 95% CI | token acc. | SFT s |",
              "|---|---|---|---|---|---|---|---|"]
     for r in sorted(runs, key=lambda r: (r["task"], r["demos"], r["variant"], r["seed"])):
