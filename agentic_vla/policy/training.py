@@ -62,11 +62,17 @@ class TrainConfig:
     # Decay of an exponential moving average of the weights (Polyak averaging, as Diffusion Policy
     # and ACT-style BC use), which is what the policy ends with; None keeps the last step's weights.
     ema_decay: float | None = None
+    # Share of samples (of a policy with history_steps) trained with no history, i.e. no motion:
+    # ChauffeurNet's past-motion dropout. A policy that sees its past motion can fit the demos by
+    # continuing it (the copycat problem of BC with histories) instead of reading the scene.
+    history_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.log_every < 1:
             raise ConfigError(f"TrainConfig: steps, batch_size and log_every must be positive integers; got "
                               f"steps={self.steps}, batch_size={self.batch_size}, log_every={self.log_every}")
+        if not 0.0 <= self.history_dropout <= 1.0:
+            raise ConfigError(f"TrainConfig: history_dropout is a share, in [0, 1]; got {self.history_dropout}")
         if not 0.0 <= self.suggestion_fraction <= 1.0:
             raise ConfigError(f"TrainConfig: suggestion_fraction is a share, in [0, 1]; got {self.suggestion_fraction}")
         if self.target_sigma_bins < 0:
@@ -151,6 +157,17 @@ def augment(batch: PolicyInput, position_noise: float, generator: torch.Generato
         history_poses[..., 7:10] += object_shift - eef_shift.unsqueeze(1)
         history = {"history_proprio": history_proprio, "history_object_poses": history_poses}
     return replace(batch, proprio=proprio, object_poses=poses, **history)
+
+
+def drop_history(batch: PolicyInput, share: float, generator: torch.Generator) -> PolicyInput:
+    """``batch`` with the history of a random ``share`` of its samples set to their current
+    observation (no motion), drawn from ``generator``; unchanged without history or at share 0."""
+    if share == 0 or batch.history_proprio is None or batch.history_object_poses is None:
+        return batch
+    dropped = torch.rand(len(batch), generator=generator) < share
+    history_proprio = torch.where(dropped.unsqueeze(-1), batch.proprio, batch.history_proprio)
+    history_poses = torch.where(dropped.view(-1, 1, 1), batch.object_poses, batch.history_object_poses)
+    return replace(batch, history_proprio=history_proprio, history_object_poses=history_poses)
 
 
 @functools.lru_cache(maxsize=8)
@@ -241,6 +258,7 @@ def train_supervised(policy, demos: list[Demo], config: TrainConfig = TrainConfi
     for step in bar:
         index = torch.randint(len(data), (config.batch_size,), generator=generator)
         batch = augment(data.inputs.select(index), config.position_noise, generator, config.scene_shift)
+        batch = drop_history(batch, config.history_dropout, generator)
         if hindsight is not None:
             batch = attach_suggestions(batch, [hindsight[i] for i in index.tolist()], config.suggestion_fraction,
                                        generator)

@@ -108,6 +108,9 @@ VARIANTS: dict[str, dict] = {
     "bc-5000+gauss2+hist8": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"history_steps": 8}},
     "bc-5000+gauss2+hist8+offsets": {"steps": 5000, "target_sigma_bins": 2.0,
                                      "policy": {"history_steps": 8, "object_world_positions": False}},
+    # The same with half the samples trained without their history (``TrainConfig.history_dropout``).
+    "bc-5000+gauss2+hist8+hdrop50": {"steps": 5000, "target_sigma_bins": 2.0, "history_dropout": 0.5,
+                                     "policy": {"history_steps": 8}},
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
 }
@@ -174,7 +177,8 @@ def main() -> None:
                         train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed,
                                             target_sigma_bins=spec.get("target_sigma_bins", 0.0),
                                             scene_shift=spec.get("scene_shift", 0.0),
-                                            ema_decay=spec.get("ema_decay"))
+                                            ema_decay=spec.get("ema_decay"),
+                                            history_dropout=spec.get("history_dropout", 0.0))
                         policy_config = {"use_images": True, **spec.get("policy", {})} if camera else spec.get("policy", {})
                         summary = train_base_policy({task: report.path}, n_demos, policy_config, train,
                                                     checkpoint, progress=False, dagger=spec.get("dagger"),
@@ -215,7 +219,7 @@ def markdown(runs: list[dict], episodes: int, expert_version: int) -> str:
              "`+daggerR` R DAgger rounds, `+shift5` the scene shifted up to 5 cm per sample, `+rel50` "
              "object-minus-gripper positions at scale 50, `+anorm` / `+snorm` / `+norm` per-dimension "
              "action bounds, standardised positions, or both, fitted to the demos, `+hist8` the motion since "
-             "the observation 8 steps earlier as well.", "",
+             "the observation 8 steps earlier as well (`+hdrop50`: half the samples trained without it).", "",
              "| task | variant | demos | seed | success | 95% CI | token acc. | SFT s |",
              "|---|---|---|---|---|---|---|---|"]
     for r in sorted(runs, key=lambda r: (r["task"], r["demos"], r["variant"], r["seed"])):

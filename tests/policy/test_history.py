@@ -134,3 +134,19 @@ def test_dagger_shows_its_policy_the_observation_8_steps_back(history_policy, mo
     assert len(seen) == 3  # asked at steps 0, 8 and 16
     for (current, earlier), step in zip(seen, (0, 8, 16)):
         assert torch.equal(current, proprio[step]) and torch.equal(earlier, proprio[max(step - 8, 0)])
+
+
+def test_history_dropout_shows_a_share_of_samples_no_motion():
+    from agentic_vla.policy.training import drop_history
+
+    demos = [reach_demo(np.random.default_rng(i), T=20) for i in range(3)]
+    batch = build_chunk_dataset(demos, 8, TinyVLAPolicy(TinyVLAConfig()).tokenizer, history_steps=8).inputs
+    moving = (batch.proprio != batch.history_proprio).any(-1)
+    dropped = drop_history(batch, 0.5, torch.Generator().manual_seed(0))
+    still = (dropped.proprio == dropped.history_proprio).all(-1)
+    share = (still & moving).sum().item() / moving.sum().item()
+    assert 0.3 < share < 0.7
+    kept = ~still
+    assert torch.equal(dropped.history_proprio[kept], batch.history_proprio[kept])
+    assert torch.equal(dropped.history_object_poses[still], dropped.object_poses[still])
+    assert drop_history(batch, 0.0, torch.Generator()) is batch
