@@ -65,6 +65,9 @@ SECTIONS = [
     ("results/bc_recipe/bc_v6_norm_capacity", "Normalisation and a wider trunk on expert v6, paired with the base",
      "Per-dimension action bounds, standardised positions, both, and a 2.55 M-weight trunk, each against the base "
      "recipe on the same demos and seed."),
+    ("results/bc_recipe/bc_v6_history", "Observation history on expert v6, paired with the base",
+     "The motion since the previous chunk's observation as an input, with and without half the samples' "
+     "history dropped in training, each against the base recipe on the same demos and seed."),
     ("results/demo/demo_job_suggestions", "Main job with the suggestion recipe (`agentic-vla demo --suggestions`)",
      "The same job with the base pre-trained to follow suggestions (then the default; now opt-in)."),
     ("results/memory/memory_bench", "Experience Memory",
