@@ -52,6 +52,9 @@ VARIANTS: dict[str, dict] = {
     # DART on the current recipe (Gaussian targets), at a smaller noise than the two above.
     "bc-5000+gauss2+dart0.1": {"steps": 5000, "target_sigma_bins": 2.0,
                                "perturbation": {"detour_rate": 0.0, "start_detour": 0.0, "action_noise": 0.1}},
+    "bc-5000+gauss2+dart0.1+offsets": {"steps": 5000, "target_sigma_bins": 2.0,
+                                       "perturbation": {"detour_rate": 0.0, "start_detour": 0.0, "action_noise": 0.1},
+                                       "policy": {"object_world_positions": False}},
     # HL-Gauss targets: a Gaussian over the bins around the expert's bin (std in bins) instead of one-hot.
     "bc-5000+gauss2": {"steps": 5000, "target_sigma_bins": 2.0},
     "bc-5000+gauss6": {"steps": 5000, "target_sigma_bins": 6.0},
