@@ -21,7 +21,8 @@ def history_index(t: np.ndarray | int, steps: int) -> np.ndarray | int:
 
 
 class ObservationHistory:
-    """The observations one episode has shown the policy, by step."""
+    """The observations one episode has shown the policy, by step, for queries in step order:
+    ``push`` forgets those no later query can return, so an episode holds a few, not all."""
 
     def __init__(self, steps: int) -> None:
         if steps < 1:
@@ -35,9 +36,13 @@ class ObservationHistory:
             raise ValueError(f"observation of step {step} pushed after step {self._steps[-1]}")
         self._steps.append(step)
         self._obs.append(obs)
+        stale = bisect_right(self._steps, history_index(step, self.steps)) - 1
+        if stale > 0:
+            del self._steps[:stale], self._obs[:stale]
 
     def earlier(self, step: int) -> dict:
-        """The latest observation at or before ``step - steps`` (the first one if none is that old)."""
+        """The latest observation at or before ``step - steps`` (the first one if none is that old),
+        for a ``step`` at or after the last one pushed."""
         if not self._obs:
             raise ValueError("ObservationHistory.earlier before any observation was pushed")
         i = bisect_right(self._steps, history_index(step, self.steps)) - 1

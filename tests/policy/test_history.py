@@ -31,9 +31,13 @@ def _obs(value: float) -> dict:
 def test_each_step_sees_the_latest_observation_k_steps_back_or_the_first():
     assert [history_index(t, 8) for t in (0, 7, 8, 20)] == [0, 0, 0, 12]
     history = ObservationHistory(8)
-    for step in (0, 8, 16, 21):  # 21: a chunk cut short by an exploration query
+    seen = []
+    for step in (0, 8, 16, 21, 29, 37):  # 21: a chunk cut short by an exploration query
         history.push(step, _obs(step))
-    assert [history.earlier(t)["proprio"][0] for t in (0, 8, 16, 24, 28, 29)] == [0, 0, 8, 16, 16, 21]
+        seen.append(history.earlier(step)["proprio"][0])
+    assert seen == [0, 0, 8, 8, 21, 29]
+    assert history.earlier(40)["proprio"][0] == 29 and history.earlier(45)["proprio"][0] == 37
+    assert len(history._obs) <= 3  # the ones a later step can still be shown, not the whole episode
     with pytest.raises(ValueError, match="pushed after"):
         history.push(21, _obs(0))
 
