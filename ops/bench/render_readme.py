@@ -68,6 +68,9 @@ SECTIONS = [
     ("results/bc_recipe/bc_v6_history", "Observation history on expert v6, paired with the base",
      "The motion since the previous chunk's observation as an input, with and without half the samples' "
      "history dropped in training, each against the base recipe on the same demos and seed."),
+    ("results/bc_recipe/bc_v6_dart", "DART demos on expert v6, paired with the base",
+     "Demos collected with noise of std 0.1 on the executed translation (the expert's action recorded), alone "
+     "and with the object offsets, against the base recipe on the same start states and seeds."),
     ("results/demo/demo_job_suggestions", "Main job with the suggestion recipe (`agentic-vla demo --suggestions`)",
      "The same job with the base pre-trained to follow suggestions (then the default; now opt-in)."),
     ("results/memory/memory_bench", "Experience Memory",
