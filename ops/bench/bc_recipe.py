@@ -112,8 +112,6 @@ VARIANTS: dict[str, dict] = {
     # Observation history (``TinyVLAConfig.history_steps``): the motion since the previous chunk's
     # observation, 8 steps earlier, beside the current one.
     "bc-5000+gauss2+hist8": {"steps": 5000, "target_sigma_bins": 2.0, "policy": {"history_steps": 8}},
-    "bc-5000+gauss2+hist8+offsets": {"steps": 5000, "target_sigma_bins": 2.0,
-                                     "policy": {"history_steps": 8, "object_world_positions": False}},
     # The same with half the samples trained without their history (``TrainConfig.history_dropout``).
     "bc-5000+gauss2+hist8+hdrop50": {"steps": 5000, "target_sigma_bins": 2.0, "history_dropout": 0.5,
                                      "policy": {"history_steps": 8}},
