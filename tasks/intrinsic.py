@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import torch
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
@@ -41,11 +42,15 @@ def intrinsic_config(kind: str, policy, seed: int = 0) -> IntrinsicConfig:
     """The module config for a run: the bonus kind, the policy's action bins and bounds (to decode
     its tokens into the actions it executed) and the run's seed (network initialisation)."""
     tokenizer = getattr(policy, "tokenizer", None)
+    n_bins = int(getattr(policy.config, "n_action_bins", 256))
     bounds = {}
     if isinstance(tokenizer, ActionTokenizer):
         bounds = {"action_low": tokenizer.low.tolist(), "action_high": tokenizer.high.tolist()}
-    return IntrinsicConfig(kind=kind, n_action_bins=int(getattr(policy.config, "n_action_bins", 256)), seed=seed,
-                           **bounds)
+    elif callable(getattr(tokenizer, "decode", None)):  # another layout (OpenVLA's): tabulate every bin
+        action_dim = int(getattr(policy.config, "action_dim", 7))
+        every_bin = torch.arange(n_bins).unsqueeze(-1).expand(n_bins, action_dim)
+        bounds = {"action_centres": torch.as_tensor(tokenizer.decode(every_bin)).T.tolist()}
+    return IntrinsicConfig(kind=kind, n_action_bins=n_bins, seed=seed, **bounds)
 
 
 def load_intrinsic(config: IntrinsicConfig, checkpoint: Path | None = None) -> IntrinsicModule | None:

@@ -65,6 +65,10 @@ class IntrinsicConfig:
     # TinyVLAConfig.action_normalization), so that tokens decode to the actions it executed.
     action_low: float | list[float] = -1.0
     action_high: float | list[float] = 1.0
+    # The action each bin decodes to, one row of n_action_bins per dimension, for a policy whose
+    # tokenizer is not uniform bins over [low, high] (OpenVLA's: n_bins - 1 centres, q01/q99);
+    # None decodes with action_low/action_high.
+    action_centres: list[list[float]] | None = None
     seed: int = 0  # network initialisation
 
     def __post_init__(self) -> None:
@@ -77,6 +81,11 @@ class IntrinsicConfig:
             ActionTokenizer(self.n_action_bins, self.action_low, self.action_high)
         except (ValueError, TypeError) as exc:
             raise ConfigError(f"IntrinsicConfig.action_low/action_high: {exc}") from None
+        if self.action_centres is not None:
+            table = np.asarray(self.action_centres, dtype=np.float64)
+            if table.ndim != 2 or table.shape[1] != self.n_action_bins or not np.isfinite(table).all():
+                raise ConfigError(f"IntrinsicConfig.action_centres must be finite rows of n_action_bins="
+                                  f"{self.n_action_bins} values, one per action dimension; got shape {table.shape}")
         if not 0.0 <= self.icm_beta <= 1.0:
             raise ConfigError(f"IntrinsicConfig.icm_beta must lie in [0, 1], got {self.icm_beta}")
 
@@ -96,7 +105,17 @@ def episode_features(episode) -> np.ndarray:
     return np.stack([observation_features(d.obs) for d in episode.decisions])
 
 
-def chunk_actions(episode, tokenizer: ActionTokenizer) -> np.ndarray:
+class TableDecoder:
+    """Bin ids -> actions by a per-dimension table (``IntrinsicConfig.action_centres``)."""
+
+    def __init__(self, centres) -> None:
+        self.centres = torch.as_tensor(np.asarray(centres), dtype=torch.float32)  # (action_dim, n_bins)
+
+    def decode(self, tokens: torch.Tensor) -> torch.Tensor:
+        return self.centres[torch.arange(self.centres.shape[0]), tokens.long()]
+
+
+def chunk_actions(episode, tokenizer: ActionTokenizer | TableDecoder) -> np.ndarray:
     """(T, action_dim): per decision, the mean of the actions its chunk executed (all of the chunk
     if none ran, which only the last decision of a cut episode can show)."""
     rows = []
@@ -152,7 +171,8 @@ class IntrinsicModule:
 
     def __init__(self, config: IntrinsicConfig) -> None:
         self.config = config
-        self.tokenizer = ActionTokenizer(config.n_action_bins, config.action_low, config.action_high)
+        self.tokenizer = (ActionTokenizer(config.n_action_bins, config.action_low, config.action_high)
+                          if config.action_centres is None else TableDecoder(config.action_centres))
         self.obs_dim: int | None = None
         self.action_dim: int | None = None
         self.nets: nn.ModuleDict | None = None

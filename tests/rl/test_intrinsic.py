@@ -117,3 +117,24 @@ def test_tokens_decode_with_the_policys_fitted_action_bounds():
     assert decoded[5] == pytest.approx(0.3 - 0.6 / 512, abs=1e-6)  # not the default range's 1 - 1/256
     with pytest.raises(ConfigError, match="action_low/action_high"):
         IntrinsicConfig(action_low=[0.0] * 7, action_high=[0.0] * 7)
+
+
+def test_tokens_of_an_openvla_layout_decode_with_its_own_table():
+    from types import SimpleNamespace
+
+    from agentic_vla.policy.hf.modeling_hf_vla import OpenVLAActionTokenizer
+    from agentic_vla.rl.intrinsic import chunk_actions
+    from tasks.intrinsic import intrinsic_config
+
+    # OpenVLA's bins: 255 centres over [-1, 1], un-normalised with q01/q99, the gripper passed through
+    tokenizer = OpenVLAActionTokenizer(256, [-0.5] * 6 + [0.0], [0.5] * 6 + [1.0], mask=[True] * 6 + [False])
+    policy = SimpleNamespace(tokenizer=tokenizer, config=SimpleNamespace(n_action_bins=256, action_dim=7))
+    config = intrinsic_config("icm", policy)
+    assert np.asarray(config.action_centres).shape == (7, 256)
+    tokens = np.tile(np.array([0, 40, 128, 200, 254, 255, 3]), (8, 1))
+    episode = Episode(EpisodeRequest(task_name="t", subgoals=[]), "i", [])
+    episode.decisions.append(Decision(obs={}, tokens=tokens, log_probs=np.zeros((8, 7)), n_executed=8))
+    decoded = chunk_actions(episode, make_intrinsic(config).tokenizer)[0]
+    assert np.allclose(decoded, tokenizer.decode(torch.from_numpy(tokens))[0].numpy(), atol=1e-6)
+    with pytest.raises(ConfigError, match="action_centres"):
+        IntrinsicConfig(action_centres=[[0.0] * 255] * 7)
