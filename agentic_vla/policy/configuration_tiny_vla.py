@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-from agentic_vla.config import check_choices, choices, positive_ints, typed_from_dict
+from agentic_vla.config import check_choices, choices, non_negative_int, positive_ints, typed_from_dict
 from agentic_vla.errors import ConfigError
 from agentic_vla.policy.normalize import ACTION_MODES, STATE_MODES, check_norm_stats
 from agentic_vla.policy.temporal_ensemble import check_coeff
@@ -109,9 +109,8 @@ class TinyVLAConfig:
         if self.norm_stats is not None:
             check_norm_stats(self.norm_stats, self.action_normalization, self.state_normalization, self.action_dim,
                              "TinyVLAConfig")
-        if not isinstance(self.history_steps, int) or self.history_steps < 0:
-            raise ConfigError(f"TinyVLAConfig.history_steps is a number of steps >= 0 (0: no history), e.g. 8 "
-                              f"(the previous chunk's observation); got {self.history_steps!r}")
+        non_negative_int(self.history_steps, "TinyVLAConfig.history_steps",
+                         zero="shows no history (8: the previous chunk's observation)")
         if self.history_steps % self.n_action_steps:
             raise ConfigError(
                 f"TinyVLAConfig.history_steps={self.history_steps} is not a multiple of n_action_steps="

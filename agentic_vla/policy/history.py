@@ -12,12 +12,10 @@ from __future__ import annotations
 
 from bisect import bisect_right
 
-import numpy as np
 
-
-def history_index(t: np.ndarray | int, steps: int) -> np.ndarray | int:
+def history_index(t: int, steps: int) -> int:
     """The step whose observation goes with step ``t``: ``max(t - steps, 0)``."""
-    return np.maximum(np.asarray(t) - steps, 0) if not isinstance(t, int) else max(t - steps, 0)
+    return max(t - steps, 0)
 
 
 class ObservationHistory:
