@@ -35,6 +35,11 @@ class PolicyInput:
     def __len__(self) -> int:
         return len(self.instructions)
 
+    @property
+    def has_history(self) -> bool:
+        """Whether the batch carries an earlier observation (both history fields are set)."""
+        return self.history_proprio is not None and self.history_object_poses is not None
+
     def select(self, index) -> "PolicyInput":
         """The sub-batch at ``index`` (a slice, a list or a 1-D tensor of row ids)."""
         rows = torch.arange(len(self))[index].reshape(-1)

@@ -266,7 +266,7 @@ class TinyVLAPolicy(nn.Module):
     def _with_motion(self, batch: PolicyInput, proprio: torch.Tensor, objects: torch.Tensor):
         """The features with their change since the history observation appended (x history_scale);
         a batch without history (an episode's first step, a caller that keeps none) shows no motion."""
-        if batch.history_proprio is None or batch.history_object_poses is None:
+        if not batch.has_history:
             proprio_motion = torch.zeros_like(proprio)
             object_motion = torch.zeros_like(objects[..., :OBJECT_POSE_FEATURES])
         else:

@@ -143,18 +143,18 @@ def augment(batch: PolicyInput, position_noise: float, generator: torch.Generato
         scene[:, 0:2] = (torch.rand(B, 2, generator=generator) * 2 - 1) * scene_shift
         eef_shift = eef_shift + scene
         object_shift = object_shift + scene.unsqueeze(1)
-    proprio = batch.proprio.clone()
-    proprio[:, 0:3] += eef_shift
-    poses = batch.object_poses.clone()
-    poses[..., 0:3] += object_shift
-    poses[..., 7:10] += object_shift - eef_shift.unsqueeze(1)
+
+    def shifted(proprio: torch.Tensor, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        proprio, poses = proprio.clone(), poses.clone()
+        proprio[:, 0:3] += eef_shift
+        poses[..., 0:3] += object_shift
+        poses[..., 7:10] += object_shift - eef_shift.unsqueeze(1)
+        return proprio, poses
+
+    proprio, poses = shifted(batch.proprio, batch.object_poses)
     history = {}
-    if batch.history_proprio is not None and batch.history_object_poses is not None:
-        history_proprio = batch.history_proprio.clone()
-        history_proprio[:, 0:3] += eef_shift
-        history_poses = batch.history_object_poses.clone()
-        history_poses[..., 0:3] += object_shift
-        history_poses[..., 7:10] += object_shift - eef_shift.unsqueeze(1)
+    if batch.has_history:
+        history_proprio, history_poses = shifted(batch.history_proprio, batch.history_object_poses)
         history = {"history_proprio": history_proprio, "history_object_poses": history_poses}
     return replace(batch, proprio=proprio, object_poses=poses, **history)
 
@@ -162,7 +162,7 @@ def augment(batch: PolicyInput, position_noise: float, generator: torch.Generato
 def drop_history(batch: PolicyInput, share: float, generator: torch.Generator) -> PolicyInput:
     """``batch`` with the history of a random ``share`` of its samples set to their current
     observation (no motion), drawn from ``generator``; unchanged without history or at share 0."""
-    if share == 0 or batch.history_proprio is None or batch.history_object_poses is None:
+    if share == 0 or not batch.has_history:
         return batch
     dropped = torch.rand(len(batch), generator=generator) < share
     history_proprio = torch.where(dropped.unsqueeze(-1), batch.proprio, batch.history_proprio)
