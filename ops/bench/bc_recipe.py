@@ -14,7 +14,8 @@ Variants (``VARIANTS``): training steps and learning rate, receding-horizon exec
 (``n_action_steps`` of the 8-step chunk run before the policy is asked again), and DAgger rounds
 (``agentic_vla.policy.dagger``: the expert labels the policy's own states), and DART noise in
 the demos (``agentic_vla.experts.perturb``: noisy execution, the expert's clean action recorded),
-Gaussian bin targets, a scene shift (``TrainConfig.scene_shift``), a moving average of the weights
+Gaussian bin targets, the position noise and a scene shift (``TrainConfig.position_noise``,
+``scene_shift``), a moving average of the weights
 (``TrainConfig.ema_decay``), and TinyVLA config overrides
 (``policy``: a wider or deeper trunk, the relative positions' scale, dropout, objects without
 their table positions, per-dimension action and state normalisation, observation history). ``--obs-mode camera`` runs
@@ -115,6 +116,9 @@ VARIANTS: dict[str, dict] = {
     # The same with half the samples trained without their history (``TrainConfig.history_dropout``).
     "bc-5000+gauss2+hist8+hdrop50": {"steps": 5000, "target_sigma_bins": 2.0, "history_dropout": 0.5,
                                      "policy": {"history_steps": 8}},
+    # The training position noise (``TrainConfig.position_noise``, 3 mm in every other variant) off, and at 1 cm.
+    "bc-5000+gauss2+pnoise0": {"steps": 5000, "target_sigma_bins": 2.0, "position_noise": 0.0},
+    "bc-5000+gauss2+pnoise10": {"steps": 5000, "target_sigma_bins": 2.0, "position_noise": 0.01},
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
 }
@@ -181,6 +185,7 @@ def main() -> None:
                         train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed,
                                             target_sigma_bins=spec.get("target_sigma_bins", 0.0),
                                             scene_shift=spec.get("scene_shift", 0.0),
+                                            position_noise=spec.get("position_noise", TrainConfig.position_noise),
                                             ema_decay=spec.get("ema_decay"),
                                             history_dropout=spec.get("history_dropout", 0.0))
                         policy_config = {"use_images": True, **spec.get("policy", {})} if camera else spec.get("policy", {})
