@@ -81,7 +81,16 @@ _NAME_MAX = 200  # String(200) columns: encoder and base model names
 # it is dropped from here): a few times k, so that alternating neighbourhoods reuse their maps.
 KEEP_MAPPED = 16
 logger = logging.getLogger("memory_store")
-_Neighbour = namedtuple("_Neighbour", "id weights cosine")  # what warm_start needs of a hit
+_Neighbour = namedtuple("_Neighbour", "id weights cosine tags")  # what warm_start needs of a hit
+
+
+def _tags_differ(tags: Mapping[str, Any], wanted: Mapping[str, Any] | None) -> str | None:
+    """Why an entry's ``tags`` do not hold every key: value of ``wanted`` (a key it lacks reads as
+    None), or None when they do."""
+    for key, value in (wanted or {}).items():
+        if tags.get(key) != value:
+            return f"tag {key}={tags.get(key)!r} differs from the requested {value!r}"
+    return None
 
 
 def _validate_text(value: object, what: str, max_length: int | None = None) -> str:
@@ -613,9 +622,10 @@ class MemoryStore:
         fingerprint: str | None = None,
         limit: int | None = None,
         include_quarantined: bool = False,
+        tags: Mapping[str, Any] | None = None,
     ) -> list[Entry]:
         """Entries by id, filtered by minimum success rate, a case-insensitive substring of the
-        instruction, and an architecture fingerprint."""
+        instruction, an architecture fingerprint, and tag values (as ``warm_start``'s ``tags``)."""
         stmt = sa.select(_E).order_by(_E.c.id)
         if not include_quarantined:
             stmt = stmt.where(_ACTIVE)
@@ -625,9 +635,12 @@ class MemoryStore:
             stmt = stmt.where(_E.c.instruction.icontains(text, autoescape=True))
         if fingerprint is not None:
             stmt = stmt.where(_E.c.fingerprint == fingerprint)
-        if limit is not None:
+        if limit is not None and not tags:
             stmt = stmt.limit(limit)
-        return [self._entry(row) for row in self._db.read(lambda conn: conn.execute(stmt).all())]
+        found = [self._entry(row) for row in self._db.read(lambda conn: conn.execute(stmt).all())]
+        if tags:  # in Python: JSON paths differ between SQLite and PostgreSQL, and a store holds ~100 entries
+            found = [e for e in found if _tags_differ(e.metadata.tags, tags) is None][:limit]
+        return found
 
     def load_state_dict(self, entry_id: int) -> dict[str, torch.Tensor]:
         """The entry's full state dict, in the order it was inserted, from bytes checked against
@@ -696,7 +709,8 @@ class MemoryStore:
             for i in missing:
                 cached.setdefault(i, None)  # not active any more (a row deleted before this generation)
             if not hits:
-                return [_Neighbour(i, fields["weights"], c) for i, c in found if (fields := cached.get(i)) is not None], total
+                return [_Neighbour(i, fields["weights"], c, fields["metadata"].tags)
+                        for i, c in found if (fields := cached.get(i)) is not None], total
             # Each hit gets its own copy of the embedding: the cached fields must not change under a caller.
             return [Hit(**{**fields, "embedding": fields["embedding"].copy()}, cosine=c)
                     for i, c in found if (fields := cached.get(i)) is not None], total
@@ -710,6 +724,7 @@ class MemoryStore:
         *,
         fingerprint: str | Mapping[str, torch.Tensor],
         encoder: str | None = None,
+        tags: Mapping[str, Any] | None = None,
     ) -> WarmStart:
         r"""Soft retrieval of initial weights for a new task (the paper's Experience Memory):
 
@@ -717,9 +732,11 @@ class MemoryStore:
 
         where N_k(e) are the k entries nearest to the task embedding e among those whose architecture
         fingerprint equals ``fingerprint`` (a fingerprint string, or the requesting policy's state
-        dict). Nearer entries with another architecture, or whose weights fail their check (they
-        are quarantined), are skipped and listed in ``skipped`` with the reason. If none matches,
-        ``state_dict`` is None and the caller cold-starts.
+        dict) and, with ``tags``, whose tags hold each of its key: value pairs (a key an entry lacks
+        reads as None): weights of one architecture can still mean different things, e.g. a
+        policy's action bins fitted to other demos. Nearer entries that do not match, or whose
+        weights fail their check (they are quarantined), are skipped and listed in ``skipped`` with
+        the reason. If none matches, ``state_dict`` is None and the caller cold-starts.
 
         Floating-point parameters are mixed in float32 (float64 ones in float64) block by block
         over memory-mapped files, and every file's bytes are hashed (XXH3-128) in the same pass,
@@ -731,6 +748,8 @@ class MemoryStore:
             raise InvalidInputError(f"k must be a positive int, got {k!r}")
         if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau <= 0:
             raise InvalidInputError(f"tau must be a positive temperature, got {tau!r}")
+        if tags is not None and not isinstance(tags, Mapping):
+            raise InvalidInputError(f"tags must be a mapping of tag values to match, got {type(tags).__name__}")
         if isinstance(fingerprint, str):
             wanted = fingerprint
         elif isinstance(fingerprint, Mapping) and all(isinstance(t, torch.Tensor) for t in fingerprint.values()):
@@ -753,6 +772,9 @@ class MemoryStore:
                         considered.add(hit.id)
                         if hit.weights.fingerprint != wanted:
                             skipped.append((hit.id, f"architecture fingerprint {hit.weights.fingerprint[:12]} differs from the requested {wanted[:12]}"))
+                            continue
+                        if (why := _tags_differ(hit.tags, tags)) is not None:
+                            skipped.append((hit.id, why))
                             continue
                         try:
                             chosen.append(self._candidate(hit, chosen))

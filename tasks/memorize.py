@@ -6,6 +6,9 @@ by) and its metadata only when its evaluated success rate is at least ``threshol
 below that carries no evidence of having learnt the task, and mixed into the warm start of a
 similar task it would only dilute better neighbours.
 
+The tags also carry the policy's weights interface (``agentic_vla.policy.protocol.weights_interface``)
+when it is not the default one, so that retrieval never mixes weights that mean different things.
+
 A run started again after it finished finds its own entry (same run folder and iteration count in
 the tags) and returns that one instead of storing a duplicate.
 """
@@ -17,6 +20,7 @@ from dataclasses import dataclass
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
+from agentic_vla.policy.protocol import INTERFACE_TAG, weights_interface
 from memory_store import EntryMetadata, MemoryStore
 from tasks.artifacts import publish_markdown
 from tasks.retrieve import instruction_embedding
@@ -36,6 +40,8 @@ def memorize_policy(policy, instruction: str, memory: str, success_rate: float, 
     (task, reward kind, base checkpoint, run folder)."""
     if success_rate < threshold:
         return Insertion(None, f"success rate {success_rate:.2f} is below the insertion threshold {threshold:.2f}")
+    if (interface := weights_interface(policy)) is not None:
+        tags = {**tags, INTERFACE_TAG: interface}
     metadata = EntryMetadata(success_rate=success_rate, iterations=iterations, complexity=complexity, tags=tags)
     with MemoryStore(memory) as store:
         for entry in store.query(text=instruction):

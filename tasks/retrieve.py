@@ -7,7 +7,9 @@ a soft mixture of the k nearest stored policies of the same architecture (the eq
     theta_init = sum_{j in N_k(e)} softmax_j(cos(e, e_j) / tau) * theta_j
 
 An empty store, or one without an entry of this policy's architecture, is a cold start: the
-policy keeps its base weights. The ``random`` retrieval is the paper's control for similarity:
+policy keeps its base weights. Entries whose weights interface differs from the policy's
+(``agentic_vla.policy.protocol.weights_interface``, stored in their tags: e.g. action bins fitted to
+other demos) do not count as its architecture. The ``random`` retrieval is the paper's control for similarity:
 k entries of the right architecture drawn at random (seeded), mixed with uniform weights.
 """
 
@@ -20,6 +22,7 @@ import torch
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
+from agentic_vla.policy.protocol import INTERFACE_TAG, weights_interface
 from agentic_vla.text_encoder import get_text_encoder
 from memory_store import CorruptEntryError, Entry, MemoryStore, fingerprint
 from memory_store.adapters import lora_pairs, mix_adapters_exact
@@ -53,6 +56,11 @@ def instruction_embedding(policy, instruction: str) -> np.ndarray:
     return get_text_encoder(policy.config.text_encoder).encode([instruction])[0]
 
 
+def interface_tags(policy) -> dict:
+    """The tag an entry must hold to be mixed into ``policy`` (its absence reads as the default interface)."""
+    return {INTERFACE_TAG: weights_interface(policy)}
+
+
 def _cosine(a: np.ndarray, b: np.ndarray) -> float:
     return float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
 
@@ -61,7 +69,7 @@ def _random_mixture(store: MemoryStore, policy, k: int, seed: int) -> tuple[list
     """(entries, weights, state dict) for k random entries of the policy's architecture, mixed with
     uniform weights (state dict None when there is none). Integer buffers cannot be averaged and
     come from the first entry drawn."""
-    candidates = store.query(fingerprint=fingerprint(policy.state_dict()))
+    candidates = store.query(fingerprint=fingerprint(policy.state_dict()), tags=interface_tags(policy))
     if not candidates:
         return [], [], None
     rng = np.random.default_rng(seed)
@@ -101,12 +109,12 @@ def retrieve_warm_start(policy, instruction: str, memory: str, k: int = 3, tau: 
         if mode == "random":
             entries, weights, state_dict = _random_mixture(store, policy, k, seed)
         else:
-            ws = store.warm_start(embedding, k=k, tau=tau, fingerprint=policy.state_dict())
+            ws = store.warm_start(embedding, k=k, tau=tau, fingerprint=policy.state_dict(), tags=interface_tags(policy))
             entries = [store.get(entry_id) for entry_id, _ in ws.neighbors]
             weights, state_dict = [w for _, w in ws.neighbors], ws.state_dict
     if state_dict is None:
         return Retrieval(mode, cold_start_reason=f"none of the {size} entries has this policy's architecture "
-                                                 "(or healthy weights)")
+                                                 "and weights interface (or healthy weights)")
     policy.load_state_dict(state_dict)
     return Retrieval(mode, [Neighbour(e.id, e.instruction, _cosine(embedding, e.embedding), float(w))
                             for e, w in zip(entries, weights)])

@@ -32,6 +32,7 @@ The text encoder is held outside the module tree (a plain attribute), so it neve
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from pathlib import Path
@@ -58,6 +59,10 @@ OBJECT_FEATURES = 3 + 6 + 3 + 6 + 2  # pos, rot, rel. pos, rel. rot, sim. to ins
 OBJECT_POSE_FEATURES = OBJECT_FEATURES - 2  # the part that moves: what history differences
 # Token types, added to every token so that the trunk knows what each one is.
 INSTRUCTION, SUGGESTION, PROPRIO, FOCUS, OBJECT, IMAGE, QUERY = range(7)
+# Config fields read by the forward pass that leave the state dict's shapes as they are: weights
+# trained under other values expect other inputs or emit other actions (``weights_interface``).
+INTERFACE_FIELDS = ("action_low", "action_high", "action_normalization", "state_normalization", "norm_stats",
+                    "position_scale", "relative_position_scale", "object_world_positions", "gripper_scale")
 _FILLER_WORDS = frozenset({"the", "a", "an"})
 
 
@@ -230,6 +235,18 @@ class TinyVLAPolicy(nn.Module):
             return False
         reconfigure(self, norm_stats=fit_norm_stats(demos, c.action_normalization, c.state_normalization))
         return True
+
+    def weights_interface(self) -> str | None:
+        """A key for the config fields that change what the weights mean without changing their
+        shapes (action bins, normalisation statistics, input scales; the history scale when there
+        is history); None when all are at their defaults, as every checkpoint from before them is."""
+        c, default = self.config, TinyVLAConfig()
+        fields = list(INTERFACE_FIELDS) + (["history_scale"] if c.history_steps > 0 else [])
+        values = {name: getattr(c, name) for name in fields}
+        if values == {name: getattr(default, name) for name in fields}:
+            return None
+        text = json.dumps(values, sort_keys=True, default=str)
+        return "tiny_vla:" + hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def _scaled(self, values: torch.Tensor, name: str, scale: float) -> torch.Tensor:
         """Positions in metres -> features: standardised by the fitted stats, or times ``scale``."""

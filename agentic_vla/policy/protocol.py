@@ -32,6 +32,9 @@ How a larger VLA (e.g. OpenVLA-OFT on a GPU) plugs in, without touching the flow
    saved in ``config.json`` (TinyVLA's, set by ``train_supervised``). Language-Guided Exploration
    reads it through ``follows_suggestions(policy)``; a backend that says nothing counts as not
    trained, and the adapt flow then runs without LGE unless ``ExplorationConfig.untrained_base="allow"``.
+6. Optionally, a ``weights_interface()`` method: a key for what the weights mean beyond their
+   shapes (normalisation statistics, input scales), None at the defaults. The Experience Memory
+   mixes only entries whose key equals the requesting policy's (``weights_interface(policy)``).
 
 Rollouts and GRPO updates should run with ``policy.eval()``: dropout would make the log-probs
 recorded at rollout time disagree with those recomputed in the update, and the PPO ratio noisy.
@@ -100,6 +103,19 @@ def follows_suggestions(policy: Any) -> bool:
     if answer is None:
         answer = getattr(getattr(policy, "config", None), "trained_with_suggestions", False)
     return bool(answer)
+
+
+# The Experience Memory tag that holds ``weights_interface(policy)`` (tasks.memorize, tasks.retrieve).
+INTERFACE_TAG = "policy_interface"
+
+
+def weights_interface(policy: Any) -> str | None:
+    """What a policy's weights mean beyond their shapes, as a short key: two policies of one
+    architecture whose keys differ (e.g. action bins fitted to other demos) must not be mixed by
+    the Experience Memory. The policy's own ``weights_interface()`` where it has one; None (the
+    default interface, which every entry stored without the tag has) otherwise."""
+    method = getattr(policy, "weights_interface", None)
+    return method() if callable(method) else None
 
 
 def reconfigure(policy: Any, **changes: Any) -> Any:
