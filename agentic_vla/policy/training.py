@@ -43,8 +43,9 @@ class TrainConfig:
     warmup_steps: int = 100  # linear warm-up, then cosine decay to lr / 10
     grad_clip: float = 1.0
     # Gaussian noise (metres) on the gripper and object positions, applied consistently to the
-    # relative positions. With 1-50 demos the policy otherwise memorises exact states and fails
-    # as soon as a rollout drifts off them; a few millimetres stays below the tasks' tolerances.
+    # relative positions, the labels unchanged. Every base in results/ was trained with 3 mm; 0 scores
+    # higher on the robosuite bases with 50 demos, where the noise blurs the offsets that decide a
+    # grasp (docs/recipe.md, "Training position noise").
     position_noise: float = 0.003
     # Half-width (metres) of a uniform horizontal shift of the whole scene per sample: the gripper and
     # every object move together, so relative positions and the expert's delta actions stay what they
