@@ -71,6 +71,11 @@ SECTIONS = [
     ("results/bc_recipe/bc_v6_dart", "DART demos on expert v6, paired with the base",
      "Demos collected with noise of std 0.1 on the executed translation (the expert's action recorded), alone "
      "and with the object offsets, against the base recipe on the same start states and seeds."),
+    ("results/bc_recipe/bc_v6_position_noise", "Training position noise on expert v6, paired with the base",
+     "The base recipe's 3 mm Gaussian noise on the gripper and object positions turned off, against the base "
+     "recipe on the same demos and seeds (and 1 cm on two tasks)."),
+    ("results/bc_recipe/bc_v6_position_noise_curve", "Training position noise against the number of demos",
+     "Lift and Stack at 1 and 10 demos with and without the 3 mm position noise, same demos and seed."),
     ("results/demo/demo_job_suggestions", "Main job with the suggestion recipe (`agentic-vla demo --suggestions`)",
      "The same job with the base pre-trained to follow suggestions (then the default; now opt-in)."),
     ("results/memory/memory_bench", "Experience Memory",
@@ -99,6 +104,9 @@ SECTIONS = [
     ("results/efficiency/efficiency", "Table 4: sample efficiency",
      "Iterations and rollouts until a target success rate on LIBERO-Long (the file's criterion is stated under "
      "the table); censored runs shown as > budget."),
+    ("results/efficiency/efficiency_transfer", "Table 4's criterion in the main job's setting",
+     "The same target and censoring on libero_object/4 from the demo's pre-trained base (the other libero_object "
+     "tasks), where the recipe is known to learn: binary GRPO against the full method, 3 seeds."),
     ("results/ablation/ablation", "Table 5: ablation of ARS, LGE and EM",
      "Each component added and removed on LIBERO-Long, same base and rollout budget."),
     ("results/controls/controls", "Table 6: controls at a matched rollout budget",
