@@ -86,7 +86,8 @@ _Neighbour = namedtuple("_Neighbour", "id weights cosine tags")  # what warm_sta
 
 def _tags_differ(tags: Mapping[str, Any], wanted: Mapping[str, Any] | None) -> str | None:
     """Why an entry's ``tags`` do not hold every key: value of ``wanted`` (a key it lacks reads as
-    None), or None when they do."""
+    None), or None when they do. A damaged row's tags that are not an object hold no key."""
+    tags = tags if isinstance(tags, Mapping) else {}
     for key, value in (wanted or {}).items():
         if tags.get(key) != value:
             return f"tag {key}={tags.get(key)!r} differs from the requested {value!r}"

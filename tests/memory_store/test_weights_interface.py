@@ -36,6 +36,22 @@ def test_warm_start_and_query_keep_only_entries_whose_tags_match(store):
     assert store.warm_start(query, k=3, fingerprint=fp, tags={TAG: "b"}).state_dict is None
 
 
+def test_a_damaged_rows_tags_that_are_not_an_object_read_as_holding_no_key(sqlite_location):
+    from test_memory_hostile import edit_row
+
+    store = sqlite_location.open()
+    rng = np.random.default_rng(3)
+    query = make_embedding(rng)
+    ids = store.insert_many([(f"task {i}", query + 0.01 * make_embedding(rng), make_state_dict(i), make_metadata(i))
+                             for i in range(2)])
+    edit_row(store, ids[0], tags=["not", "an", "object"])
+    fp = fingerprint(make_state_dict(0))
+    assert sorted(i for i, _ in store.warm_start(query, k=2, fingerprint=fp, tags={TAG: None}).neighbors) == ids
+    skipped = store.warm_start(query, k=2, fingerprint=fp, tags={TAG: "a"}).skipped
+    assert sorted(i for i, _ in skipped) == ids
+    store.close()
+
+
 def test_warm_start_refuses_tags_that_are_not_a_mapping(store):
     store.insert("task", make_embedding(np.random.default_rng(1)), make_state_dict(0), make_metadata(0))
     with pytest.raises(InvalidInputError, match="tags must be a mapping"):
