@@ -24,12 +24,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 from pathlib import Path
 
 from agentic_vla.cli._common import add_server_options, connect_prefect, prepare_process
 from ops.bench.common import BenchmarkRecord
-from ops.bench.protocols.base import ARMS, RATE_CAPTION, summarise, warm_started
+from ops.bench.protocols.base import (ARMS, RATE_CAPTION, _read_json, _write_json, settings_hash, summarise,
+                                      warm_started)
 from ops.bench.protocols.efficiency import (ARM_LABELS, CRITERION, eval_iterations, first_reaching, markdown,
                                             plot, ratio_vs_binary, target_for)
 
@@ -37,22 +37,18 @@ STAND_INS = ("embedded stand-ins, not the paper's models: TinyVLA policy (not Op
              "(not an LLM), privileged-state progress critic (stand-in for VLAC), scene critic (stand-in for a VLM)")
 
 
-def _read(path: Path) -> dict | None:
-    return json.loads(path.read_text()) if path.is_file() else None
-
-
 def evaluate(checkpoint: str, task: str, episodes: int, max_steps: int | None, workers: int, run_dir: Path) -> float:
     """Greedy success of ``checkpoint`` on the task's first ``episodes`` fixed states (cached in ``run_dir``)."""
     from flows.config import EvalRunConfig
     from flows.evaluate import evaluate_flow
 
-    cached = _read(run_dir / "success.json")
-    if cached is not None and cached["checkpoint"] == checkpoint:
+    cached = _read_json(run_dir / "success.json")
+    if cached is not None and cached.get("checkpoint") == checkpoint:
         return cached["success_rate"]
     config = EvalRunConfig(checkpoints=[checkpoint], tasks=[task], episodes=episodes, run_dir=str(run_dir),
                            workers=workers, max_steps=max_steps)
     success = float(evaluate_flow(config)["summary"][0]["success_rate_mean"])
-    (run_dir / "success.json").write_text(json.dumps({"checkpoint": checkpoint, "success_rate": success}))
+    _write_json(run_dir / "success.json", {"checkpoint": checkpoint, "success_rate": success})
     return success
 
 
@@ -81,10 +77,11 @@ def run_seed(demo, arms: list[str]) -> list[dict]:
     from flows.sft import sft_flow
 
     seed, seed_dir = demo.seed, Path(demo.run_dir)
-    sft = _read(seed_dir / "sft.json")
-    if sft is None or sft["demo"] != demo.to_dict():  # cached runs belong to these settings only
-        sft = {"demo": demo.to_dict(), "checkpoint": sft_flow(demo.sft_config())["checkpoints"][0]}
-        (seed_dir / "sft.json").write_text(json.dumps(sft))
+    key = settings_hash(demo.to_dict())  # cached runs belong to these settings only
+    sft = _read_json(seed_dir / "sft.json")
+    if sft is None or sft.get("settings_hash") != key:
+        sft = {"settings_hash": key, "checkpoint": sft_flow(demo.sft_config())["checkpoints"][0]}
+        _write_json(seed_dir / "sft.json", sft)
     base = sft["checkpoint"]
     base_success = evaluate(base, demo.task, demo.eval_episodes, demo.max_steps, demo.workers, seed_dir / "eval-base")
     target = target_for(base_success)
@@ -92,12 +89,13 @@ def run_seed(demo, arms: list[str]) -> list[dict]:
     for arm in arms:
         run_dir = seed_dir / arm
         config = arm_config(demo, arm, base, run_dir)
-        result = _read(run_dir / "bench_arm.json")
-        if result is None or result["config"] != json.loads(json.dumps(config.to_dict(), default=str)):
+        key = settings_hash(config.to_dict())
+        result = _read_json(run_dir / "bench_arm.json")
+        if result is None or result.get("settings_hash") != key:
             result = dict(adapt_flow(config))
-            result["config"] = config.to_dict()
-            result["metrics"] = _read(run_dir / "metrics.json") or []
-            (run_dir / "bench_arm.json").write_text(json.dumps(result, default=str))
+            result["settings_hash"] = key
+            result["metrics"] = _read_json(run_dir / "metrics.json") or []
+            _write_json(run_dir / "bench_arm.json", result)
         curve = []
         for k in eval_iterations(demo.iterations):
             if k == demo.iterations:
