@@ -119,6 +119,9 @@ VARIANTS: dict[str, dict] = {
     # The training position noise (``TrainConfig.position_noise``, 3 mm in every other variant) off, and at 1 cm.
     "bc-5000+gauss2+pnoise0": {"steps": 5000, "target_sigma_bins": 2.0, "position_noise": 0.0},
     "bc-5000+gauss2+pnoise10": {"steps": 5000, "target_sigma_bins": 2.0, "position_noise": 0.01},
+    # Both small gains on pick-and-place together: no position noise, object tokens as offsets only.
+    "bc-5000+gauss2+pnoise0+offsets": {"steps": 5000, "target_sigma_bins": 2.0, "position_noise": 0.0,
+                                       "policy": {"object_world_positions": False}},
     "bc-10000+gauss2+d256l3": {"steps": 10000, "target_sigma_bins": 2.0,
                                "policy": {"d_model": 256, "ff_dim": 512, "n_layers": 3}},
 }
