@@ -96,6 +96,31 @@ def test_per_suite_demo_counts_reach_each_suites_base():
     assert "demos per task for SFT: LIBERO-Object 1, LIBERO-Long 50" in main.suite_markdown(payload, "t")
 
 
+def test_one_shot_clones_its_base_from_the_whole_suite():
+    """Table 2's base is one demo of every task of the suite (the paper's one-shot SFT), not of the
+    one task quick adapts; Table 1's quick bases stay single-task, and its cuts say so."""
+    from ops.bench.protocols import main
+    from ops.bench.protocols.base import tasks_with_expert
+
+    oneshot, quick_main = get_profile("quick", protocol="oneshot"), get_profile("quick", protocol="main")
+    for suite in oneshot.suites:
+        assert oneshot.tasks(suite) == tasks_with_expert(suite)[0][:1]
+        assert oneshot.sft_tasks(suite) == tasks_with_expert(suite)[0] and len(oneshot.sft_tasks(suite)) >= 9
+    assert quick_main.sft_tasks("libero_goal") == quick_main.tasks("libero_goal")
+    assert any("cloned from the adapted tasks only" in c for c in quick_main.cuts)
+    assert not any("cloned from" in c for c in oneshot.cuts)
+    explicit = dataclasses.replace(oneshot, task_lists={"robosuite": ("robosuite/lift",)}, suites=("robosuite",))
+    assert explicit.sft_tasks("robosuite")[0] == tasks_with_expert("robosuite")[0][0]
+    assert "robosuite/lift" in explicit.sft_tasks("robosuite")
+    assert main.plan(oneshot) > main.plan(dataclasses.replace(oneshot, sft_scope="adapted"))  # 10 demos, not 1
+    with pytest.raises(ConfigError, match="sft_scope must be 'suite'"):
+        PROFILES["quick"].__class__(name="quick", sft_scope="all")
+    payload = _one_suite_payload(sft_tasks={"libero_object": ["libero_object/0", "libero_object/1"]})
+    assert "cloned from: LIBERO-Object: 2 tasks (libero_object/0, libero_object/1)." in main.suite_markdown(payload, "t")
+    same = _one_suite_payload(sft_tasks={"libero_object": ["libero_object/0"]})
+    assert "LIBERO-Object: the adapted task(s) only." in main.suite_markdown(same, "t")
+
+
 def test_quick_demo_counts_follow_the_measured_bc_curves():
     """Each suite's quick base gets the fewest demos whose measured base (results/bc_recipe, the
     SFT recipe quick runs; the mean over its seeds) reached the band's floor: fewer would start

@@ -98,6 +98,10 @@ class Profile:
     # Per-suite exceptions to demos_per_task: where a suite's base must start in the band adaptation
     # can show (docs/benchmarks.md), e.g. {"libero_object": 1}.
     demos_by_suite: dict[str, int] = field(default_factory=dict)
+    # What each per-suite table's (main, oneshot) SFT base is cloned from: "suite", every task of the
+    # suite with a scripted expert, as the paper fine-tunes on a whole suite; "adapted", only the tasks
+    # this profile adapts and evaluates. The two agree where a profile runs every task.
+    sft_scope: str = "suite"
     sft_steps: int = 5000  # TrainConfig's default, the recipe every base in results/bc_recipe was measured with
     iterations: int = 50
     batch_size: int = 32
@@ -131,6 +135,9 @@ class Profile:
                                              or set(self.cross_tasks[0]) & set(self.cross_tasks[1])):
             raise ConfigError(f"Profile {self.name}: cross_tasks must be (source tasks, target tasks), both "
                               "non-empty and disjoint: transfer is to tasks without demos")
+        if self.sft_scope not in ("suite", "adapted"):
+            raise ConfigError(f"Profile {self.name}: sft_scope must be 'suite' (the base is cloned from every task of "
+                              f"the suite) or 'adapted' (only from the tasks adapted), got {self.sft_scope!r}")
         if self.tasks_per_suite is not None:
             positive_int(self.tasks_per_suite, f"Profile {self.name}: tasks_per_suite", unit="or None: all tasks")
         if self.max_steps is not None:
@@ -155,6 +162,15 @@ class Profile:
             return list(self.task_lists[suite])
         with_expert, _ = tasks_with_expert(suite)
         return with_expert if self.tasks_per_suite is None else with_expert[: self.tasks_per_suite]
+
+    def sft_tasks(self, suite: str) -> list[str]:
+        """The tasks ``suite``'s base is cloned from (``sft_scope``): every task of the suite with a
+        scripted expert, then any adapted task outside that list; or only the adapted tasks."""
+        adapted = self.tasks(suite)
+        if self.sft_scope == "adapted":
+            return adapted
+        with_expert, _ = tasks_with_expert(suite)
+        return with_expert + [t for t in adapted if t not in with_expert]
 
     def tasks_left_out(self) -> dict[str, str]:
         """{task: why} for the tasks of every suite this profile does not run for want of a
@@ -263,12 +279,13 @@ BASE_BAND = (0.25, 0.70)
 # cap; one task per suite and one seed where a protocol compares many arms, to stay within ~3 h each.
 # Each suite's demos: the fewest whose base reached BASE_BAND's floor (mean over seeds) on the BC curves
 # (results/bc_recipe/bc_v4_curve_*.json, docs/benchmarks.md); Object and Spatial are above the band
-# even with one demo.
+# even with one demo. Those curves cloned single tasks, so Table 1's bases do too (sft_scope
+# "adapted"); one-shot clones the whole suite, one demo per task, as the paper's Table 2 does.
 _QUICK = Profile(
     name="quick", tasks_per_suite=1, demos_per_task=10,
     demos_by_suite={"libero_spatial": 1, "libero_object": 1, "libero_goal": 2, "libero_10": 10, "robosuite": 10},
     iterations=20, batch_size=32, group_size=8, max_steps=240, expert_step_margin=1.5, eval_episodes=50,
-    seeds=(0,), workers=2,
+    seeds=(0,), workers=2, sft_scope="adapted",
 )
 
 # One task, one seed, one iteration, tiny episodes: checks that every protocol runs end to end and
@@ -279,7 +296,7 @@ _SMOKE = Profile(
     name="smoke", suites=("robosuite",), tasks_per_suite=1, long_suite="robosuite",
     task_lists={"robosuite": ("robosuite/lift",)}, cross_tasks=(("robosuite/stack",), ("robosuite/lift",)),
     demos_per_task=1, sft_steps=50, iterations=1, batch_size=2, group_size=2, max_steps=12, eval_episodes=1,
-    seeds=(0,), workers=0,
+    seeds=(0,), workers=0, sft_scope="adapted",
 )
 
 # Per-protocol adjustments of the quick profile, so that each protocol's cost bound stays within ~3 h
@@ -288,7 +305,8 @@ QUICK_OVERRIDES: dict[str, dict] = {
     "main": {},
     # The paper's Table 2 is on the four LIBERO suites, where its one-shot claim is averaged; the claim
     # is full method vs SFT base, and binary GRPO on top would double a run that is already ~2 h.
-    "oneshot": {"demos_per_task": 1, "demos_by_suite": {}, "suites": SUITES[:4], "suite_arms": ("full",)},
+    "oneshot": {"demos_per_task": 1, "demos_by_suite": {}, "suites": SUITES[:4], "suite_arms": ("full",),
+                "sft_scope": "suite"},
     "cross_task": {},
     # Iterations to reach a target are the measurement: 3 seeds and the full 20 iterations (~3 h bound).
     "efficiency": {"seeds": (0, 1, 2)},
@@ -338,6 +356,10 @@ def describe_cuts(profile: Profile, paper: Profile = _PAPER) -> list[str]:
         per = "all" if profile.tasks_per_suite is None else f"the first {profile.tasks_per_suite}"
         cuts.append(f"Tasks: {per} task(s) with a scripted expert per suite"
                     + (f", and exactly these where named ({lists})" if lists else "") + " (paper: all tasks of a suite).")
+    if profile.sft_scope != paper.sft_scope:
+        scope = {"suite": "every task of the suite with a scripted expert", "adapted": "the adapted tasks only"}
+        cuts.append(f"The per-suite tables' SFT bases are cloned from {scope[profile.sft_scope]} "
+                    f"(paper: {scope[paper.sft_scope]}).")
     if profile.cross_tasks is not None:
         source, target = profile.cross_tasks
         cuts.append(f"Cross-task transfer runs SFT on {', '.join(source)} and adapts to {', '.join(target)} "

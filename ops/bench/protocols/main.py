@@ -3,8 +3,8 @@
     agentic-vla bench main --profile quick|paper [--seeds N]
 
 Per suite (LIBERO-Spatial, -Object, -Goal, -Long = libero_10, and the robosuite extra suite) and
-seed: one SFT base trained on the suite's tasks (``demos_per_task`` expert demos each), then per
-task of the suite
+seed: one SFT base trained on the suite's tasks (``demos_per_task`` expert demos each; every task
+of the suite, or only the adapted ones: ``Profile.sft_scope``), then per adapted task of the suite
 
 * ``sft``: the base, evaluated as it is;
 * ``binary``: GRPO with the binary success reward, no LGE, no EM (SimpleVLA-RL's recipe);
@@ -40,7 +40,9 @@ def plan(profile) -> int:
         for task in profile.tasks(suite):
             per_seed = profile.eval_episodes + len(profile.suite_arms) * (profile.iterations * profile.batch_size
                                                                           + profile.eval_episodes)
-            steps += (per_seed * len(profile.seeds) + profile.demos_for(suite)) * profile.episode_steps(task)
+            steps += per_seed * len(profile.seeds) * profile.episode_steps(task)
+        for task in profile.sft_tasks(suite):
+            steps += profile.demos_for(suite) * profile.episode_steps(task)
     return steps
 
 
@@ -57,7 +59,7 @@ def suite_table(ctx: BenchContext, demos_per_task: int | None = None) -> dict:
     for seed in ctx.seeds:
         for suite in profile.suites:
             tasks = profile.tasks(suite)
-            base = sft_base(ctx, tasks, demos[suite], seed)
+            base = sft_base(ctx, profile.sft_tasks(suite), demos[suite], seed)
             per_arm = runs.setdefault(suite, {a: {} for a in arms})
             per_arm["sft"][seed] = evaluate_arm(ctx, f"sft-{suite}", base, tasks, seed)["tasks"]
             for arm in arms[1:]:
@@ -85,6 +87,7 @@ def suite_table(ctx: BenchContext, demos_per_task: int | None = None) -> dict:
     return {"rows": rows, "arms": arms, "delta_vs_sft": delta, "curriculum": CURRICULUM,
             "demos_per_task": demos_per_task or profile.demos_per_task, "demos_by_suite": demos,
             "suites": list(profile.suites), "tasks": {s: profile.tasks(s) for s in profile.suites},
+            "sft_tasks": {s: profile.sft_tasks(s) for s in profile.suites},
             "full_warm_starts": {s: {"warm": w, "runs": n} for s, (w, n) in warm.items()},
             "full_lge": {s: {"on": o, "runs": n} for s, (o, n) in lge.items()}, "full_lge_off_reasons": sorted(reasons),
             "eval_episodes_per_task": profile.eval_episodes,
@@ -108,6 +111,9 @@ def suite_markdown(payload: dict, title: str) -> str:
     lines += ["", f"Success rate in {RATE_CAPTION} ({demos}). Tasks: "
               + "; ".join(f"{SUITE_LABELS.get(s, s)}: {', '.join(t)}" for s, t in payload["tasks"].items()) + ".",
               f"EM curriculum: {payload['curriculum']}. Full-method runs that warm-started from the memory: {warm}."]
+    if "sft_tasks" in payload:  # files before Profile.sft_scope cloned each base from its adapted tasks only
+        lines.insert(-1, "Each suite's SFT base is cloned from: " + "; ".join(
+            f"{SUITE_LABELS.get(s, s)}: {_task_span(t, payload['tasks'][s])}" for s, t in payload["sft_tasks"].items()) + ".")
     if "full_lge" in payload:  # the full arm asks for LGE; the flow refuses it for a base not trained to follow suggestions
         on = "; ".join(f"{SUITE_LABELS.get(s, s)} {v['on']}/{v['runs']}" for s, v in payload["full_lge"].items())
         lines.append(lge_sentence(on, payload.get("full_lge_off_reasons")))
@@ -117,6 +123,12 @@ def suite_markdown(payload: dict, title: str) -> str:
         lines.append(f"Resolution: {per} evaluation episodes per task, so one episode moves a suite's score by "
                      + " or ".join(f"{x:.1f}" for x in points) + " points (per seed).")
     return "\n".join(lines) + "\n"
+
+
+def _task_span(sft: list[str], adapted: list[str]) -> str:
+    if sft == adapted:
+        return "the adapted task(s) only"
+    return f"{len(sft)} tasks ({', '.join(sft)})"
 
 
 def plot(payload: dict, path: Path) -> Path:
