@@ -16,7 +16,8 @@ def options():
         "tasks": [Option("tasks", "--task", repeat=True, type=str)],
         "seeds": [Option("seeds", nargs="+", type=int)],
         "train": [Option("train.steps", doc="train"), Option("train.batch_size", doc="train"),
-                  Option("train.lr", doc="train"), Option("train.position_noise")],
+                  Option("train.lr", doc="train"), Option("train.position_noise"),
+                  Option("train.history_dropout")],
     }
     rename = {"demos_per_task": Option("demos_per_task", "--demos")}
     return SFTRunConfig, config_options(SFTRunConfig, nested, rename)

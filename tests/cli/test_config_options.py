@@ -196,3 +196,11 @@ def test_sft_dagger_flags_fill_the_dagger_config_and_steps_alone_is_refused():
     assert config.dagger["start_states"] == "demos"
     with pytest.raises(ConfigError, match="--dagger-fresh changes the DAgger rounds"):
         parse("--dagger-fresh")
+
+
+def test_sft_train_options_reach_the_train_config():
+    from agentic_vla.cli.sft_cmd import config_from_args
+
+    args = build_parser().parse_args(["sft", "--task", TASK, "--position-noise", "0", "--history-dropout", "0.5"])
+    train = config_from_args(args).train
+    assert (train.position_noise, train.history_dropout) == (0.0, 0.5)
