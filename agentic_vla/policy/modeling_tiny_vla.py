@@ -159,7 +159,7 @@ class TinyVLAPolicy(nn.Module):
     def __init__(self, config: TinyVLAConfig, text_encoder: TextEncoder | None = None):
         super().__init__()
         self.config = config
-        self._normalizers: tuple | None = None  # (config, tokenizer, state tensors), see _normalization
+        self._normalizers: tuple | None = None  # (fields' key, tokenizer, state tensors), see _normalization
         # Loaded lazily: building or loading a policy should not cost the 4 s sentence-transformers import.
         self._text_encoder = text_encoder
         self._texts = _TextTable(config.text_dim)
@@ -202,9 +202,12 @@ class TinyVLAPolicy(nn.Module):
 
     def _normalization(self) -> tuple[ActionTokenizer, dict[str, tuple[torch.Tensor, torch.Tensor]] | None]:
         """The action tokenizer and the state's (mean, std) tensors for the current config, rebuilt
-        when the config object changes (``reconfigure`` replaces it; training fits ``norm_stats``)."""
+        whenever a field they are built from differs from the last build's, whether ``reconfigure``
+        replaced the config or a caller set a field on it in place."""
         c = self.config
-        if self._normalizers is None or self._normalizers[0] is not c:
+        key = json.dumps([c.n_action_bins, c.action_low, c.action_high, c.action_normalization,
+                          c.state_normalization, c.norm_stats], sort_keys=True, default=str)
+        if self._normalizers is None or self._normalizers[0] != key:
             stats = c.norm_stats or {}
             missing = [name for name, mode, key in (("action_normalization", c.action_normalization, "action"),
                                                     ("state_normalization", c.state_normalization, "state"))
@@ -220,7 +223,7 @@ class TinyVLAPolicy(nn.Module):
             if c.state_normalization != "none":
                 state = {name: (torch.tensor(entry["mean"]), torch.tensor(entry["std"]))
                          for name, entry in stats["state"].items()}
-            self._normalizers = (c, tokenizer, state)
+            self._normalizers = (key, tokenizer, state)
         return self._normalizers[1], self._normalizers[2]
 
     @property

@@ -118,6 +118,22 @@ def test_decoded_actions_follow_the_fitted_bounds_not_the_default_range():
     assert bool((actions[1] < high).all() and (actions[1] > high - (high - low) / 128).all())
 
 
+def test_the_tokenizer_follows_a_config_field_set_in_place():
+    """The normalisers are rebuilt from the fields they read, not from the config object's
+    identity: a field set on the config in place takes effect at the next call."""
+    policy = TinyVLAPolicy(TinyVLAConfig())
+    assert float(policy.tokenizer.low) == -1.0
+    policy.config.action_low = -0.5
+    assert float(policy.tokenizer.low) == -0.5
+    demos = [reach_demo(np.random.default_rng(2))]
+    policy.config.action_normalization = "min_max"
+    with pytest.raises(ConfigError, match="norm_stats has not been fitted"):
+        policy.tokenizer
+    policy.fit_normalization(demos)
+    policy.config.norm_stats["action"]["low"][0] -= 0.25
+    assert float(policy.tokenizer.low[0]) == pytest.approx(policy.config.norm_stats["action"]["low"][0])
+
+
 def test_a_checkpoint_with_hostile_stats_is_refused_in_one_line(tmp_path):
     from agentic_vla.policy import load_policy
 
