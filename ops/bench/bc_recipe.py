@@ -37,6 +37,24 @@ def checkpoint_name(variant: str, n_demos: int, seed: int, expert_version: int, 
     return f"{variant}-d{n_demos}-s{seed}-e{expert_version}-sampled{'-camera' if camera else ''}"
 
 
+# The training position noise of every variant that names none: the value its rows in results/ were
+# trained with, kept whatever TrainConfig's default becomes.
+VARIANT_POSITION_NOISE = 0.003
+
+
+
+def variant_train_config(spec: dict, seed: int):
+    """The ``TrainConfig`` a variant trains with: its own fields, else the values its rows were
+    measured with (not TrainConfig's defaults, which may move)."""
+    from agentic_vla.policy import training
+
+    return training.TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed,
+                                target_sigma_bins=spec.get("target_sigma_bins", 0.0),
+                                scene_shift=spec.get("scene_shift", 0.0),
+                                position_noise=spec.get("position_noise", VARIANT_POSITION_NOISE),
+                                ema_decay=spec.get("ema_decay"), history_dropout=spec.get("history_dropout", 0.0))
+
+
 VARIANTS: dict[str, dict] = {
     "bc-1500": {"steps": 1500},  # the previous sft_bench setting
     "bc-5000": {"steps": 5000},
@@ -116,7 +134,7 @@ VARIANTS: dict[str, dict] = {
     # The same with half the samples trained without their history (``TrainConfig.history_dropout``).
     "bc-5000+gauss2+hist8+hdrop50": {"steps": 5000, "target_sigma_bins": 2.0, "history_dropout": 0.5,
                                      "policy": {"history_steps": 8}},
-    # The training position noise (``TrainConfig.position_noise``, 3 mm in every other variant) off, and at 1 cm.
+    # The training position noise (``VARIANT_POSITION_NOISE`` in every other variant) off, and at 1 cm.
     "bc-5000+gauss2+pnoise0": {"steps": 5000, "target_sigma_bins": 2.0, "position_noise": 0.0},
     "bc-5000+gauss2+pnoise10": {"steps": 5000, "target_sigma_bins": 2.0, "position_noise": 0.01},
     # Both small gains on pick-and-place together: no position noise, object tokens as offsets only.
@@ -147,7 +165,6 @@ def main() -> None:
     from agentic_vla.experts import EXPERT_VERSION
     from agentic_vla.policy import load_policy
     from agentic_vla.policy.protocol import reconfigure
-    from agentic_vla.policy.training import TrainConfig
     from agentic_vla.stats import rate_summary
     from ops.bench.common import BenchmarkRecord
     from tasks.collect import collect_demos
@@ -185,12 +202,7 @@ def main() -> None:
                     if (checkpoint / "training.json").is_file():
                         summary = json.loads((checkpoint / "training.json").read_text())
                     else:
-                        train = TrainConfig(steps=spec["steps"], lr=spec.get("lr", 1e-3), seed=seed,
-                                            target_sigma_bins=spec.get("target_sigma_bins", 0.0),
-                                            scene_shift=spec.get("scene_shift", 0.0),
-                                            position_noise=spec.get("position_noise", TrainConfig.position_noise),
-                                            ema_decay=spec.get("ema_decay"),
-                                            history_dropout=spec.get("history_dropout", 0.0))
+                        train = variant_train_config(spec, seed)
                         policy_config = {"use_images": True, **spec.get("policy", {})} if camera else spec.get("policy", {})
                         summary = train_base_policy({task: report.path}, n_demos, policy_config, train,
                                                     checkpoint, progress=False, dagger=spec.get("dagger"),

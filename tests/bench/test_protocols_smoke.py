@@ -402,3 +402,26 @@ def test_tasks_whose_expert_cannot_supply_the_demos_are_left_out_and_named():
     for task, why in left_out.items():
         assert why and task not in paper.tasks(get_task(task).suite)
     assert get_profile("smoke").tasks_left_out() == left_out  # 1 demo or 30: the same attempts per demo
+
+
+def test_a_moved_position_noise_default_keeps_the_recorded_bases_meaning(monkeypatch):
+    """bc_recipe's variants train with the noise their rows were measured with, and an SFT base at
+    another default gets its own cache entry; at the old default the cached bases' keys stay."""
+    from agentic_vla.policy import training
+    from ops.bench.bc_recipe import VARIANT_POSITION_NOISE, VARIANTS, variant_train_config
+    from ops.bench.protocols.base import CACHED_BASES_POSITION_NOISE, sft_base_settings
+
+    def settings(**train):
+        return sft_base_settings(["robosuite/lift"], 10, 5000, 0, train or None)
+
+    assert "position_noise" not in settings() and training.TrainConfig.position_noise == CACHED_BASES_POSITION_NOISE
+
+    @dataclasses.dataclass
+    class Flipped(training.TrainConfig):
+        position_noise: float = 0.0
+
+    monkeypatch.setattr(training, "TrainConfig", Flipped)
+    assert variant_train_config(VARIANTS["bc-5000+gauss2"], 0).position_noise == VARIANT_POSITION_NOISE == 0.003
+    assert variant_train_config(VARIANTS["bc-5000+gauss2+pnoise0"], 0).position_noise == 0.0
+    assert settings()["position_noise"] == 0.0
+    assert "position_noise" not in settings(position_noise=0.003)  # named in "train" already

@@ -472,19 +472,18 @@ def _write_json(path: Path, data: dict) -> None:
 
 
 # ---------------------------------------------------------------------- building blocks
-def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed: int,
-             train: dict | None = None, perturbation: dict | None = None, dagger: dict | None = None) -> str:
-    """A base policy trained by the ``sft`` flow on ``tasks``; cached by its settings, so every
-    protocol asking for the same base (same tasks, demos, steps, seed) reuses one checkpoint.
-    ``train``: further ``TrainConfig`` fields (e.g. ``suggestion_fraction``); ``perturbation``:
-    ``PerturbationConfig`` fields for perturbed demos with counterfactual branches (docs/lge.md);
-    ``dagger``: ``DAggerConfig`` fields (expert-labelled rounds of the policy's own episodes)."""
+# The training position noise every cached base was trained with while TrainConfig's default was
+# 3 mm: their settings hold no noise key, so a base at another default gets its own cache entry.
+CACHED_BASES_POSITION_NOISE = 0.003
+
+
+def sft_base_settings(tasks: Sequence[str], demos_per_task: int, sft_steps: int, seed: int,
+                      train: dict | None = None, perturbation: dict | None = None, dagger: dict | None = None) -> dict:
+    """What identifies a base in the SFT cache (``sft_base``): everything its training reads."""
     from agentic_vla.experts import EXPERT_VERSION
-    from flows.config import SFTRunConfig
-    from flows.sft import sft_flow
     from agentic_vla.policy.training import TrainConfig
 
-    settings = {"tasks": sorted(tasks), "demos_per_task": demos_per_task, "sft_steps": ctx.profile.sft_steps,
+    settings = {"tasks": sorted(tasks), "demos_per_task": demos_per_task, "sft_steps": sft_steps,
                 "seed": seed, "obs_mode": "lowdim", "policy": {}, "expert_version": EXPERT_VERSION,
                 "demo_states": "sampled"}  # tasks.collect.INIT_STATES: demos from placements no evaluation uses
     if dagger is not None:
@@ -493,6 +492,24 @@ def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed:
         settings["train"] = dict(sorted(train.items()))
     if perturbation is not None:  # absent from plain bases' settings, so their cached checkpoints stay valid
         settings["perturbation"] = dict(sorted(perturbation.items()))
+    noise = TrainConfig.position_noise
+    if "position_noise" not in (train or {}) and noise != CACHED_BASES_POSITION_NOISE:
+        settings["position_noise"] = noise
+    return settings
+
+
+def sft_base(ctx: BenchContext, tasks: Sequence[str], demos_per_task: int, seed: int,
+             train: dict | None = None, perturbation: dict | None = None, dagger: dict | None = None) -> str:
+    """A base policy trained by the ``sft`` flow on ``tasks``; cached by its settings, so every
+    protocol asking for the same base (same tasks, demos, steps, seed) reuses one checkpoint.
+    ``train``: further ``TrainConfig`` fields (e.g. ``suggestion_fraction``); ``perturbation``:
+    ``PerturbationConfig`` fields for perturbed demos with counterfactual branches (docs/lge.md);
+    ``dagger``: ``DAggerConfig`` fields (expert-labelled rounds of the policy's own episodes)."""
+    from flows.config import SFTRunConfig
+    from flows.sft import sft_flow
+    from agentic_vla.policy.training import TrainConfig
+
+    settings = sft_base_settings(tasks, demos_per_task, ctx.profile.sft_steps, seed, train, perturbation, dagger)
     run_dir = ctx.sft_cache / settings_hash(settings)
     checkpoint = run_dir / "checkpoints" / f"seed{seed}"
     cached = _read_json(run_dir / "bench_sft.json") == settings and (checkpoint / "config.json").is_file()
