@@ -102,6 +102,8 @@ class DemoConfig:
     task: str = NEW_TASK  # the new task to adapt to: no demos of it are collected
     demos_per_task: int = 5  # expert demos per pre-training task
     sft_steps: int = 3000  # SFT gradient steps
+    # pre-training's position noise in metres (TrainConfig.position_noise; docs/recipe.md measures it)
+    position_noise: float = TrainConfig.position_noise
     iterations: int = 20  # GRPO iterations on the new task
     group_size: int = 8  # rollouts per initial state (GRPO group)
     batch_size: int = 32  # rollouts per iteration: batch_size / group_size groups
@@ -131,6 +133,9 @@ class DemoConfig:
             raise ConfigError(f"DemoConfig.task={self.task} is also a pre-training task: the demo adapts to a task "
                               "the base has no demos of; drop it from pretrain_tasks or pick another task")
         positive_ints(self, "demos_per_task", "sft_steps", "iterations", "group_size", "batch_size", "eval_episodes")
+        if not self.position_noise >= 0:
+            raise ConfigError(f"DemoConfig.position_noise is a noise std in metres, >= 0 (0: none); "
+                              f"got {self.position_noise}")
         non_negative_int(self.workers, "DemoConfig.workers", zero="runs the environments in-process")
         check_choices(self)
         if not 0.0 <= self.insert_threshold <= 1.0:
@@ -156,7 +161,7 @@ class DemoConfig:
     def sft_config(self) -> SFTRunConfig:
         return SFTRunConfig(tasks=self.pretrain_tasks, demos_per_task=self.demos_per_task, seeds=[self.seed],
                             run_dir=str(Path(self.run_dir) / "sft"), data_dir=self.data_dir,
-                            train=TrainConfig(steps=self.sft_steps, seed=self.seed,
+                            train=TrainConfig(steps=self.sft_steps, seed=self.seed, position_noise=self.position_noise,
                                               suggestion_fraction=SUGGESTION_FRACTION if self.suggestions else 0.0),
                             perturbation={"branches": SUGGESTION_BRANCHES} if self.suggestions else None,
                             collect_workers=self.workers or None)

@@ -21,8 +21,11 @@ def test_config_validates_itself(tmp_path):
         DemoConfig(iterations=0, run_dir=str(tmp_path))
     with pytest.raises(ConfigError, match="multiple of"):
         DemoConfig(group_size=4, batch_size=6, run_dir=str(tmp_path))
+    with pytest.raises(ConfigError, match="position_noise is a noise std"):
+        DemoConfig(position_noise=-0.001, run_dir=str(tmp_path))
     config = DemoConfig(run_dir=str(tmp_path))
     assert config.task not in config.pretrain_tasks and config.memory_path == str(tmp_path / "memory")
+    assert DemoConfig(position_noise=0.0, run_dir=str(tmp_path)).sft_config().train.position_noise == 0.0
 
 
 def test_quick_flag_builds_the_smoke_config(tmp_path):
