@@ -48,12 +48,14 @@ def main() -> None:
                         help="use the shared demo cache (data/demos) instead of a fresh one: demo collection "
                              "is then not part of the time")
     parser.add_argument("--combine", nargs="+", default=None, metavar="JSON",
-                        help="do not run: tabulate these demo_job results (one per seed) into results/demo/demo_seeds")
+                        help="do not run: tabulate these demo_job results (one per seed) into --combine-out")
+    parser.add_argument("--combine-out", default="results/demo/demo_seeds.json", metavar="JSON",
+                        help="where --combine writes its table (and the Markdown beside it)")
     parser.add_argument("--rerender", default=None, metavar="JSON", help="do not run: rewrite JSON's Markdown")
     parser.add_argument("extra", nargs="*", help="extra `agentic-vla demo` flags (after --)")
     args = parser.parse_args()
     if args.combine:
-        combine([Path(p) for p in args.combine], Path("results/demo/demo_seeds.json"))
+        combine([Path(p) for p in args.combine], Path(args.combine_out))
         return
     if args.rerender:
         data = json.loads(Path(args.rerender).read_text())
@@ -133,14 +135,17 @@ def combine(paths: list[Path], out: Path) -> None:
         if seed is None:  # a run that predates the field: its run folder recorded the config
             config = Path(data["results"]["log"]).parent / "run" / "demo_config.json"
             seed = json.loads(config.read_text()).get("seed", 0) if config.is_file() else None
-        runs.append({"source": str(path), "seed": seed, "wall_time_s": data["results"]["wall_time_s"],
+        runs.append({"source": str(path), "seed": seed, "flags": demo_flags(data.get("command", "")),
+                     "wall_time_s": data["results"]["wall_time_s"],
                      "other_processes_share": data["results"].get("cpu", {}).get("other_processes_share_of_machine"),
                      **{k: demo.get(k) for k in ("success_before", "success_before_ci95", "success_after",
                                                  "success_after_ci95", "gain", "gain_ci95", "gain_verdict",
                                                  "eval_episodes", "lge")}})
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "demo_seeds", "runs": runs}, indent=2))
-    lines = ["# The main job over seeds (`agentic-vla demo --seed N`, embedded stand-ins)", "",
+    flags = sorted({r["flags"] for r in runs})
+    shown = f" {flags[0]}" if len(flags) == 1 and flags[0] else ""
+    lines = [f"# The main job over seeds (`agentic-vla demo{shown} --seed N`, embedded stand-ins)", "",
              "| seed | before (95% CI) | after (95% CI) | gain (95% CI) | verdict | episodes | wall s | other processes' CPU share | source |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
@@ -152,6 +157,21 @@ def combine(paths: list[Path], out: Path) -> None:
     lines += ["", "Wall time is the whole command, pre-training included; other processes shared the 2 cores for the "
               "share shown, so it is an upper bound for the job alone."]
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+
+
+def demo_flags(command: str) -> str:
+    """The `agentic-vla demo` flags a demo_job command passed after `--`, less --seed and --port."""
+    _, sep, extra = command.partition(" -- ")
+    words, kept = extra.split() if sep else [], []
+    skip = False
+    for word in words:
+        if skip:
+            skip = False
+        elif word in ("--seed", "--port"):
+            skip = True
+        else:
+            kept.append(word)
+    return " ".join(kept)
 
 
 def with_intervals(demo: dict) -> dict:
