@@ -3,6 +3,7 @@
     python -m ops.bench.efficiency_transfer [--seeds 0 1 2] [--arms binary full]
                                             [--work-dir runs/bench-efficiency-transfer]
                                             [--out results/efficiency/efficiency_transfer.json]
+                                            [--grpo FIELD=VALUE ...]
 
 The efficiency protocol (``agentic-vla bench efficiency``) runs on LIBERO-Long, where 20
 iterations of 32 rollouts move no arm's greedy success by what 50 episodes resolve, so no run
@@ -18,6 +19,8 @@ same 50 states (success from the environment's check), and a run reaches the tar
 evaluated iteration at or above it; censoring and the ratio follow ``efficiency``. Arms: ``binary``
 (GRPO on the binary reward, no LGE, no EM) and ``full`` (the demo's adapt stage: ARS, LGE when
 the base follows suggestions, EM retrieval from a memory that is empty when each seed's run starts).
+``--grpo`` sets ``GRPOConfig`` fields for every arm (e.g. ``adv_std_floor=0.35``), to measure a
+recipe choice in this setting; the record names them.
 """
 
 from __future__ import annotations
@@ -52,13 +55,16 @@ def evaluate(checkpoint: str, task: str, episodes: int, max_steps: int | None, w
     return success
 
 
-def arm_config(demo, arm: str, base: str, run_dir: Path):
+def arm_config(demo, arm: str, base: str, run_dir: Path, grpo: dict | None = None):
     """The demo's adapt stage for ``arm``: ``full`` as the demo runs it, ``binary`` with the
-    binary reward and neither LGE nor EM (``protocols.base.ARMS``); the base is evaluated apart."""
+    binary reward and neither LGE nor EM (``protocols.base.ARMS``); the base is evaluated apart.
+    ``grpo``: GRPOConfig fields to change for this measurement."""
     from flows.adapt_config import RewardConfig
 
     config = dataclasses.replace(demo.adapt_config(base), run_dir=str(run_dir), eval_before=False,
                                  memory=str(run_dir.parent / f"memory-{arm}"))
+    if grpo:
+        config = dataclasses.replace(config, grpo=dataclasses.replace(config.grpo, **grpo))
     if arm == "binary":
         overrides = dict(ARMS["binary"])
         config = dataclasses.replace(config, reward=RewardConfig(kind=overrides.pop("reward")), **overrides)
@@ -72,7 +78,27 @@ def demo_config(seed: int, work: Path, quick: bool = False):
     return DemoConfig.quick(**settings) if quick else DemoConfig(**settings)
 
 
-def run_seed(demo, arms: list[str]) -> list[dict]:
+def parse_grpo(items: list[str]) -> dict:
+    """``FIELD=VALUE`` pairs as GRPOConfig fields, each value read as JSON (``0.35``, ``null``, ``"token"``)
+    or, failing that, as a string; an unknown field is refused with the known ones."""
+    import json
+
+    from agentic_vla.rl.update import GRPOConfig
+
+    known = {f.name for f in dataclasses.fields(GRPOConfig)}
+    fields = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in known:
+            raise SystemExit(f"--grpo takes FIELD=VALUE with FIELD one of {', '.join(sorted(known))}; got {item!r}")
+        try:
+            fields[name] = json.loads(text)
+        except ValueError:
+            fields[name] = text
+    return fields
+
+
+def run_seed(demo, arms: list[str], grpo: dict | None = None) -> list[dict]:
     from flows.adapt import adapt_flow
     from flows.sft import sft_flow
 
@@ -88,7 +114,7 @@ def run_seed(demo, arms: list[str]) -> list[dict]:
     runs = []
     for arm in arms:
         run_dir = seed_dir / arm
-        config = arm_config(demo, arm, base, run_dir)
+        config = arm_config(demo, arm, base, run_dir, grpo)
         key = settings_hash(config.to_dict())
         result = _read_json(run_dir / "bench_arm.json")
         if result is None or result.get("settings_hash") != key:
@@ -147,6 +173,8 @@ def main() -> None:
     parser.add_argument("--work-dir", default="runs/bench-efficiency-transfer")
     parser.add_argument("--out", default="results/efficiency/efficiency_transfer.json")
     add_server_options(parser)
+    parser.add_argument("--grpo", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="GRPOConfig fields for every arm, e.g. adv_std_floor=0.35")
     parser.add_argument("--quick", action="store_true",
                         help="the demo's CI-smoke settings (DemoConfig.quick): every stage runs, the numbers mean nothing")
     args = parser.parse_args()
@@ -155,17 +183,19 @@ def main() -> None:
     record = BenchmarkRecord("efficiency_transfer", notes=STAND_INS)
     work = Path(args.work_dir)
     demos = [demo_config(seed, work, args.quick) for seed in args.seeds]
-    runs = [run for demo in demos for run in run_seed(demo, args.arms)]
+    grpo = parse_grpo(args.grpo)
+    runs = [run for demo in demos for run in run_seed(demo, args.arms, grpo)]
     payload = payload_for(runs, args.arms, demos[0])
     out = Path(args.out)
     figure = plot(payload, out.with_name(out.stem + "_curves.png"))
-    record.settings = {"seeds": args.seeds, "arms": args.arms, "work_dir": str(work), "quick": args.quick,
+    record.settings = {"seeds": args.seeds, "arms": args.arms, "work_dir": str(work), "quick": args.quick, "grpo": grpo,
                        "plot": figure.name}
     record.results = payload
     body = markdown(payload).split("\n", 1)[1]
     text = (f"# Sample efficiency (Table 4's criterion) in the main job's setting\n\n"
             f"Seeds {', '.join(map(str, args.seeds))}; full-method LGE: {'; '.join(payload['lge'])}. "
-            f"Success in {RATE_CAPTION}; curves in `{figure.name}`. {STAND_INS}.\n" + body)
+            + (f"GRPOConfig changed for every arm: {', '.join(f'{k}={v!r}' for k, v in grpo.items())}. " if grpo else "")
+            + f"Success in {RATE_CAPTION}; curves in `{figure.name}`. {STAND_INS}.\n" + body)
     record.write(out, markdown=text)
     print(text)
 

@@ -46,3 +46,22 @@ def test_payload_reads_as_the_efficiency_protocols_with_censored_runs_kept(tmp_p
 
     exact = payload_for([_run("binary", 0, 10), _run("full", 0, 5)], ["binary", "full"], demo)
     assert {r["arm"]: r for r in exact["rows"]}["full"]["ratio_vs_binary"] == {"value": 2.0, "bound": "exact"}
+
+
+def test_grpo_overrides_reach_every_arm_and_unknown_fields_are_refused(tmp_path):
+    import pytest
+
+    from agentic_vla.policy import TinyVLAConfig, make_policy
+    from ops.bench.efficiency_transfer import parse_grpo
+
+    base = str(tmp_path / "base")
+    make_policy(TinyVLAConfig()).save(base)
+    demo = demo_config(0, tmp_path, quick=True)
+    grpo = parse_grpo(["adv_std_floor=0.35", "target_kl=null", "loss_aggregation=token"])
+    assert grpo == {"adv_std_floor": 0.35, "target_kl": None, "loss_aggregation": "token"}
+    for arm in ("full", "binary"):
+        config = arm_config(demo, arm, base, tmp_path / arm, grpo)
+        assert (config.grpo.adv_std_floor, config.grpo.target_kl) == (0.35, None)
+        assert config.grpo.temperature == demo.grpo_config().temperature  # the rest stays the demo's
+    with pytest.raises(SystemExit, match="adv_std_floor"):
+        parse_grpo(["adv_floor=0.35"])
