@@ -117,7 +117,8 @@ def run_seed(demo, arms: list[str], grpo: dict | None = None) -> list[dict]:
         config = arm_config(demo, arm, base, run_dir, grpo)
         key = settings_hash(config.to_dict())
         result = _read_json(run_dir / "bench_arm.json")
-        if result is None or result.get("settings_hash") != key:
+        cached = result is not None and result.get("settings_hash") == key
+        if not cached:
             result = dict(adapt_flow(config))
             result["settings_hash"] = key
             result["metrics"] = _read_json(run_dir / "metrics.json") or []
@@ -133,7 +134,7 @@ def run_seed(demo, arms: list[str], grpo: dict | None = None) -> list[dict]:
         runs.append({"arm": arm, "seed": seed, "task": demo.task, "base_success": base_success, "target": target,
                      "iterations_to_target": first_reaching(curve, target), "greedy_curve": curve,
                      "success_after": result["success_after"], "lge": result.get("lge", "not recorded"),
-                     "warm_started": warm_started(result),
+                     "warm_started": warm_started(result), "cached": cached,
                      "curve": [row.get("rollout/success_rate") for row in result["metrics"]]})
     return runs
 
@@ -191,11 +192,15 @@ def main() -> None:
     record.settings = {"seeds": args.seeds, "arms": args.arms, "work_dir": str(work), "quick": args.quick, "grpo": grpo,
                        "plot": figure.name}
     record.results = payload
+    reused = sum(r["cached"] for r in runs)
+    cache_note = (f" {reused} of {len(runs)} arm runs were read from {work}'s cache, written by earlier "
+                  f"invocations, so this record's wall time does not include them." if reused else "")
+    record.notes += f"; {cache_note.strip()}" if cache_note else ""
     body = markdown(payload).split("\n", 1)[1]
     text = (f"# Sample efficiency (Table 4's criterion) in the main job's setting\n\n"
             f"Seeds {', '.join(map(str, args.seeds))}; full-method LGE: {'; '.join(payload['lge'])}. "
             + (f"GRPOConfig changed for every arm: {', '.join(f'{k}={v!r}' for k, v in grpo.items())}. " if grpo else "")
-            + f"Success in {RATE_CAPTION}; curves in `{figure.name}`. {STAND_INS}.\n" + body)
+            + f"Success in {RATE_CAPTION}; curves in `{figure.name}`. {STAND_INS}.{cache_note}\n" + body)
     record.write(out, markdown=text)
     print(text)
 
