@@ -80,6 +80,9 @@ SECTIONS = [
      "Both pick-and-place ingredients together on the 8 robosuite tasks, paired with the base recipe (seed 0)."),
     ("results/bc_recipe/bc_v6_pnoise0_offsets_vs_pnoise0", "No position noise with offset-only objects, against no noise",
      "The same runs paired with the position noise off alone: what the offsets add to it."),
+    ("results/efficiency/efficiency_transfer_floor35", "Efficiency in the main job's setting, advantage std floor 0.35",
+     "The full arm of the efficiency-transfer table again, same seeds and bases, with GRPOConfig.adv_std_floor "
+     "at a 1-of-8 success contrast's std instead of 0.1."),
     ("results/demo/demo_seeds_pnoise0", "Main job without position noise (`agentic-vla demo --position-noise 0`)",
      "Three seeds with the base pre-trained without the 3 mm position noise; the 3 mm runs of the same "
      "setting are the full arm of the efficiency-transfer table."),
