@@ -3,7 +3,7 @@
     python -m ops.bench.efficiency_transfer [--seeds 0 1 2] [--arms binary full]
                                             [--work-dir runs/bench-efficiency-transfer]
                                             [--out results/efficiency/efficiency_transfer.json]
-                                            [--grpo FIELD=VALUE ...]
+                                            [--grpo FIELD=VALUE ...] [--reward FIELD=VALUE ...]
 
 The efficiency protocol (``agentic-vla bench efficiency``) runs on LIBERO-Long, where 20
 iterations of 32 rollouts move no arm's greedy success by what 50 episodes resolve, so no run
@@ -19,8 +19,9 @@ same 50 states (success from the environment's check), and a run reaches the tar
 evaluated iteration at or above it; censoring and the ratio follow ``efficiency``. Arms: ``binary``
 (GRPO on the binary reward, no LGE, no EM) and ``full`` (the demo's adapt stage: ARS, LGE when
 the base follows suggestions, EM retrieval from a memory that is empty when each seed's run starts).
-``--grpo`` sets ``GRPOConfig`` fields for every arm (e.g. ``adv_std_floor=0.35``), to measure a
-recipe choice in this setting; the record names them.
+``--grpo`` sets ``GRPOConfig`` fields for every arm (e.g. ``adv_std_floor=0.35``) and ``--reward``
+the full arm's ``RewardConfig`` fields (e.g. ``kind=uniform``), to measure a recipe choice in this
+setting; the record names them.
 """
 
 from __future__ import annotations
@@ -55,16 +56,19 @@ def evaluate(checkpoint: str, task: str, episodes: int, max_steps: int | None, w
     return success
 
 
-def arm_config(demo, arm: str, base: str, run_dir: Path, grpo: dict | None = None):
+def arm_config(demo, arm: str, base: str, run_dir: Path, grpo: dict | None = None, reward: dict | None = None):
     """The demo's adapt stage for ``arm``: ``full`` as the demo runs it, ``binary`` with the
     binary reward and neither LGE nor EM (``protocols.base.ARMS``); the base is evaluated apart.
-    ``grpo``: GRPOConfig fields to change for this measurement."""
+    ``grpo``: GRPOConfig fields to change for this measurement; ``reward``: the full arm's
+    RewardConfig fields (binary's reward is the arm)."""
     from flows.adapt_config import RewardConfig
 
     config = dataclasses.replace(demo.adapt_config(base), run_dir=str(run_dir), eval_before=False,
                                  memory=str(run_dir.parent / f"memory-{arm}"))
     if grpo:
         config = dataclasses.replace(config, grpo=dataclasses.replace(config.grpo, **grpo))
+    if reward and arm == "full":
+        config = dataclasses.replace(config, reward=dataclasses.replace(config.reward, **reward))
     if arm == "binary":
         overrides = dict(ARMS["binary"])
         config = dataclasses.replace(config, reward=RewardConfig(kind=overrides.pop("reward")), **overrides)
@@ -79,18 +83,28 @@ def demo_config(seed: int, work: Path, quick: bool = False):
 
 
 def parse_grpo(items: list[str]) -> dict:
-    """``FIELD=VALUE`` pairs as GRPOConfig fields, each value read as JSON (``0.35``, ``null``, ``"token"``)
+    from agentic_vla.rl.update import GRPOConfig
+
+    return parse_fields(items, GRPOConfig, "--grpo")
+
+
+def parse_reward(items: list[str]) -> dict:
+    from flows.adapt_config import RewardConfig
+
+    return parse_fields(items, RewardConfig, "--reward")
+
+
+def parse_fields(items: list[str], cls, flag: str) -> dict:
+    """``FIELD=VALUE`` pairs as ``cls``'s fields, each value read as JSON (``0.35``, ``null``, ``"token"``)
     or, failing that, as a string; an unknown field is refused with the known ones."""
     import json
 
-    from agentic_vla.rl.update import GRPOConfig
-
-    known = {f.name for f in dataclasses.fields(GRPOConfig)}
+    known = {f.name for f in dataclasses.fields(cls)}
     fields = {}
     for item in items:
         name, sep, text = item.partition("=")
         if not sep or name not in known:
-            raise SystemExit(f"--grpo takes FIELD=VALUE with FIELD one of {', '.join(sorted(known))}; got {item!r}")
+            raise SystemExit(f"{flag} takes FIELD=VALUE with FIELD one of {', '.join(sorted(known))}; got {item!r}")
         try:
             fields[name] = json.loads(text)
         except ValueError:
@@ -98,7 +112,7 @@ def parse_grpo(items: list[str]) -> dict:
     return fields
 
 
-def run_seed(demo, arms: list[str], grpo: dict | None = None) -> list[dict]:
+def run_seed(demo, arms: list[str], grpo: dict | None = None, reward: dict | None = None) -> list[dict]:
     from flows.adapt import adapt_flow
     from flows.sft import sft_flow
 
@@ -114,7 +128,7 @@ def run_seed(demo, arms: list[str], grpo: dict | None = None) -> list[dict]:
     runs = []
     for arm in arms:
         run_dir = seed_dir / arm
-        config = arm_config(demo, arm, base, run_dir, grpo)
+        config = arm_config(demo, arm, base, run_dir, grpo, reward)
         key = settings_hash(config.to_dict())
         result = _read_json(run_dir / "bench_arm.json")
         cached = result is not None and result.get("settings_hash") == key
@@ -176,6 +190,8 @@ def main() -> None:
     add_server_options(parser)
     parser.add_argument("--grpo", nargs="+", default=[], metavar="FIELD=VALUE",
                         help="GRPOConfig fields for every arm, e.g. adv_std_floor=0.35")
+    parser.add_argument("--reward", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="the full arm's RewardConfig fields, e.g. kind=uniform")
     parser.add_argument("--quick", action="store_true",
                         help="the demo's CI-smoke settings (DemoConfig.quick): every stage runs, the numbers mean nothing")
     args = parser.parse_args()
@@ -184,12 +200,13 @@ def main() -> None:
     record = BenchmarkRecord("efficiency_transfer", notes=STAND_INS)
     work = Path(args.work_dir)
     demos = [demo_config(seed, work, args.quick) for seed in args.seeds]
-    grpo = parse_grpo(args.grpo)
-    runs = [run for demo in demos for run in run_seed(demo, args.arms, grpo)]
+    grpo, reward = parse_grpo(args.grpo), parse_reward(args.reward)
+    runs = [run for demo in demos for run in run_seed(demo, args.arms, grpo, reward)]
     payload = payload_for(runs, args.arms, demos[0])
     out = Path(args.out)
     figure = plot(payload, out.with_name(out.stem + "_curves.png"))
     record.settings = {"seeds": args.seeds, "arms": args.arms, "work_dir": str(work), "quick": args.quick, "grpo": grpo,
+                       "reward": reward,
                        "plot": figure.name}
     record.results = payload
     reused = sum(r["cached"] for r in runs)
@@ -200,6 +217,8 @@ def main() -> None:
     text = (f"# Sample efficiency (Table 4's criterion) in the main job's setting\n\n"
             f"Seeds {', '.join(map(str, args.seeds))}; full-method LGE: {'; '.join(payload['lge'])}. "
             + (f"GRPOConfig changed for every arm: {', '.join(f'{k}={v!r}' for k, v in grpo.items())}. " if grpo else "")
+            + (f"RewardConfig changed for the full arm: {', '.join(f'{k}={v!r}' for k, v in reward.items())}. "
+               if reward else "")
             + f"Success in {RATE_CAPTION}; curves in `{figure.name}`. {STAND_INS}.{cache_note}\n" + body)
     record.write(out, markdown=text)
     print(text)

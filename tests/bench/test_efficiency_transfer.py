@@ -65,3 +65,19 @@ def test_grpo_overrides_reach_every_arm_and_unknown_fields_are_refused(tmp_path)
         assert config.grpo.temperature == demo.grpo_config().temperature  # the rest stays the demo's
     with pytest.raises(SystemExit, match="adv_std_floor"):
         parse_grpo(["adv_floor=0.35"])
+
+
+def test_reward_overrides_reach_the_full_arm_only(tmp_path):
+    import pytest
+
+    from agentic_vla.policy import TinyVLAConfig, make_policy
+    from ops.bench.efficiency_transfer import parse_reward
+
+    base = str(tmp_path / "base")
+    make_policy(TinyVLAConfig()).save(base)
+    demo = demo_config(0, tmp_path, quick=True)
+    reward = parse_reward(["kind=uniform"])
+    assert arm_config(demo, "full", base, tmp_path / "full", reward=reward).reward.kind == "uniform"
+    assert arm_config(demo, "binary", base, tmp_path / "binary", reward=reward).reward.kind == "binary"
+    with pytest.raises(SystemExit, match="--reward takes FIELD=VALUE"):
+        parse_reward(["weights=uniform"])
