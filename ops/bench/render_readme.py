@@ -83,6 +83,8 @@ SECTIONS = [
     ("results/efficiency/efficiency_transfer_floor35", "Efficiency in the main job's setting, advantage std floor 0.35",
      "The full arm of the efficiency-transfer table again, same seeds and bases, with GRPOConfig.adv_std_floor "
      "at a 1-of-8 success contrast's std instead of 0.1."),
+    ("results/efficiency/efficiency_transfer_uniform", "Efficiency in the main job's setting, uniform sub-goal weights",
+     "The full arm again, same seeds and bases, with w_k = 1/K (RewardConfig kind uniform) instead of ARS's 1 - c_k."),
     ("results/demo/demo_seeds_pnoise0", "Main job without position noise (`agentic-vla demo --position-noise 0`)",
      "Three seeds with the base pre-trained without the 3 mm position noise; the 3 mm runs of the same "
      "setting are the full arm of the efficiency-transfer table."),
