@@ -15,6 +15,9 @@ whose rewards do not differ at all carry no gradient signal and only add noise, 
   outside ``success_bounds`` (SimpleVLA-RL keeps [0.1, 0.9]). Pass successes only for that
   reward: with ARS's dense rewards a group that failed everywhere still ranks its trajectories
   by progress, which is the point of the dense reward;
+* with ``all_fail`` given (every episode's success, for any reward; ``GRPOConfig.all_fail_groups``
+  "drop"), also every group in which no episode succeeded: the dense reward then only re-ranks
+  groups that hold a success;
 * singletons (no spread to normalise by).
 """
 
@@ -56,7 +59,8 @@ def normalise_group(r: np.ndarray, std: float, eps: float = 1e-6, std_floor: flo
 
 def group_advantages(rewards: Sequence[float], group_ids: Sequence[Hashable], *,
                      successes: Sequence[bool] | None = None, success_bounds: tuple[float, float] = (0.1, 0.9),
-                     min_std: float = 1e-6, eps: float = 1e-6, std_floor: float = 0.0) -> GroupAdvantages:
+                     min_std: float = 1e-6, eps: float = 1e-6, std_floor: float = 0.0,
+                     all_fail: Sequence[bool] | None = None) -> GroupAdvantages:
     """Advantages per episode and which groups were kept. ``std_floor`` defaults to the plain
     GRPO form here; the update's recipe passes ``GRPOConfig.adv_std_floor``."""
     if not std_floor >= 0:
@@ -65,8 +69,9 @@ def group_advantages(rewards: Sequence[float], group_ids: Sequence[Hashable], *,
     ids = list(group_ids)
     if rewards.ndim != 1 or len(ids) != len(rewards):
         raise ValueError(f"{rewards.size} rewards but {len(ids)} group ids: give one of each per episode")
-    if successes is not None and len(successes) != len(rewards):
-        raise ValueError(f"{len(successes)} successes for {len(rewards)} episodes")
+    for flags in (successes, all_fail):
+        if flags is not None and len(flags) != len(rewards):
+            raise ValueError(f"{len(flags)} successes for {len(rewards)} episodes")
     low, high = success_bounds
     advantages = np.zeros(len(rewards))
     keep = np.zeros(len(rewards), dtype=bool)
@@ -82,6 +87,8 @@ def group_advantages(rewards: Sequence[float], group_ids: Sequence[Hashable], *,
             reason = "no reward variance"
         elif rate is not None and not low <= rate <= high:
             reason = f"success rate outside [{low}, {high}]"
+        elif all_fail is not None and not any(all_fail[i] for i in members):
+            reason = "no success in the group"
         else:
             reason = "kept"
             advantages[members] = normalise_group(r, std, eps, std_floor)

@@ -40,6 +40,9 @@ field                  default     old         what it does
                                                exceeds it (CleanRL)
 =====================  ==========  ==========  ==============================================
 
+``all_fail_groups`` ("keep"; "drop" drops every group in which no episode succeeded, so a dense
+reward only re-ranks groups that hold a success) is a switch to measure, not part of the recipe.
+
 The success term of the dense rewards is the reward's (``RewardConfig.success_coef``,
 ``agentic_vla.rl.rewards``).
 """
@@ -65,6 +68,8 @@ if TYPE_CHECKING:  # the rollout engine is not needed to update from its episode
     from agentic_vla.rollout import Episode
 
 logger = logging.getLogger(__name__)
+
+ALL_FAIL_GROUPS = ("keep", "drop")
 
 
 @dataclass
@@ -94,6 +99,9 @@ class GRPOConfig:
     loss_aggregation: str = "episode"
     # Stop the update once a minibatch's approx_kl exceeds this (CleanRL); None: run every step.
     target_kl: float | None = 0.02
+    # "keep": dense rewards update on groups that all failed too (ARS's point); "drop": only on
+    # groups with a success, as binary GRPO's filter does.
+    all_fail_groups: str = "keep"
     seed: int = 0  # minibatch shuffling
 
     def __post_init__(self) -> None:
@@ -118,6 +126,9 @@ class GRPOConfig:
         if self.target_kl is not None and (not _is_number(self.target_kl) or not 0.0 < self.target_kl < math.inf):
             raise ConfigError(f"GRPOConfig.target_kl must be a positive number, or None to never stop an update "
                               f"early, got {self.target_kl!r}")
+        if self.all_fail_groups not in ALL_FAIL_GROUPS:
+            raise ConfigError(f"GRPOConfig.all_fail_groups must be one of {', '.join(map(repr, ALL_FAIL_GROUPS))} "
+                              f"('drop' updates only on groups with a success), got {self.all_fail_groups!r}")
         low, high = self.success_bounds
         if not 0.0 <= low <= high <= 1.0:
             raise ConfigError(f"GRPOConfig.success_bounds must satisfy 0 <= low <= high <= 1, got {self.success_bounds}")
@@ -204,7 +215,8 @@ def grpo_update(policy, episodes: Sequence[Episode], rewards: Sequence[float], g
     if config.kl_coef > 0 and reference is None:
         raise ConfigError("GRPOConfig.kl_coef > 0 needs a reference policy (pass reference=...)")
     groups = group_advantages(rewards, group_ids, successes=successes, success_bounds=config.success_bounds,
-                              min_std=config.min_group_std, eps=config.adv_eps, std_floor=config.adv_std_floor)
+                              min_std=config.min_group_std, eps=config.adv_eps, std_floor=config.adv_std_floor,
+                              all_fail=([e.success for e in episodes] if config.all_fail_groups == "drop" else None))
     rewards = np.asarray(rewards, dtype=np.float64)
     metrics = {
         "rollout/reward_mean": float(rewards.mean()),

@@ -62,6 +62,23 @@ def test_the_std_floor_shrinks_a_millimetre_group_and_keeps_a_real_contrast():
     assert not group_advantages([0.5] * 4, [0] * 4, std_floor=0.1).keep.any()
 
 
+def test_dropping_all_fail_groups_leaves_dense_rewards_only_where_a_group_succeeded():
+    """Dense rewards rank an all-fail group (ARS's point); "drop" removes it, as binary GRPO's filter would."""
+    ids = [0] * 4 + [1] * 4
+    outcomes = [False] * 4 + [True, False, True, False]
+    kept = group_advantages(MILLIMETRE + CONTRAST, ids, std_floor=0.1)
+    dropped = group_advantages(MILLIMETRE + CONTRAST, ids, std_floor=0.1, all_fail=outcomes)
+    assert kept.keep.all()
+    assert not dropped.keep[:4].any() and dropped.groups[0].reason == "no success in the group"
+    np.testing.assert_allclose(dropped.advantages[4:], kept.advantages[4:])
+    policy = tiny_policy(1)
+    episodes = [_episode(policy, 2, tag=g, success=o, seed=i) for i, (g, o) in enumerate(zip(ids, outcomes))]
+    for switch, n_kept in (("keep", 2), ("drop", 1)):
+        m = grpo_update(tiny_policy(1), episodes, MILLIMETRE + CONTRAST, ids,
+                        _config(group_size=4, batch_size=8, epochs=1, all_fail_groups=switch)).metrics
+        assert m["groups/kept"] == n_kept
+
+
 def test_the_update_scales_its_gradient_by_the_floored_advantages():
     """Same batch, one step at ratio 1: the gradient is linear in the advantages, so its norm
     shrinks by std / floor when the floor applies."""
@@ -231,6 +248,7 @@ def test_recipe_fields_round_trip_through_json(config):
     ({"target_kl": 0.0}, "target_kl must be a positive number, or None"),
     ({"target_kl": -1.0}, "target_kl"),
     ({"target_kl": True}, "target_kl"),
+    ({"all_fail_groups": "skip"}, "all_fail_groups must be one of 'keep', 'drop'"),
 ])
 def test_grpo_recipe_options_validate_themselves(kwargs, match):
     with pytest.raises(ConfigError, match=match):
