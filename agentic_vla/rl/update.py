@@ -38,10 +38,9 @@ field                  default     old         what it does
                                                each token (long failures would dominate)
 ``target_kl``          0.02        None        stop the update once a minibatch's approx_kl
                                                exceeds it (CleanRL)
+``all_fail_groups``    "drop"      "keep"      drop every group in which no episode succeeded: a
+                                               dense reward only re-ranks groups with a success
 =====================  ==========  ==========  ==============================================
-
-``all_fail_groups`` ("keep"; "drop" drops every group in which no episode succeeded, so a dense
-reward only re-ranks groups that hold a success) is a switch to measure, not part of the recipe.
 
 The success term of the dense rewards is the reward's (``RewardConfig.success_coef``,
 ``agentic_vla.rl.rewards``).
@@ -99,9 +98,9 @@ class GRPOConfig:
     loss_aggregation: str = "episode"
     # Stop the update once a minibatch's approx_kl exceeds this (CleanRL); None: run every step.
     target_kl: float | None = 0.02
-    # "keep": dense rewards update on groups that all failed too (ARS's point); "drop": only on
-    # groups with a success, as binary GRPO's filter does.
-    all_fail_groups: str = "keep"
+    # "drop": dense rewards update only on groups with a success, as binary GRPO's filter does
+    # (results/efficiency/efficiency_transfer_dropfail.md); "keep": on all-fail groups too.
+    all_fail_groups: str = "drop"
     seed: int = 0  # minibatch shuffling
 
     def __post_init__(self) -> None:

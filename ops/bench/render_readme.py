@@ -87,6 +87,9 @@ SECTIONS = [
      "The full arm again, same seeds and bases, with w_k = 1/K (RewardConfig kind uniform) instead of ARS's 1 - c_k."),
     ("results/efficiency/efficiency_transfer_success10", "Efficiency in the main job's setting, success term x10",
      "The full arm again, same seeds and bases, with R = 10 * success + ARS (RewardConfig success_coef 10)."),
+    ("results/efficiency/efficiency_transfer_dropfail", "Efficiency in the main job's setting, all-fail groups dropped",
+     "The full arm again, same seeds and bases, with the groups in which no episode succeeded dropped "
+     "(GRPOConfig all_fail_groups drop, since the default)."),
     ("results/demo/demo_seeds_pnoise0", "Main job without position noise (`agentic-vla demo --position-noise 0`)",
      "Three seeds with the base pre-trained without the 3 mm position noise; the 3 mm runs of the same "
      "setting are the full arm of the efficiency-transfer table."),

@@ -44,7 +44,8 @@ def _episode(policy, n_decisions: int, *, success: bool = False, tag=None, seed:
 
 
 def _config(**kwargs) -> GRPOConfig:
-    return GRPOConfig(**{"temperature": TEMPERATURE, **kwargs})
+    # The synthetic episodes carry dense rewards and no success: keep their groups unless a test drops them.
+    return GRPOConfig(**{"temperature": TEMPERATURE, "all_fail_groups": "keep", **kwargs})
 
 
 # ---------------------------------------------------------------------- 1. advantage std floor
@@ -226,10 +227,10 @@ def test_the_update_steps_on_near_equal_minibatches():
 # ---------------------------------------------------------------------- configs
 def test_recipe_defaults_and_the_old_behaviour_stays_reachable():
     c = GRPOConfig()
-    assert (c.adv_std_floor, c.loss_aggregation, c.target_kl) == (0.1, "episode", 0.02)
+    assert (c.adv_std_floor, c.loss_aggregation, c.target_kl, c.all_fail_groups) == (0.1, "episode", 0.02, "drop")
     assert RewardConfig().success_coef == 1.0
-    old = GRPOConfig(adv_std_floor=0, loss_aggregation="token", target_kl=None)
-    assert (old.adv_std_floor, old.loss_aggregation, old.target_kl) == (0, "token", None)
+    old = GRPOConfig(adv_std_floor=0, loss_aggregation="token", target_kl=None, all_fail_groups="keep")
+    assert (old.adv_std_floor, old.loss_aggregation, old.target_kl, old.all_fail_groups) == (0, "token", None, "keep")
     assert RewardConfig(success_coef=0).success_coef == 0
 
 

@@ -16,7 +16,8 @@ from agentic_vla.rollout import Decision, Episode, EpisodeRequest, RolloutEngine
 from tasks.update import grpo_update_task
 
 GROUP, GROUPS = 4, 2
-CONFIG = GRPOConfig(group_size=GROUP, batch_size=GROUP * GROUPS, minibatch_size=8, epochs=2)
+# Synthetic dense rewards on episodes without a success: their groups are kept (all_fail_groups="keep").
+CONFIG = GRPOConfig(group_size=GROUP, batch_size=GROUP * GROUPS, minibatch_size=8, epochs=2, all_fail_groups="keep")
 LOSS_KEYS = ("losses/policy_loss", "losses/clipfrac", "losses/approx_kl", "losses/entropy")
 
 
@@ -65,6 +66,7 @@ def test_kl_to_a_reference_is_logged_and_a_signal_free_batch_is_skipped(rollouts
     rollout_policy, episodes = rollouts
     policy = copy.deepcopy(rollout_policy)
     config = GRPOConfig(group_size=GROUP, batch_size=GROUP * GROUPS, minibatch_size=16, epochs=3, lr=1e-3,
+                        all_fail_groups="keep",
                         kl_coef=0.05)
     ids = [e.request.tag for e in episodes]
     m = grpo_update(policy, episodes, _reach_rewards(episodes), ids, config, reference=rollout_policy).metrics
@@ -123,4 +125,4 @@ def test_kl_coefficient_without_reference_is_refused(rollouts):
     _, episodes = rollouts
     with pytest.raises(ConfigError, match="reference"):
         grpo_update(copy.deepcopy(rollouts[0]), episodes, _reach_rewards(episodes), [0] * 8,
-                    GRPOConfig(group_size=4, batch_size=8, kl_coef=0.1))
+                    GRPOConfig(group_size=4, batch_size=8, kl_coef=0.1, all_fail_groups="keep"))

@@ -39,7 +39,7 @@ def _log_probs(policy, batch, tokens) -> torch.Tensor:
 def test_an_update_raises_positive_and_lowers_negative_advantage_tokens(epochs, lr):
     policy, episodes, batch, tokens = _batch()
     before = _log_probs(policy, batch, tokens)
-    config = GRPOConfig(group_size=4, batch_size=8, epochs=epochs, minibatch_size=64, lr=lr,
+    config = GRPOConfig(group_size=4, batch_size=8, epochs=epochs, minibatch_size=64, lr=lr, all_fail_groups="keep",
                         temperature=TEMPERATURE, target_kl=None)
     metrics = grpo_update(policy, episodes, REWARDS, GROUPS, config).metrics
     assert metrics["groups/kept"] == 2 and metrics["update/steps"] == epochs
@@ -63,7 +63,8 @@ def test_a_larger_advantage_moves_its_tokens_further():
     policy, episodes, batch, tokens = _batch(seed=5)
     rewards = [0.0, 0.3, 0.6, 1.0, 0.0, 0.3, 0.6, 1.0]
     before = _log_probs(policy, batch, tokens)
-    config = GRPOConfig(group_size=4, batch_size=8, epochs=1, minibatch_size=64, lr=1e-3, temperature=TEMPERATURE)
+    config = GRPOConfig(group_size=4, batch_size=8, epochs=1, minibatch_size=64, lr=1e-3, temperature=TEMPERATURE,
+                        all_fail_groups="keep")
     grpo_update(policy, episodes, rewards, GROUPS, config)
     change = (_log_probs(policy, batch, tokens) - before).mean(dim=(1, 2)).view(2, 4).mean(dim=0)
     # Per reward level (averaged over the two groups): the best rises most, the worst falls most.
