@@ -38,7 +38,9 @@ def test_sft_adapt_and_memory_insertion_in_camera_mode(prefect_harness, tmp_path
     memory = tmp_path / "memory"
     result = adapt_flow(AdaptRunConfig(
         task="robosuite/lift", base_checkpoint=checkpoint, run_dir=str(tmp_path / "adapt"), memory=str(memory),
-        iterations=1, grpo=GRPOConfig(group_size=2, batch_size=2, epochs=1, lr=1e-3), reward=RewardConfig(kind="ars"),
+        # 8 steps never lift: keep the all-fail group so that the dense reward still updates the adapters.
+        iterations=1, grpo=GRPOConfig(group_size=2, batch_size=2, epochs=1, lr=1e-3, all_fail_groups="keep"),
+        reward=RewardConfig(kind="ars"),
         explorer=None, eval_episodes=1, eval_before=False, insert_threshold=0.0, workers=0, max_steps=8,
         obs_mode="camera", image_size=32))
     assert json.loads((tmp_path / "adapt" / "adapt_config.json").read_text())["obs_mode"] == "camera"
