@@ -210,7 +210,8 @@ def make_engine(policy, config: AdaptRunConfig) -> RolloutEngine:
 
 def success_filter(config: AdaptRunConfig) -> bool:
     """SimpleVLA-RL's success-rate filter applies to the binary reward alone: dense rewards, an
-    intrinsic bonus included, still rank a group that failed everywhere."""
+    intrinsic bonus included, rank the groups it would drop (all-fail groups only with
+    ``GRPOConfig.all_fail_groups="keep"``)."""
     return not config.reward.needs_critic and config.intrinsic == "none"
 
 

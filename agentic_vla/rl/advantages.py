@@ -13,11 +13,11 @@ whose rewards do not differ at all carry no gradient signal and only add noise, 
 * every group whose reward std is ~0 (below ``min_std``): all equal, dense rewards included;
 * with ``successes`` given (the binary success reward), also every group whose success rate lies
   outside ``success_bounds`` (SimpleVLA-RL keeps [0.1, 0.9]). Pass successes only for that
-  reward: with ARS's dense rewards a group that failed everywhere still ranks its trajectories
-  by progress, which is the point of the dense reward;
+  reward: a dense reward keeps all-success groups whose rewards differ;
 * with ``all_fail`` given (every episode's success, for any reward; ``GRPOConfig.all_fail_groups``
-  "drop"), also every group in which no episode succeeded: the dense reward then only re-ranks
-  groups that hold a success;
+  "drop", the default), also every group in which no episode succeeded, so a dense reward only
+  re-ranks groups that hold a success. Without it (``"keep"``) a group that failed everywhere is
+  ranked by progress, the paper's ARS;
 * singletons (no spread to normalise by).
 """
 

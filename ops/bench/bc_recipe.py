@@ -29,6 +29,8 @@ import json
 import re
 from pathlib import Path
 
+from ops.bench.protocols.base import CACHED_BASES_POSITION_NOISE
+
 # A checkpoint folder's name, and the pattern that reads it back (ops.bench.bc_pairs).
 CHECKPOINT_NAME = re.compile(r"^(?P<variant>.+)-d(?P<demos>\d+)-s(?P<seed>\d+)-e(?P<expert>\d+)-")
 
@@ -38,9 +40,8 @@ def checkpoint_name(variant: str, n_demos: int, seed: int, expert_version: int, 
 
 
 # The training position noise of every variant that names none: the value its rows in results/ were
-# trained with, kept whatever TrainConfig's default becomes.
-VARIANT_POSITION_NOISE = 0.003
-
+# trained with (the protocols' cached bases too), kept whatever TrainConfig's default becomes.
+VARIANT_POSITION_NOISE = CACHED_BASES_POSITION_NOISE
 
 
 def variant_train_config(spec: dict, seed: int):

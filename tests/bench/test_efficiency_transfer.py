@@ -8,11 +8,16 @@ from ops.bench.efficiency_transfer import arm_config, demo_config, payload_for
 from ops.bench.protocols.efficiency import markdown
 
 
-def test_arms_are_the_demos_adapt_stage_and_binary_grpo_without_lge_or_memory(tmp_path):
+def _base(tmp_path) -> str:
     from agentic_vla.policy import TinyVLAConfig, make_policy
 
     base = str(tmp_path / "base")
     make_policy(TinyVLAConfig()).save(base)
+    return base
+
+
+def test_arms_are_the_demos_adapt_stage_and_binary_grpo_without_lge_or_memory(tmp_path):
+    base = _base(tmp_path)
     demo = demo_config(0, tmp_path, quick=True)
     full = arm_config(demo, "full", base, tmp_path / "seed0" / "full")
     binary = arm_config(demo, "binary", base, tmp_path / "seed0" / "binary")
@@ -51,11 +56,9 @@ def test_payload_reads_as_the_efficiency_protocols_with_censored_runs_kept(tmp_p
 def test_grpo_overrides_reach_every_arm_and_unknown_fields_are_refused(tmp_path):
     import pytest
 
-    from agentic_vla.policy import TinyVLAConfig, make_policy
     from ops.bench.efficiency_transfer import parse_grpo
 
-    base = str(tmp_path / "base")
-    make_policy(TinyVLAConfig()).save(base)
+    base = _base(tmp_path)
     demo = demo_config(0, tmp_path, quick=True)
     grpo = parse_grpo(["adv_std_floor=0.35", "target_kl=null", "loss_aggregation=token"])
     assert grpo == {"adv_std_floor": 0.35, "target_kl": None, "loss_aggregation": "token"}
@@ -70,11 +73,9 @@ def test_grpo_overrides_reach_every_arm_and_unknown_fields_are_refused(tmp_path)
 def test_reward_overrides_reach_the_full_arm_only(tmp_path):
     import pytest
 
-    from agentic_vla.policy import TinyVLAConfig, make_policy
     from ops.bench.efficiency_transfer import parse_reward
 
-    base = str(tmp_path / "base")
-    make_policy(TinyVLAConfig()).save(base)
+    base = _base(tmp_path)
     demo = demo_config(0, tmp_path, quick=True)
     reward = parse_reward(["kind=uniform"])
     assert arm_config(demo, "full", base, tmp_path / "full", reward=reward).reward.kind == "uniform"
